@@ -1,0 +1,261 @@
+//! The wgpu instance, adapter choice and device: one [`GpuContext`] per process and adapter.
+//!
+//! Adapter choice: `auto` (a real GPU if there is one, else the CPU adapter), `cpu` (Mesa lavapipe
+//! or any other software adapter) or a case-insensitive part of an adapter's name. Only the native
+//! backends are compiled in (Vulkan, Metal, DX12), so the GL llvmpipe adapter is never picked.
+
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex, OnceLock};
+
+use crate::error::{Error, Result};
+
+/// Environment variable that selects the adapter when the caller gives none.
+pub const ADAPTER_ENV: &str = "GS2M_ADAPTER";
+
+/// The native backends gs2m uses: Vulkan (Linux, Windows, Android), Metal (Apple), DX12 (Windows).
+const BACKENDS: wgpu::Backends = wgpu::Backends::VULKAN.union(wgpu::Backends::METAL).union(wgpu::Backends::DX12);
+
+/// Optional features gs2m can detect; the default code path uses none of them.
+const OPTIONAL_FEATURES: [(wgpu::Features, &str); 4] = [
+    (wgpu::Features::SUBGROUP, "subgroup"),
+    (wgpu::Features::SHADER_FLOAT32_ATOMIC, "shader-float32-atomic"),
+    (wgpu::Features::TIMESTAMP_QUERY, "timestamp-query"),
+    (wgpu::Features::SHADER_F16, "shader-f16"),
+];
+
+/// Which adapter to use.
+#[derive(Clone, Debug, PartialEq, Eq, Hash)]
+pub enum AdapterChoice {
+    /// A real GPU if present (discrete first), else the CPU adapter.
+    Auto,
+    /// A software adapter (lavapipe, SwiftShader, WARP).
+    Cpu,
+    /// The first adapter whose name contains this text (case-insensitive).
+    Name(String),
+}
+
+impl AdapterChoice {
+    /// Parses `auto`, `cpu` or a name fragment.
+    pub fn parse(text: &str) -> Self {
+        match text.trim().to_ascii_lowercase().as_str() {
+            "" | "auto" => Self::Auto,
+            "cpu" => Self::Cpu,
+            _ => Self::Name(text.trim().to_string()),
+        }
+    }
+
+    /// The explicit choice if given, else `GS2M_ADAPTER`, else `auto`.
+    pub fn resolve(explicit: Option<&str>) -> Self {
+        match explicit {
+            Some(text) => Self::parse(text),
+            None => std::env::var(ADAPTER_ENV).map(|v| Self::parse(&v)).unwrap_or(Self::Auto),
+        }
+    }
+}
+
+/// What an adapter is and can do, for reports and error messages.
+#[derive(Clone, Debug)]
+pub struct AdapterReport {
+    /// Adapter name, e.g. "llvmpipe (LLVM 15.0.6, 256 bits)".
+    pub name: String,
+    /// "Vulkan", "Metal" or "Dx12".
+    pub backend: String,
+    /// "DiscreteGpu", "IntegratedGpu", "VirtualGpu", "Cpu" or "Other".
+    pub device_type: String,
+    /// Driver name and version.
+    pub driver: String,
+    /// Optional features the adapter offers.
+    pub features_available: Vec<String>,
+    /// Optional features the device was opened with (empty for the portable path).
+    pub features_enabled: Vec<String>,
+    /// Key limits of the opened device (or of the adapter in a listing).
+    pub limits: Vec<(String, u64)>,
+}
+
+fn report(adapter: &wgpu::Adapter, enabled: wgpu::Features, limits: &wgpu::Limits) -> AdapterReport {
+    let info = adapter.get_info();
+    let names = |features: wgpu::Features| {
+        OPTIONAL_FEATURES.iter().filter(|(f, _)| features.contains(*f)).map(|(_, n)| n.to_string()).collect()
+    };
+    AdapterReport {
+        name: info.name.clone(),
+        backend: format!("{:?}", info.backend),
+        device_type: format!("{:?}", info.device_type),
+        driver: format!("{} {}", info.driver, info.driver_info).trim().to_string(),
+        features_available: names(adapter.features()),
+        features_enabled: names(enabled),
+        limits: vec![
+            ("max_buffer_size".into(), limits.max_buffer_size),
+            ("max_storage_buffer_binding_size".into(), limits.max_storage_buffer_binding_size),
+            ("max_storage_buffers_per_shader_stage".into(), limits.max_storage_buffers_per_shader_stage.into()),
+            ("max_compute_workgroup_storage_size".into(), limits.max_compute_workgroup_storage_size.into()),
+            ("max_compute_invocations_per_workgroup".into(), limits.max_compute_invocations_per_workgroup.into()),
+            ("max_compute_workgroups_per_dimension".into(), limits.max_compute_workgroups_per_dimension.into()),
+        ],
+    }
+}
+
+fn instance() -> wgpu::Instance {
+    let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
+    desc.backends = BACKENDS;
+    wgpu::Instance::new(desc)
+}
+
+/// Every adapter wgpu finds on the native backends, as reports (`gs2m devices`).
+pub fn list_adapters() -> Vec<AdapterReport> {
+    let adapters = pollster::block_on(instance().enumerate_adapters(BACKENDS));
+    adapters.iter().map(|a| report(a, wgpu::Features::empty(), &a.limits())).collect()
+}
+
+fn is_software(info: &wgpu::AdapterInfo) -> bool {
+    let name = info.name.to_ascii_lowercase();
+    info.device_type == wgpu::DeviceType::Cpu
+        || ["llvmpipe", "lavapipe", "swiftshader", "warp"].iter().any(|s| name.contains(s))
+}
+
+fn rank(info: &wgpu::AdapterInfo) -> u32 {
+    match info.device_type {
+        _ if is_software(info) => 3,
+        wgpu::DeviceType::DiscreteGpu => 0,
+        wgpu::DeviceType::IntegratedGpu => 1,
+        wgpu::DeviceType::VirtualGpu => 2,
+        _ => 4,
+    }
+}
+
+fn pick(adapters: Vec<wgpu::Adapter>, choice: &AdapterChoice) -> Result<wgpu::Adapter> {
+    if adapters.is_empty() {
+        let tried = ["Vulkan", "Metal", "DX12"]
+            .iter()
+            .zip([wgpu::Backends::VULKAN, wgpu::Backends::METAL, wgpu::Backends::DX12])
+            .filter(|(_, b)| wgpu::Instance::enabled_backend_features().contains(*b))
+            .map(|(n, _)| format!("{n}: none"))
+            .collect::<Vec<_>>()
+            .join(", ");
+        return Err(Error::NoAdapter { tried });
+    }
+    let available = || adapters.iter().map(|a| a.get_info().name).collect::<Vec<_>>().join("; ");
+    let found = match choice {
+        AdapterChoice::Auto => adapters.iter().min_by_key(|a| rank(&a.get_info())),
+        AdapterChoice::Cpu => adapters.iter().find(|a| is_software(&a.get_info())),
+        AdapterChoice::Name(part) => {
+            let part = part.to_ascii_lowercase();
+            adapters.iter().find(|a| a.get_info().name.to_ascii_lowercase().contains(&part))
+        }
+    };
+    match found {
+        Some(adapter) => Ok(adapter.clone()),
+        None => Err(Error::AdapterNotFound {
+            wanted: match choice {
+                AdapterChoice::Auto => "auto".into(),
+                AdapterChoice::Cpu => "cpu (a software adapter such as lavapipe)".into(),
+                AdapterChoice::Name(n) => n.clone(),
+            },
+            available: available(),
+        }),
+    }
+}
+
+/// The device gs2m computes on, with its queue, capabilities and captured errors.
+pub struct GpuContext {
+    /// The wgpu device.
+    pub device: wgpu::Device,
+    /// Its queue.
+    pub queue: wgpu::Queue,
+    /// What the adapter is and which features are on.
+    pub report: AdapterReport,
+    /// The limits the device was opened with.
+    pub limits: wgpu::Limits,
+    errors: Arc<Mutex<Vec<String>>>,
+    lost: Arc<Mutex<Option<String>>>,
+    pub(crate) kernels: super::kernel::KernelCache,
+}
+
+impl GpuContext {
+    /// Opens a device on the chosen adapter with the portable feature set (no optional features).
+    pub fn new(choice: &AdapterChoice) -> Result<Self> {
+        let adapters = pollster::block_on(instance().enumerate_adapters(BACKENDS));
+        let adapter = pick(adapters, choice)?;
+        let supported = adapter.limits();
+        // WebGPU defaults everywhere, except buffer sizes: scenes need more than 256 MiB buffers.
+        let limits = wgpu::Limits {
+            max_buffer_size: supported.max_buffer_size,
+            max_storage_buffer_binding_size: supported.max_storage_buffer_binding_size,
+            ..wgpu::Limits::default()
+        };
+        let desc = wgpu::DeviceDescriptor {
+            label: Some("gs2m"),
+            required_features: wgpu::Features::empty(),
+            required_limits: limits.clone(),
+            ..Default::default()
+        };
+        let (device, queue) = pollster::block_on(adapter.request_device(&desc)).map_err(|e| Error::RequestDevice {
+            adapter: adapter.get_info().name,
+            why: e.to_string(),
+        })?;
+        let errors = Arc::new(Mutex::new(Vec::new()));
+        let sink = errors.clone();
+        device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
+            if let Ok(mut list) = sink.lock() {
+                list.push(e.to_string());
+            }
+        }));
+        let lost = Arc::new(Mutex::new(None));
+        let flag = lost.clone();
+        device.set_device_lost_callback(move |reason, message| {
+            if let Ok(mut slot) = flag.lock() {
+                *slot = Some(format!("{reason:?}: {message}"));
+            }
+        });
+        let report = report(&adapter, wgpu::Features::empty(), &limits);
+        Ok(Self { device, queue, report, limits, errors, lost, kernels: Default::default() })
+    }
+
+    /// The process-wide context for a choice, created on first use and shared afterwards.
+    pub fn shared(choice: &AdapterChoice) -> Result<Arc<Self>> {
+        static CONTEXTS: OnceLock<Mutex<HashMap<AdapterChoice, Arc<GpuContext>>>> = OnceLock::new();
+        let map = CONTEXTS.get_or_init(Default::default);
+        let mut map = map.lock().map_err(|_| Error::DeviceLost("context registry poisoned".into()))?;
+        if let Some(ctx) = map.get(choice) {
+            return Ok(ctx.clone());
+        }
+        let ctx = Arc::new(Self::new(choice)?);
+        map.insert(choice.clone(), ctx.clone());
+        Ok(ctx)
+    }
+
+    /// Waits for all submitted work, then turns any captured device error into an [`Error`].
+    pub fn finish(&self, what: &str) -> Result<()> {
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(|e| Error::DeviceLost(e.to_string()))?;
+        self.check(what)
+    }
+
+    /// Turns captured device errors into an [`Error`] without waiting.
+    pub fn check(&self, what: &str) -> Result<()> {
+        if let Some(reason) = self.lost.lock().ok().and_then(|l| l.clone()) {
+            return Err(Error::DeviceLost(reason));
+        }
+        let first = self.errors.lock().ok().and_then(|mut list| {
+            let first = list.first().cloned();
+            list.clear();
+            first
+        });
+        match first {
+            None => Ok(()),
+            Some(why) if why.to_ascii_lowercase().contains("out of memory") => Err(Error::OutOfMemory {
+                what: what.to_string(),
+                bytes: 0,
+                limit: 0,
+                adapter: self.report.name.clone(),
+            }),
+            Some(why) => Err(Error::Validation { kernel: what.to_string(), why }),
+        }
+    }
+
+    /// True when the device runs on the CPU (lavapipe and friends).
+    pub fn is_software(&self) -> bool {
+        self.report.device_type == "Cpu"
+    }
+}

@@ -1,0 +1,13 @@
+//! The GPU runtime: adapter choice and device ([`context`]), shader composition ([`shaders`]),
+//! kernels bound by name ([`kernel`]), buffers ([`buffer`]) and the sort/scan primitives.
+
+pub mod buffer;
+pub mod context;
+pub mod kernel;
+pub mod scan;
+pub mod shaders;
+pub mod sort;
+
+pub use context::{list_adapters, AdapterChoice, AdapterReport, GpuContext};
+pub use kernel::Kernel;
+pub use shaders::KernelSpec;

@@ -1,0 +1,1 @@
+//! Exclusive prefix sums over u32 buffers.

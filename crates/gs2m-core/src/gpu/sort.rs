@@ -1,0 +1,1 @@
+//! Stable radix sort of u32 keys carrying u32 values.

@@ -1,0 +1,7 @@
+//! gs2m-core: the GS-2M engine — a differentiable Gaussian splat renderer in WGSL driven through
+//! wgpu, its optimiser, and mesh extraction. See `DESIGN.md` of the project for the rooms.
+
+pub mod error;
+pub mod gpu;
+
+pub use error::{Error, Result};

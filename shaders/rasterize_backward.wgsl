@@ -1,0 +1,1 @@
+// rasterize_backward.wgsl — placeholder

@@ -1,0 +1,1 @@
+// sort.wgsl — placeholder
