@@ -19,3 +19,52 @@ const KEY_INVALID: u32 = 0xffffffffu;
 fn linear_index(gid: vec3<u32>, nwg: vec3<u32>, wg_size: u32) -> u32 {
     return gid.x + gid.y * nwg.x * wg_size;
 }
+
+// ---- rendering -------------------------------------------------------------------------------
+
+// Camera and frame parameters shared by every render kernel. Mirrored by render::params::RenderParams.
+struct RenderParams {
+    viewmat: mat4x4<f32>,        // world -> camera (OpenCV axes)
+    focal: vec2<f32>,            // fx, fy (px)
+    principal: vec2<f32>,        // cx, cy (px); pixel (0,0)'s centre is at (0.5, 0.5)
+    image_size: vec2<u32>,       // W, H
+    tile_count: vec2<u32>,       // ceil(W/16), ceil(H/16)
+    background: vec3<f32>,       // composited into colour only (zero when none)
+    near: f32,
+    far: f32,
+    num_gaussians: u32,
+    sh_degree: u32,              // 0..3 when color_mode == 1
+    num_coeffs: u32,             // coefficients per Gaussian in `colors` (1 for RGB)
+    color_mode: u32,             // 0: plain RGB, 1: spherical harmonics
+    num_intersections: u32,
+    _pad0: u32,
+    _pad1: u32,
+}
+
+// Per-Gaussian projected record `splats` [N, 8]: mean2d.xy, conic (A, B, C), opacity, z, radius bits.
+const SPLAT_STRIDE: u32 = 8u;
+// Geometry channels computed by `project` [N, 7]: colour (3), camera normal (3), plane distance (1).
+const GEOM_CHANNELS: u32 = 7u;
+
+// The exponent of a splat at a pixel centre offset d = pixel - mean2d.
+fn splat_power(conic: vec3<f32>, d: vec2<f32>) -> f32 {
+    return -0.5 * (conic.x * d.x * d.x + conic.z * d.y * d.y) - conic.y * d.x * d.y;
+}
+
+// Tile rectangle [x0, y0, x1, y1) touched by a splat: shared by counting and emission, so both
+// agree by construction (same function, same stored inputs).
+fn tile_rect(mean2d: vec2<f32>, radius: f32, tiles: vec2<u32>) -> vec4<u32> {
+    let t = f32(TILE_SIZE);
+    let lo = clamp(floor((mean2d - vec2<f32>(radius)) / t), vec2<f32>(0.0), vec2<f32>(tiles));
+    let hi = clamp(floor((mean2d + vec2<f32>(radius)) / t) + 1.0, vec2<f32>(0.0), vec2<f32>(tiles));
+    return vec4<u32>(u32(lo.x), u32(lo.y), u32(hi.x), u32(hi.y));
+}
+
+// Camera ray through a pixel centre, z = 1 (unbiased depth divides by its dot with the normal).
+fn pixel_ray(params: RenderParams, pixel: vec2<u32>) -> vec3<f32> {
+    let p = (vec2<f32>(pixel) + 0.5 - params.principal) / params.focal;
+    return vec3<f32>(p, 1.0);
+}
+// Per-Gaussian gradient record `v_splats` [N, 15]: mean2d (2), conic (3), opacity, |mean2d| sums (2),
+// geometry channels (7). Per-intersection partials use the same layout followed by the features.
+const V_SPLAT_STRIDE: u32 = 15u;

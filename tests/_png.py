@@ -1,13 +1,16 @@
-"""Minimal 8-bit PNG reader and writer for the tests (zlib + struct only).
+"""Test helpers: a minimal 8-bit PNG reader/writer (zlib + struct) and scene lookup.
 
 The tests must not depend on the image decoder of the compiled core, so they
-pass :func:`read_png` as ``read_image`` to :func:`gs2m.datasets.load_dataset`.
-Only non-interlaced 8-bit greyscale, grey+alpha, RGB and RGBA images are
-supported, which covers the development scenes and COLMAP's output.
+pass :func:`read_png` (or its cached form) as ``read_image`` to
+:func:`gs2m.datasets.load_dataset`. Only non-interlaced 8-bit greyscale,
+grey+alpha, RGB and RGBA images are supported, which covers the development
+scenes and COLMAP's output.
 """
 
 from __future__ import annotations
 
+import functools
+import os
 import struct
 import zlib
 from pathlib import Path
@@ -101,6 +104,33 @@ def read_png(path: str | Path) -> np.ndarray:
     raw = zlib.decompress(b"".join(payload for kind, payload in chunks if kind == b"IDAT"))
     rows = _unfilter(raw, height, width * channels, channels)
     return rows.reshape(height, width, channels)
+
+
+@functools.lru_cache(maxsize=256)
+def _read_cached(path: str) -> np.ndarray:
+    """Decode once per test session (the arrays are marked read-only)."""
+    image = read_png(path)
+    image.flags.writeable = False
+    return image
+
+
+def read_png_cached(path: str | Path) -> np.ndarray:
+    """:func:`read_png` memoised on the path (the development scenes never change)."""
+    return _read_cached(str(Path(path).resolve()))
+
+
+def scene_dir(name: str) -> Path | None:
+    """Folder of a development scene, or None when shared/ is not available.
+
+    Looks in ``$GS2M_SCENES``, ``<repo>/shared/scenes`` and ``<repo>/../shared/scenes``.
+    """
+    repo = Path(__file__).resolve().parents[1]
+    roots = [Path(os.environ["GS2M_SCENES"])] if "GS2M_SCENES" in os.environ else []
+    roots += [repo / "shared" / "scenes", repo.parent / "shared" / "scenes"]
+    for root in roots:
+        if (root / name).is_dir():
+            return root / name
+    return None
 
 
 def write_png(path: str | Path, image: np.ndarray) -> None:

@@ -1,18 +1,41 @@
-"""Exception types for bad user input.
+"""The exceptions gs2m raises, one class per kind of failure.
 
-Plain Python classes for now; the compiled core may later re-export them.
-Every raise site writes a message that names the offending file (or value),
-what is wrong with it, and how to fix it.
+Every message names the cause (the file, the argument, the size asked for) and how to fix it.
+The native module raises these classes too (``crates/gs2m-py/src/errors.rs`` maps each core error
+variant to one of them by name), so users catch by type whichever layer failed.
 """
 
 from __future__ import annotations
 
-__all__ = ["InputError", "SfmError"]
+__all__ = [
+    "InputError",
+    "SfmError",
+    "AdapterError",
+    "GpuMemoryError",
+    "DeviceLostError",
+    "GpuError",
+]
 
 
 class InputError(ValueError):
-    """Bad user input: a missing file, an unknown layout, an invalid matrix, …"""
+    """Bad user input: a missing file, an unknown layout, an invalid matrix or array shape."""
 
 
 class SfmError(InputError):
     """Structure from motion could not register enough images."""
+
+
+class AdapterError(RuntimeError):
+    """No usable GPU adapter (the message lists what was tried and how to get the CPU fallback)."""
+
+
+class GpuMemoryError(MemoryError):
+    """An allocation exceeded what the device allows (the message names the size and the limit)."""
+
+
+class DeviceLostError(RuntimeError):
+    """The GPU device was lost (driver reset or hang); outputs written so far are intact."""
+
+
+class GpuError(RuntimeError):
+    """A shader or validation failure inside gs2m: a bug, please report it."""

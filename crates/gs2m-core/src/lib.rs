@@ -3,5 +3,8 @@
 
 pub mod error;
 pub mod gpu;
+pub mod io;
+pub mod reference;
+pub mod render;
 
 pub use error::{Error, Result};

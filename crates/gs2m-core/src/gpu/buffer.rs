@@ -66,7 +66,14 @@ impl GpuContext {
 
     /// Reads the first `count` elements of `buffer` back to the host (waits for the GPU).
     pub fn read<T: Pod>(&self, buffer: &wgpu::Buffer, count: usize) -> Result<Vec<T>> {
-        let bytes = (count * std::mem::size_of::<T>()) as u64;
+        self.read_slice(buffer, 0, count)
+    }
+
+    /// Reads elements `start..start + count` of `buffer` back to the host (waits for the GPU).
+    pub fn read_slice<T: Pod>(&self, buffer: &wgpu::Buffer, start: usize, count: usize) -> Result<Vec<T>> {
+        let size = std::mem::size_of::<T>();
+        let offset = (start * size) as u64;
+        let bytes = (count * size) as u64;
         if bytes == 0 {
             return Ok(Vec::new());
         }
@@ -77,7 +84,7 @@ impl GpuContext {
             mapped_at_creation: false,
         });
         let mut encoder = self.device.create_command_encoder(&Default::default());
-        encoder.copy_buffer_to_buffer(buffer, 0, &staging, 0, Some(bytes.next_multiple_of(4)));
+        encoder.copy_buffer_to_buffer(buffer, offset, &staging, 0, Some(bytes.next_multiple_of(4)));
         self.queue.submit([encoder.finish()]);
         let (tx, rx) = std::sync::mpsc::channel();
         staging.map_async(wgpu::MapMode::Read, .., move |r| {

@@ -198,3 +198,29 @@ impl Kernel {
         }
     }
 }
+
+/// How much work a dispatch covers.
+#[derive(Clone, Copy, Debug)]
+pub enum Work {
+    /// One invocation per item along x (folded into y past the per-dimension limit).
+    Threads(u32),
+    /// Explicit workgroup counts (e.g. one per tile).
+    Groups([u32; 3]),
+}
+
+/// Records one kernel in its own compute pass (labelled with the kernel's name) on `encoder`.
+pub fn record(
+    ctx: &GpuContext,
+    encoder: &mut wgpu::CommandEncoder,
+    spec: &KernelSpec,
+    buffers: &[(&str, &wgpu::Buffer)],
+    work: Work,
+) -> Result<()> {
+    let kernel = Kernel::get(ctx, spec)?;
+    let groups = match work {
+        Work::Threads(n) => kernel.groups_for(n),
+        Work::Groups(g) => g,
+    };
+    let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(&kernel.name), timestamp_writes: None });
+    kernel.dispatch(ctx, &mut pass, buffers, groups)
+}

@@ -9,5 +9,5 @@ pub mod shaders;
 pub mod sort;
 
 pub use context::{list_adapters, AdapterChoice, AdapterReport, GpuContext};
-pub use kernel::Kernel;
+pub use kernel::{record, Kernel, Work};
 pub use shaders::KernelSpec;

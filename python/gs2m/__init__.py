@@ -1,0 +1,27 @@
+"""gs2m — photos of an object to an accurate triangle mesh with physically based materials.
+
+GS-2M (3D Gaussian splatting optimised jointly for geometry and materials) on any GPU wgpu
+reaches, or on the CPU through Mesa's lavapipe. Importing gs2m opens no device: the first call
+that needs one does.
+"""
+
+from __future__ import annotations
+
+from ._core import __version__
+from .devices import adapter_info, list_adapters
+from .errors import AdapterError, DeviceLostError, GpuError, GpuMemoryError, InputError, SfmError
+from .rendering import render, render_backward
+
+__all__ = [
+    "__version__",
+    "adapter_info",
+    "list_adapters",
+    "render",
+    "render_backward",
+    "InputError",
+    "SfmError",
+    "AdapterError",
+    "GpuMemoryError",
+    "DeviceLostError",
+    "GpuError",
+]

@@ -1,0 +1,58 @@
+"""Type stubs of the native module ``gs2m._core`` (thin wrappers; see the public modules for docs)."""
+
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+__version__: str
+
+def adapter_info(adapter: Optional[str] = None) -> dict:
+    """Report of the adapter ``adapter`` resolves to (see ``gs2m.adapter_info``)."""
+
+def list_adapters() -> list[dict]:
+    """Reports of every adapter on the native backends."""
+
+def read_image(path: Path) -> np.ndarray:
+    """Decode a PNG/JPEG file to a (H, W, C) uint8 array."""
+
+def render(
+    means: np.ndarray,
+    quats: np.ndarray,
+    scales: np.ndarray,
+    opacities: np.ndarray,
+    colors: np.ndarray,
+    num_coeffs: int,
+    sh_degree: Optional[int],
+    features: Optional[np.ndarray],
+    viewmat: np.ndarray,
+    k: np.ndarray,
+    width: int,
+    height: int,
+    background: Optional[tuple[float, float, float]],
+    near: float,
+    far: float,
+    adapter: Optional[str],
+) -> dict:
+    """Render the G-buffer from contiguous float32 arrays (see ``gs2m.render``)."""
+
+def render_backward(
+    means: np.ndarray,
+    quats: np.ndarray,
+    scales: np.ndarray,
+    opacities: np.ndarray,
+    colors: np.ndarray,
+    num_coeffs: int,
+    sh_degree: Optional[int],
+    features: Optional[np.ndarray],
+    viewmat: np.ndarray,
+    k: np.ndarray,
+    width: int,
+    height: int,
+    background: Optional[tuple[float, float, float]],
+    near: float,
+    far: float,
+    adapter: Optional[str],
+    grad_outputs: dict,
+) -> dict:
+    """Gradients of Σ grad_outputs ⊙ outputs (see ``gs2m.render_backward``)."""
