@@ -4,6 +4,7 @@
 pub mod error;
 pub mod gpu;
 pub mod io;
+pub mod mesh;
 pub mod reference;
 pub mod render;
 

@@ -1,0 +1,65 @@
+//! Mesh extraction from a fused TSDF: volume layout and chunks ([`volume`]), the CPU reference
+//! integrator that the GPU kernel must match ([`tsdf_reference`]), marching cubes with global
+//! edge-id vertex sharing ([`marching_cubes`]), connected-component clean-up and statistics
+//! ([`components`]), and binary PLY in/out ([`ply`]).
+//!
+//! Pipeline: [`VolumeSpec`] → for each [`ChunkRegion`] a [`TsdfChunk`] is integrated (all views)
+//! → [`extract_chunk`] → [`MeshBuilder::add`] → [`MeshBuilder::finish`] → [`clean`] →
+//! [`write_ply`]. Only one chunk needs to be in memory at a time.
+
+pub mod components;
+pub mod error;
+pub mod marching_cubes;
+pub mod ply;
+pub mod tsdf_reference;
+pub mod volume;
+
+pub use components::{clean, mesh_stats, Keep, MeshStats};
+pub use error::MeshError;
+pub use marching_cubes::{extract_chunk, extract_mesh, ChunkSurface, MeshBuilder};
+pub use ply::{read_ply, write_ply};
+pub use tsdf_reference::{integrate, Camera, DepthView};
+pub use volume::{ChunkRegion, TsdfChunk, VolumeSpec};
+
+/// An indexed triangle mesh. `normals` and `colors` are either empty or one per vertex.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Mesh {
+    /// Vertex positions in world units.
+    pub vertices: Vec<[f32; 3]>,
+    /// Unit vertex normals (zero where undefined), pointing into free space.
+    pub normals: Vec<[f32; 3]>,
+    /// Vertex colours, 8-bit RGB.
+    pub colors: Vec<[u8; 3]>,
+    /// Triangles as vertex indices, counter-clockwise seen from outside (free space).
+    pub faces: Vec<[u32; 3]>,
+}
+
+impl Mesh {
+    /// Checks the array lengths agree and every face index is in range.
+    pub fn validate(&self) -> Result<(), MeshError> {
+        let n = self.vertices.len();
+        if !self.normals.is_empty() && self.normals.len() != n {
+            return Err(MeshError::invalid(format!(
+                "mesh has {n} vertices but {} normals",
+                self.normals.len()
+            )));
+        }
+        if !self.colors.is_empty() && self.colors.len() != n {
+            return Err(MeshError::invalid(format!(
+                "mesh has {n} vertices but {} colours",
+                self.colors.len()
+            )));
+        }
+        if let Some((fi, f)) = self
+            .faces
+            .iter()
+            .enumerate()
+            .find(|(_, f)| f.iter().any(|&i| i as usize >= n))
+        {
+            return Err(MeshError::invalid(format!(
+                "face {fi} {f:?} refers past the {n} vertices"
+            )));
+        }
+        Ok(())
+    }
+}
