@@ -7,6 +7,7 @@
 
 const NUM_CH: u32 = GEOM_CHANNELS + NUM_FEATURES;
 const GB_STRIDE: u32 = NUM_CH + 3u;
+const FEAT_LEN: u32 = max(NUM_FEATURES, 1u);
 
 @group(0) @binding(0) var<uniform> params: RenderParams;
 @group(0) @binding(1) var<storage, read> tile_ranges: array<u32>;    // [T, 2]
@@ -26,13 +27,6 @@ var<workgroup> range_end: u32;
 var<workgroup> done_count: atomic<u32>;
 var<workgroup> done_snapshot: u32;
 
-fn channel(g: u32, c: u32) -> f32 {
-    if c < GEOM_CHANNELS {
-        return channels[GEOM_CHANNELS * g + c];
-    }
-    return features[NUM_FEATURES * g + c - GEOM_CHANNELS];
-}
-
 @compute @workgroup_size(16, 16)
 fn rasterize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
     let tile = wid.x + wid.y * params.tile_count.x;
@@ -47,9 +41,12 @@ fn rasterize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_in
     let end = workgroupUniformLoad(&range_end);
     let centre = vec2<f32>(pixel) + 0.5;
 
-    var acc: array<f32, NUM_CH>;
-    for (var c = 0u; c < NUM_CH; c++) {
-        acc[c] = 0.0;
+    var col = vec3<f32>(0.0);
+    var nrm = vec3<f32>(0.0);
+    var dist = 0.0;
+    var feat: array<f32, FEAT_LEN>;
+    for (var c = 0u; c < NUM_FEATURES; c++) {
+        feat[c] = 0.0;
     }
     var t = 1.0;
     var done = !inside;
@@ -94,8 +91,12 @@ fn rasterize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_in
             }
             let g = batch_gid[j];
             let w = alpha * t;
-            for (var c = 0u; c < NUM_CH; c++) {
-                acc[c] += channel(g, c) * w;
+            let cb = GEOM_CHANNELS * g;
+            col += w * vec3<f32>(channels[cb], channels[cb + 1u], channels[cb + 2u]);
+            nrm += w * vec3<f32>(channels[cb + 3u], channels[cb + 4u], channels[cb + 5u]);
+            dist += w * channels[cb + 6u];
+            for (var c = 0u; c < NUM_FEATURES; c++) {
+                feat[c] += features[NUM_FEATURES * g + c] * w;
             }
             if t > 0.5 {
                 atomicAdd(&observe[g], 1u);
@@ -108,14 +109,19 @@ fn rasterize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_in
         return;
     }
     let o = GB_STRIDE * (pixel.y * params.image_size.x + pixel.x);
-    for (var c = 0u; c < NUM_CH; c++) {
-        gbuffer[o + c] = acc[c];
+    let color = col + t * params.background;
+    gbuffer[o] = color.x;
+    gbuffer[o + 1u] = color.y;
+    gbuffer[o + 2u] = color.z;
+    gbuffer[o + 3u] = nrm.x;
+    gbuffer[o + 4u] = nrm.y;
+    gbuffer[o + 5u] = nrm.z;
+    gbuffer[o + 6u] = dist;
+    for (var c = 0u; c < NUM_FEATURES; c++) {
+        gbuffer[o + GEOM_CHANNELS + c] = feat[c];
     }
-    gbuffer[o] += t * params.background.x;
-    gbuffer[o + 1u] += t * params.background.y;
-    gbuffer[o + 2u] += t * params.background.z;
-    let den = -dot(vec3<f32>(acc[3], acc[4], acc[5]), pixel_ray(params, pixel));
+    let den = -dot(nrm, pixel_ray(params, pixel));
     gbuffer[o + NUM_CH] = 1.0 - t;
-    gbuffer[o + NUM_CH + 1u] = select(0.0, acc[6] / den, den > DEPTH_DEN_MIN);
+    gbuffer[o + NUM_CH + 1u] = select(0.0, dist / den, den > DEPTH_DEN_MIN);
     gbuffer[o + NUM_CH + 2u] = bitcast<f32>(last);
 }

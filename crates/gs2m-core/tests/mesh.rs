@@ -1,6 +1,8 @@
 //! Tests of mesh extraction: marching cubes on analytic fields, chunk seams, TSDF fusion of
 //! analytic depth maps, masking, empty volumes, clean-up, statistics and PLY.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use gs2m_core::mesh as m;
 
 use std::path::{Path, PathBuf};

@@ -169,11 +169,16 @@ pub struct GpuContext {
     errors: Arc<Mutex<Vec<String>>>,
     lost: Arc<Mutex<Option<String>>>,
     pub(crate) kernels: super::kernel::KernelCache,
+    pub(crate) profiler: Option<super::profile::Profiler>,
 }
 
 impl GpuContext {
     /// Opens a device on the chosen adapter with the portable feature set (no optional features).
     pub fn new(choice: &AdapterChoice) -> Result<Self> {
+        Self::open(choice, false)
+    }
+
+    pub(crate) fn open(choice: &AdapterChoice, profiled: bool) -> Result<Self> {
         let adapters = pollster::block_on(instance().enumerate_adapters(BACKENDS));
         let adapter = pick(adapters, choice)?;
         let supported = adapter.limits();
@@ -183,9 +188,13 @@ impl GpuContext {
             max_storage_buffer_binding_size: supported.max_storage_buffer_binding_size,
             ..wgpu::Limits::default()
         };
+        let features = if profiled { wgpu::Features::TIMESTAMP_QUERY } else { wgpu::Features::empty() };
+        if !adapter.features().contains(features) {
+            return Err(Error::RequestDevice { adapter: adapter.get_info().name, why: "profiling needs the timestamp-query feature".into() });
+        }
         let desc = wgpu::DeviceDescriptor {
             label: Some("gs2m"),
-            required_features: wgpu::Features::empty(),
+            required_features: features,
             required_limits: limits.clone(),
             ..Default::default()
         };
@@ -207,8 +216,9 @@ impl GpuContext {
                 *slot = Some(format!("{reason:?}: {message}"));
             }
         });
-        let report = report(&adapter, wgpu::Features::empty(), &limits);
-        Ok(Self { device, queue, report, limits, errors, lost, kernels: Default::default() })
+        let report = report(&adapter, features, &limits);
+        let profiler = profiled.then(|| super::profile::Profiler::new(&device));
+        Ok(Self { device, queue, report, limits, errors, lost, kernels: Default::default(), profiler })
     }
 
     /// The process-wide context for a choice, created on first use and shared afterwards.

@@ -177,7 +177,7 @@ impl Kernel {
             layout: &self.layout,
             entries: &entries,
         });
-        if groups.iter().any(|&g| g == 0) {
+        if groups.contains(&0) {
             return Ok(());
         }
         pass.set_pipeline(&self.pipeline);
@@ -221,6 +221,6 @@ pub fn record(
         Work::Threads(n) => kernel.groups_for(n),
         Work::Groups(g) => g,
     };
-    let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(&kernel.name), timestamp_writes: None });
+    let mut pass = ctx.begin_pass(encoder, &kernel.name);
     kernel.dispatch(ctx, &mut pass, buffers, groups)
 }

@@ -4,6 +4,7 @@
 pub mod buffer;
 pub mod context;
 pub mod kernel;
+pub mod profile;
 pub mod scan;
 pub mod shaders;
 pub mod sort;

@@ -136,6 +136,6 @@ pub fn exclusive_scan(ctx: &GpuContext, encoder: &mut wgpu::CommandEncoder, inpu
         return Err(Error::bad_input("exclusive_scan output", format!("holds {} u32, n = {n} needs n + 1 = {}", words(output), u64::from(n) + 1)));
     }
     let plan = ScanPlan::new(ctx, n)?;
-    let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("exclusive_scan"), timestamp_writes: None });
+    let mut pass = ctx.begin_pass(encoder, "exclusive_scan");
     plan.record(ctx, &mut pass, input, output)
 }

@@ -106,7 +106,7 @@ pub fn sort_pairs(
 
     let mut src = SortedPairs { keys: keys.clone(), values: values.clone() };
     let mut dst = SortedPairs { keys: spare_keys, values: spare_values };
-    let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("sort_pairs"), timestamp_writes: None });
+    let mut pass = ctx.begin_pass(encoder, "sort_pairs");
     for p in 0..pass_count(bits) {
         let shift = p * BITS_PER_PASS;
         let width = (bits - shift).min(BITS_PER_PASS);
