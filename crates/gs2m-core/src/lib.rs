@@ -4,8 +4,11 @@
 pub mod error;
 pub mod gpu;
 pub mod io;
+pub mod loss;
 pub mod mesh;
 pub mod reference;
 pub mod render;
+pub mod rng;
+pub mod train;
 
 pub use error::{Error, Result};

@@ -18,6 +18,13 @@ pub const RASTERIZE: &str = include_str!("../../../../shaders/rasterize.wgsl");
 /// Rasterizer backward and the per-Gaussian gather of its partials.
 pub const RASTERIZE_BACKWARD: &str = include_str!("../../../../shaders/rasterize_backward.wgsl");
 
+/// Image losses: L1 + D-SSIM forward and backward, binary cross-entropy, and their reductions.
+pub const LOSS_IMAGE: &str = include_str!("../../../../shaders/loss_image.wgsl");
+/// One bias-corrected Adam step in place.
+pub const ADAM: &str = include_str!("../../../../shaders/adam.wgsl");
+/// The trainer's elementwise kernels: activations, gradient chains, statistics, targets.
+pub const TRAIN: &str = include_str!("../../../../shaders/train.wgsl");
+
 /// One kernel variant: an entry point of a family with its compile-time constants.
 #[derive(Clone, Debug)]
 pub struct KernelSpec {

@@ -12,10 +12,12 @@
 //! [`render`](mod@render) (both chained), [`rng`] and [`scene`] (seeded test scenes).
 
 mod math;
+pub mod adam;
+pub mod loss;
 pub mod project;
 pub mod rasterize;
 pub mod render;
-pub mod rng;
+pub use crate::rng;
 pub mod scene;
 pub mod sh;
 

@@ -1,5 +1,6 @@
 //! Dependency-free seeded SplitMix64 (Steele, Lea & Flood 2014; the constants of Vigna's
-//! `splitmix64.c`) for reproducible test scenes, as Brush's test scenes use.
+//! `splitmix64.c`): the training run's view shuffle and densification draws, and the reference's
+//! seeded test scenes. Its whole state is one u64, so checkpoints store it exactly.
 
 /// A SplitMix64 generator: 64 bits of state, one add and a mix per draw.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -11,6 +12,11 @@ impl SplitMix64 {
     /// A generator seeded with `seed` (every seed, 0 included, is fine).
     pub fn new(seed: u64) -> Self {
         Self { state: seed }
+    }
+
+    /// The generator's state (restore with [`SplitMix64::new`]: the state is the seed).
+    pub fn state(&self) -> u64 {
+        self.state
     }
 
     /// The next 64 random bits.

@@ -1,0 +1,326 @@
+//! One training run: per iteration, all on the GPU — activate → render → L1 + D-SSIM (+ BCE on
+//! alpha with masks) → backward → gradient chain and statistics → Adam — then, on schedule,
+//! densification, opacity reset and multi-view trim through one host read-back.
+
+use std::collections::HashMap;
+use std::path::Path;
+use std::sync::Arc;
+
+use super::adam::{adam_step, AdamParams};
+use super::checkpoint::Checkpoint;
+use super::config::{Background, TrainConfig};
+use super::dataset::{self, Dataset, GpuView};
+use super::densify;
+use super::init;
+use super::params::{composite_target, HostParams, ParamBuffers, GROUPS};
+use crate::error::{Error, Result};
+use crate::gpu::GpuContext;
+use crate::loss::image::{bce, l1_dssim, ImageView};
+use crate::render::params::GEOM_CHANNELS;
+use crate::render::{self, Camera, GBuffer, RenderOptions};
+use crate::rng::SplitMix64;
+
+/// Loss terms and scene size after one iteration.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct StepReport {
+    /// The iteration just completed (1-based).
+    pub iteration: u32,
+    /// The total loss.
+    pub loss: f32,
+    /// Mean absolute colour error.
+    pub l1: f32,
+    /// Mean SSIM.
+    pub ssim: f32,
+    /// Alpha–mask cross-entropy (0 without masks).
+    pub alpha_bce: f32,
+    /// Gaussians after this iteration's densification.
+    pub num_gaussians: usize,
+}
+
+/// Per-image-size scratch: the upstream-gradient buffer, the composited target, the loss terms.
+struct Scratch {
+    v_gbuffer: wgpu::Buffer,
+    target: wgpu::Buffer,
+    /// [mean L1, mean SSIM].
+    terms: wgpu::Buffer,
+    /// [mean BCE].
+    bce_terms: wgpu::Buffer,
+}
+
+/// A Gaussian scene being optimised against a dataset.
+pub struct Trainer {
+    ctx: Arc<GpuContext>,
+    /// The configuration of the run.
+    pub config: TrainConfig,
+    data: Dataset,
+    views: Vec<GpuView>,
+    extent: f32,
+    params: ParamBuffers,
+    iteration: u32,
+    rng: SplitMix64,
+    queue: Vec<u32>,
+    scratch: HashMap<(u32, u32), Scratch>,
+}
+
+impl Trainer {
+    /// Initialises a run: Gaussians from the sparse points, or random ones in the common view volume.
+    pub fn new(ctx: Arc<GpuContext>, data: Dataset, config: TrainConfig) -> Result<Self> {
+        data.validate()?;
+        let mut rng = SplitMix64::new(config.seed);
+        let (points, colors) = if data.points.is_empty() {
+            init::random_in_view(&data, config.init_points.min(config.max_gaussians), &mut rng)?
+        } else {
+            (data.points.clone(), data.point_colors.clone())
+        };
+        let mut host = init::from_points(&points, &colors);
+        if host.len() > config.max_gaussians {
+            let keep: Vec<bool> = (0..host.len()).map(|i| i < config.max_gaussians).collect();
+            host.retain(&keep);
+        }
+        Self::assemble(ctx, data, config, &host, None, None, 0, rng.state(), Vec::new())
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn assemble(
+        ctx: Arc<GpuContext>,
+        data: Dataset,
+        config: TrainConfig,
+        host: &HostParams,
+        moments: Option<(&HostParams, &HostParams)>,
+        stats: Option<&[f32]>,
+        iteration: u32,
+        rng_state: u64,
+        queue: Vec<u32>,
+    ) -> Result<Self> {
+        let views = dataset::upload(&ctx, &data)?;
+        let params = ParamBuffers::upload(&ctx, host, moments, stats)?;
+        let extent = data.extent();
+        Ok(Self { ctx, config, data, views, extent, params, iteration, rng: SplitMix64::new(rng_state), queue, scratch: HashMap::new() })
+    }
+
+    /// Iterations completed.
+    pub fn iteration(&self) -> u32 {
+        self.iteration
+    }
+
+    /// Number of Gaussians now.
+    pub fn num_gaussians(&self) -> usize {
+        self.params.count as usize
+    }
+
+    /// The scene extent (camera-centre radius) that scales positions and thresholds.
+    pub fn extent(&self) -> f32 {
+        self.extent
+    }
+
+    /// The dataset being fitted.
+    pub fn dataset(&self) -> &Dataset {
+        &self.data
+    }
+
+    /// The next view of a seeded shuffle without replacement, refilled when empty.
+    fn next_view(&mut self) -> usize {
+        if self.queue.is_empty() {
+            let mut order: Vec<u32> = (0..self.data.views.len() as u32).collect();
+            for i in (1..order.len()).rev() {
+                order.swap(i, self.rng.below(i + 1));
+            }
+            order.reverse();
+            self.queue = order;
+        }
+        self.queue.pop().map_or(0, |v| v as usize)
+    }
+
+    fn background(&mut self) -> [f32; 3] {
+        match self.config.background {
+            Background::Black => [0.0; 3],
+            Background::White => [1.0; 3],
+            Background::Random => [self.rng.next_f64() as f32, self.rng.next_f64() as f32, self.rng.next_f64() as f32],
+        }
+    }
+
+    fn scratch(&mut self, w: u32, h: u32) -> Result<&Scratch> {
+        let ctx = &self.ctx;
+        if !self.scratch.contains_key(&(w, h)) {
+            let pixels = (w * h) as usize;
+            let s = Scratch {
+                v_gbuffer: ctx.buffer_zeroed::<f32>("v_gbuffer", pixels * (GEOM_CHANNELS + 2))?,
+                target: ctx.buffer_zeroed::<f32>("target", pixels * 3)?,
+                terms: ctx.buffer_zeroed::<f32>("loss terms", 4)?,
+                bce_terms: ctx.buffer_zeroed::<f32>("bce term", 4)?,
+            };
+            self.scratch.insert((w, h), s);
+        }
+        self.scratch.get(&(w, h)).ok_or_else(|| Error::DeviceLost("scratch buffers vanished".into()))
+    }
+
+    /// Runs one iteration and returns its loss terms.
+    pub fn step(&mut self) -> Result<StepReport> {
+        let it = self.iteration + 1;
+        let vi = self.next_view();
+        let background = self.background();
+        let camera = self.data.views[vi].camera.clone();
+        let masked = self.data.has_masks();
+        let (w, h) = (camera.width, camera.height);
+        let ctx = self.ctx.clone();
+        self.params.render.sh_degree = Some(self.config.sh_degree_at(it));
+
+        let mut enc = ctx.device.create_command_encoder(&Default::default());
+        self.params.activate(&ctx, &mut enc)?;
+        ctx.queue.submit([enc.finish()]);
+        let opts = RenderOptions { background: Some(background), ..Default::default() };
+        let state = render::render(&ctx, &self.params.render, &camera, &opts)?;
+
+        let cfg = self.config.clone();
+        let view = &self.views[vi];
+        let (image, mask) = (view.image.clone(), view.mask.clone());
+        let scratch = self.scratch(w, h)?;
+        let (v_gbuffer, target, terms, bce_terms) = (scratch.v_gbuffer.clone(), scratch.target.clone(), scratch.terms.clone(), scratch.bce_terms.clone());
+        let stride = GEOM_CHANNELS as u32 + 3;
+        let mut enc = ctx.device.create_command_encoder(&Default::default());
+        enc.clear_buffer(&v_gbuffer, 0, None);
+        composite_target(&ctx, &mut enc, &image, &mask, &target, w * h, background)?;
+        let pred = ImageView { buffer: &state.gbuffer, stride, offset: 0 };
+        let grad = ImageView { buffer: &v_gbuffer, stride: stride - 1, offset: 0 };
+        l1_dssim(&ctx, &mut enc, pred, ImageView { buffer: &target, stride: 3, offset: 0 }, grad, None, w, h, cfg.lambda_dssim, 1.0, &terms)?;
+        if masked {
+            let alpha = ImageView { buffer: &state.gbuffer, stride, offset: GEOM_CHANNELS as u32 };
+            let v_alpha = ImageView { buffer: &v_gbuffer, stride: stride - 1, offset: GEOM_CHANNELS as u32 };
+            let m = ImageView { buffer: &mask, stride: 1, offset: 0 };
+            bce(&ctx, &mut enc, alpha, m, v_alpha, w, h, cfg.lambda_alpha, &bce_terms)?;
+        }
+        ctx.queue.submit([enc.finish()]);
+        let grads = render::render_backward(&ctx, &self.params.render, &state, &v_gbuffer)?;
+
+        let mut enc = ctx.device.create_command_encoder(&Default::default());
+        let stats = it <= cfg.densify_until;
+        self.params.gather_grads(&ctx, &mut enc, &grads, &state.splats, [w, h], stats)?;
+        let lrs = cfg.learning_rates(it, self.extent);
+        for (g, (_, width)) in GROUPS.iter().enumerate() {
+            let p = AdamParams { lr: lrs[g], beta1: 0.9, beta2: 0.999, eps: cfg.adam_eps, step: it };
+            let n = self.params.count * *width as u32;
+            adam_step(&ctx, &mut enc, &self.params.params[g], &self.params.grads[g], &self.params.m[g], &self.params.v[g], n, &p)?;
+        }
+        ctx.queue.submit([enc.finish()]);
+        let t: Vec<f32> = ctx.read(&terms, 2)?;
+        let alpha_bce = if masked { ctx.read::<f32>(&bce_terms, 1)?[0] } else { 0.0 };
+        self.iteration = it;
+
+        if cfg.densifies_at(it) || cfg.resets_opacity_at(it) || cfg.trims_at(it) {
+            self.refine(it)?;
+        }
+        let (l1, ssim) = (t[0], t[1]);
+        let loss = (1.0 - cfg.lambda_dssim) * l1 + cfg.lambda_dssim * (1.0 - ssim) + cfg.lambda_alpha * alpha_bce;
+        if !loss.is_finite() {
+            return Err(Error::bad_input(
+                "training",
+                format!("the loss became {loss} at iteration {it}; lower the learning rates or resume from the last checkpoint"),
+            ));
+        }
+        Ok(StepReport { iteration: it, loss, l1, ssim, alpha_bce, num_gaussians: self.num_gaussians() })
+    }
+
+    /// Reads everything back, applies densification / opacity reset / trim as scheduled, re-uploads.
+    fn refine(&mut self, it: u32) -> Result<()> {
+        let ctx = self.ctx.clone();
+        let mut host = self.params.read_groups(&ctx, &self.params.params)?;
+        let mut m = self.params.read_groups(&ctx, &self.params.m)?;
+        let mut v = self.params.read_groups(&ctx, &self.params.v)?;
+        let mut stats: Vec<f32> = ctx.read(&self.params.stats, 4 * host.len())?;
+        let cfg = self.config.clone();
+        if cfg.densifies_at(it) {
+            let d = densify::decide(&host, &stats, &cfg, it, self.extent);
+            densify::apply(&mut host, &mut m, &mut v, &d, &mut self.rng);
+            stats = vec![0.0; 4 * host.len()];
+        }
+        if cfg.trims_at(it) {
+            let seen = self.views_observing(&host)?;
+            let keep: Vec<bool> = seen.iter().map(|&s| s >= cfg.trim_min_views).collect();
+            for h in [&mut host, &mut m, &mut v] {
+                h.retain(&keep);
+            }
+            stats = stats.chunks_exact(4).zip(&keep).filter(|(_, k)| **k).flat_map(|(s, _)| s.iter().copied()).collect();
+        }
+        if cfg.resets_opacity_at(it) {
+            densify::reset_opacity(&mut host, &mut m, &mut v, cfg.opacity_reset_value);
+        }
+        if host.is_empty() {
+            return Err(Error::bad_input("training", format!("every Gaussian was pruned at iteration {it}; check the poses and images, or lower prune_opacity")));
+        }
+        let sh = self.params.render.sh_degree;
+        self.params = ParamBuffers::upload(&ctx, &host, Some((&m, &v)), Some(&stats))?;
+        self.params.render.sh_degree = sh;
+        Ok(())
+    }
+
+    /// For each Gaussian of `host`, the number of training views in which it is blended (T > 0.5).
+    fn views_observing(&self, host: &HostParams) -> Result<Vec<u32>> {
+        let ctx = &self.ctx;
+        let p = ParamBuffers::upload(ctx, host, None, None)?;
+        let mut enc = ctx.device.create_command_encoder(&Default::default());
+        p.activate(ctx, &mut enc)?;
+        ctx.queue.submit([enc.finish()]);
+        let mut seen = vec![0u32; host.len()];
+        let mut render_buffers = p.render;
+        render_buffers.sh_degree = Some(0);
+        for view in &self.data.views {
+            let state = render::render(ctx, &render_buffers, &view.camera, &RenderOptions::default())?;
+            let observe: Vec<u32> = ctx.read(&state.observe, host.len())?;
+            for (s, o) in seen.iter_mut().zip(observe) {
+                *s += u32::from(o > 0);
+            }
+        }
+        Ok(seen)
+    }
+
+    /// Renders the current scene from `camera`.
+    pub fn render(&self, camera: &Camera, background: Option<[f32; 3]>) -> Result<GBuffer> {
+        let ctx = &self.ctx;
+        let mut enc = ctx.device.create_command_encoder(&Default::default());
+        self.params.activate(ctx, &mut enc)?;
+        ctx.queue.submit([enc.finish()]);
+        let state = render::render(ctx, &self.params.render, camera, &RenderOptions { background, ..Default::default() })?;
+        GBuffer::read(ctx, &state)
+    }
+
+    /// The raw parameters, read back.
+    pub fn host_params(&self) -> Result<HostParams> {
+        self.params.read_groups(&self.ctx, &self.params.params)
+    }
+
+    /// Everything needed to continue this run bit-identically.
+    pub fn checkpoint(&self) -> Result<Checkpoint> {
+        let ctx = &self.ctx;
+        Ok(Checkpoint {
+            iteration: self.iteration,
+            rng_state: self.rng.state(),
+            queue: self.queue.clone(),
+            params: self.host_params()?,
+            m: self.params.read_groups(ctx, &self.params.m)?,
+            v: self.params.read_groups(ctx, &self.params.v)?,
+            stats: ctx.read(&self.params.stats, 4 * self.num_gaussians())?,
+        })
+    }
+
+    /// Writes a checkpoint atomically.
+    pub fn save_checkpoint(&self, path: &Path) -> Result<()> {
+        self.checkpoint()?.save(path)
+    }
+
+    /// Continues a run from a checkpoint of the same dataset and configuration.
+    pub fn resume(ctx: Arc<GpuContext>, data: Dataset, config: TrainConfig, path: &Path) -> Result<Self> {
+        data.validate()?;
+        let c = Checkpoint::load(path)?;
+        if c.queue.iter().any(|&q| q as usize >= data.views.len()) {
+            return Err(Error::bad_input(path.display().to_string(), "the checkpoint refers to views this dataset does not have; resume with the dataset it was trained on"));
+        }
+        let mut t = Self::assemble(ctx, data, config, &c.params, Some((&c.m, &c.v)), Some(&c.stats), c.iteration, c.rng_state, c.queue)?;
+        t.params.render.sh_degree = Some(t.config.sh_degree_at(c.iteration.max(1)));
+        Ok(t)
+    }
+
+    /// Writes the scene in the INRIA 3DGS splat layout.
+    pub fn export_splats(&self, path: &Path) -> Result<()> {
+        super::splats_ply::write_splats(path, &self.host_params()?)
+    }
+}

@@ -1,0 +1,170 @@
+//! The training engine on a synthetic scene: images rendered by the renderer itself from a ring
+//! of cameras are fitted from a random start; resume is bit-identical; the splat PLY round-trips.
+
+mod common;
+
+use gs2m_core::reference as r;
+use gs2m_core::render::{self, Camera, GaussianBuffers, RenderOptions, Splats};
+use gs2m_core::train::checkpoint::Checkpoint;
+use gs2m_core::train::densify;
+use gs2m_core::train::params::HostParams;
+use gs2m_core::train::splats_ply::{read_splats, write_splats};
+use gs2m_core::train::{Dataset, TrainConfig, Trainer, View};
+
+const SIZE: usize = 48;
+
+fn camera(i: usize, n: usize) -> Camera {
+    let a = std::f64::consts::TAU * i as f64 / n as f64;
+    let eye = [3.0 * a.cos(), -0.8 + 0.3 * (a * 2.0).sin(), 3.0 * a.sin()];
+    let c = r::look_at_camera(eye, [0.0, 0.0, 0.0], SIZE, SIZE, 1.1 * SIZE as f64);
+    Camera { viewmat: c.viewmat.map(|row| row.map(|v| v as f32)), k: c.k.map(|row| row.map(|v| v as f32)), width: SIZE as u32, height: SIZE as u32 }
+}
+
+/// A ground-truth scene: coloured blobs around the origin, rendered with a mask (its alpha).
+fn dataset(views: usize) -> Dataset {
+    let mut rng = gs2m_core::rng::SplitMix64::new(5);
+    let n = 60;
+    let mut s = (vec![], vec![], vec![], vec![], vec![]);
+    for _ in 0..n {
+        s.0.extend([rng.uniform(-0.6, 0.6), rng.uniform(-0.6, 0.6), rng.uniform(-0.6, 0.6)].map(|v| v as f32));
+        s.1.extend([rng.normal(), rng.normal(), rng.normal(), rng.normal()].map(|v| v as f32));
+        s.2.extend([rng.uniform(0.08, 0.2), rng.uniform(0.08, 0.2), rng.uniform(0.03, 0.08)].map(|v| v as f32));
+        s.3.push(rng.uniform(0.6, 0.95) as f32);
+        s.4.extend([rng.uniform(0.1, 0.9), rng.uniform(0.1, 0.9), rng.uniform(0.1, 0.9)].map(|v| v as f32));
+    }
+    let ctx = common::gpu();
+    let splats = Splats { means: &s.0, quats: &s.1, scales: &s.2, opacities: &s.3, colors: &s.4, num_coeffs: 1, sh_degree: None, features: &[], num_features: 0 };
+    let g = GaussianBuffers::upload(&ctx, &splats).unwrap();
+    let views = (0..views)
+        .map(|i| {
+            let cam = camera(i, views);
+            let out = render::GBuffer::read(&ctx, &render::render(&ctx, &g, &cam, &RenderOptions::default()).unwrap()).unwrap();
+            View { camera: cam, name: format!("v{i}"), image: out.color, mask: Some(out.alpha) }
+        })
+        .collect();
+    Dataset { views, points: vec![], point_colors: vec![] }
+}
+
+fn config(iterations: u32) -> TrainConfig {
+    TrainConfig {
+        iterations,
+        init_points: 400,
+        densify_from: 20,
+        densify_every: 20,
+        densify_until: 150,
+        opacity_reset_every: 0,
+        trim_every: 50,
+        sh_up_every: 40,
+        lr_means_steps: iterations,
+        ..Default::default()
+    }
+}
+
+fn psnr(t: &Trainer, data: &Dataset) -> f64 {
+    let mut mse = 0.0;
+    let mut count = 0.0;
+    for v in &data.views {
+        let out = t.render(&v.camera, None).unwrap();
+        for (a, b) in out.color.iter().zip(&v.image) {
+            mse += ((a - b) as f64).powi(2);
+            count += 1.0;
+        }
+    }
+    -10.0 * (mse / count).log10()
+}
+
+#[test]
+fn training_fits_a_synthetic_scene() {
+    let data = dataset(8);
+    let mut t = Trainer::new(common::gpu(), data.clone(), config(200)).unwrap();
+    let before = psnr(&t, &data);
+    let first = t.step().unwrap();
+    let mut last = first.clone();
+    for _ in 1..200 {
+        last = t.step().unwrap();
+    }
+    let after = psnr(&t, &data);
+    eprintln!("PSNR {before:.2} -> {after:.2} dB, loss {:.4} -> {:.4}, {} Gaussians", first.loss, last.loss, last.num_gaussians);
+    assert!(after > before + 8.0, "PSNR rose only from {before:.2} to {after:.2} dB");
+    assert!(last.loss < 0.5 * first.loss, "loss {} -> {}", first.loss, last.loss);
+    assert!(last.num_gaussians != 400, "densification never changed the scene");
+}
+
+#[test]
+fn resume_continues_bit_identically() {
+    let data = dataset(4);
+    let dir = std::env::temp_dir().join(format!("gs2m-resume-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("run.ckpt");
+    let mut a = Trainer::new(common::gpu(), data.clone(), config(90)).unwrap();
+    for _ in 0..50 {
+        a.step().unwrap();
+    }
+    a.save_checkpoint(&path).unwrap();
+    let mut b = Trainer::resume(common::gpu(), data, config(90), &path).unwrap();
+    for _ in 0..40 {
+        let (x, y) = (a.step().unwrap(), b.step().unwrap());
+        assert_eq!(x, y);
+    }
+    assert_eq!(a.checkpoint().unwrap(), b.checkpoint().unwrap());
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn checkpoint_and_splat_ply_round_trip() {
+    let data = dataset(3);
+    let mut t = Trainer::new(common::gpu(), data, config(10)).unwrap();
+    for _ in 0..5 {
+        t.step().unwrap();
+    }
+    let dir = std::env::temp_dir().join(format!("gs2m-ply-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let c = t.checkpoint().unwrap();
+    c.save(&dir.join("a.ckpt")).unwrap();
+    assert_eq!(Checkpoint::load(&dir.join("a.ckpt")).unwrap(), c);
+    t.export_splats(&dir.join("s.ply")).unwrap();
+    assert_eq!(read_splats(&dir.join("s.ply")).unwrap(), c.params);
+    write_splats(&dir.join("s2.ply"), &c.params).unwrap();
+    assert_eq!(std::fs::read(dir.join("s.ply")).unwrap(), std::fs::read(dir.join("s2.ply")).unwrap());
+    std::fs::write(dir.join("bad.ckpt"), b"GS2MCKPT\x01\0\0\0trunc").unwrap();
+    let err = Checkpoint::load(&dir.join("bad.ckpt")).unwrap_err().to_string();
+    assert!(err.contains("truncated or corrupt"), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// The same criteria written out directly, one Gaussian at a time.
+#[test]
+fn densify_decisions_follow_the_criteria_and_the_budget() {
+    let mut rng = gs2m_core::rng::SplitMix64::new(3);
+    let n = 500;
+    let mut host = HostParams::default();
+    let mut stats = vec![];
+    for _ in 0..n {
+        let s = rng.uniform(-8.0, -2.0) as f32;
+        host.push([&[0.0; 3], &[1.0, 0.0, 0.0, 0.0], &[s, s + 0.3, s - 1.0], &[rng.uniform(-7.0, 2.0) as f32], &[0.0; 3], &[0.0; 45]]);
+        let views = rng.below(5) as f32;
+        stats.extend([views * rng.uniform(0.0, 5e-4) as f32, views * rng.uniform(0.0, 2e-3) as f32, views, rng.uniform(0.0, 30.0) as f32]);
+    }
+    let mut cfg = TrainConfig::default();
+    let extent = 2.0;
+    let d = densify::decide(&host, &stats, &cfg, 4000, extent);
+    for i in 0..n {
+        let views = stats[4 * i + 2];
+        let (g, ga) = if views > 0.0 { (stats[4 * i] / views, stats[4 * i + 1] / views) } else { (0.0, 0.0) };
+        let smax = host.row(2, i).iter().cloned().fold(f32::MIN, f32::max).exp();
+        let big = smax > cfg.percent_dense * extent;
+        let opacity = 1.0 / (1.0 + (-host.row(3, i)[0]).exp());
+        assert_eq!(d.clone[i], g >= cfg.densify_grad && !big, "clone {i}");
+        assert_eq!(d.split[i], ga >= cfg.densify_grad_abs && big, "split {i}");
+        let prune = d.split[i] || opacity < cfg.prune_opacity || stats[4 * i + 3] > cfg.prune_radius || smax > cfg.prune_scale * extent;
+        assert_eq!(d.prune[i], prune, "prune {i}");
+    }
+    assert!(d.clone.iter().any(|&c| c) && d.split.iter().any(|&s| s), "the scene must exercise both");
+    cfg.max_gaussians = n + 10;
+    let d = densify::decide(&host, &stats, &cfg, 4000, extent);
+    let added = d.clone.iter().filter(|&&c| c).count() + d.split.iter().filter(|&&s| s).count();
+    assert_eq!(added, 10, "the budget allows exactly 10 more");
+    let (mut p, mut m, mut v) = (host.clone(), host.clone(), host.clone());
+    densify::apply(&mut p, &mut m, &mut v, &d, &mut rng);
+    assert!(p.len() <= cfg.max_gaussians);
+}
