@@ -8,9 +8,12 @@ that needs one does.
 from __future__ import annotations
 
 from ._core import __version__
+from .cameras import Camera
+from .datasets import Dataset, load_dataset
 from .devices import adapter_info, list_adapters
 from .errors import AdapterError, DeviceLostError, GpuError, GpuMemoryError, InputError, SfmError
 from .rendering import render, render_backward
+from .training import TrainConfig, Trainer
 
 __all__ = [
     "__version__",
@@ -18,6 +21,11 @@ __all__ = [
     "list_adapters",
     "render",
     "render_backward",
+    "Camera",
+    "Dataset",
+    "load_dataset",
+    "TrainConfig",
+    "Trainer",
     "InputError",
     "SfmError",
     "AdapterError",

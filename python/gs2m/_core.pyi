@@ -1,7 +1,7 @@
 """Type stubs of the native module ``gs2m._core`` (thin wrappers; see the public modules for docs)."""
 
 from pathlib import Path
-from typing import Optional
+from typing import Optional, final
 
 import numpy as np
 
@@ -56,3 +56,34 @@ def render_backward(
     grad_outputs: dict,
 ) -> dict:
     """Gradients of Σ grad_outputs ⊙ outputs (see ``gs2m.render_backward``)."""
+
+@final
+class Trainer:
+    """A training run (see ``gs2m.Trainer``)."""
+
+    def __new__(
+        cls,
+        views: list,
+        points: Optional[np.ndarray],
+        point_colors: Optional[np.ndarray],
+        config: dict,
+        adapter: Optional[str] = None,
+        checkpoint: Optional[Path] = None,
+    ) -> "Trainer": ...
+    def step(self) -> dict:
+        """One iteration; a dict of loss terms."""
+    def render(self, k: np.ndarray, viewmat: np.ndarray, width: int, height: int, background: Optional[tuple[float, float, float]] = None) -> dict:
+        """Render the current scene."""
+    def save_checkpoint(self, path: Path) -> None:
+        """Write a checkpoint atomically."""
+    def export_splats(self, path: Path) -> None:
+        """Write the INRIA splat PLY."""
+    @property
+    def iteration(self) -> int:
+        """Iterations completed."""
+    @property
+    def num_gaussians(self) -> int:
+        """Gaussians in the scene."""
+    @property
+    def extent(self) -> float:
+        """Scene extent."""

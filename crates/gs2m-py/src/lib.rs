@@ -2,10 +2,12 @@
 //! function extracts numpy arrays, runs the gs2m-core call with the GIL released, and converts
 //! back; errors become the exception classes of `gs2m.errors`.
 
+mod convert;
 mod device;
 mod errors;
 mod image;
 mod render;
+mod train;
 
 use pyo3::prelude::*;
 
@@ -17,5 +19,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(render::render, m)?)?;
     m.add_function(wrap_pyfunction!(render::render_backward, m)?)?;
     m.add_function(wrap_pyfunction!(image::read_image, m)?)?;
+    m.add_class::<train::PyTrainer>()?;
     Ok(())
 }

@@ -2,31 +2,13 @@
 
 use gs2m_core::gpu::{AdapterChoice, GpuContext};
 use gs2m_core::render::{self as core, Camera, GBufferGrads, RenderOptions, Splats};
-use numpy::{PyArray1, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
+use numpy::{PyArray1, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
+use crate::convert::{camera, slice, Arr};
 use crate::errors::IntoPy;
-
-type Arr<'py> = PyReadonlyArrayDyn<'py, f32>;
-
-fn slice<'a>(name: &str, a: &'a Arr<'_>) -> PyResult<&'a [f32]> {
-    a.as_slice().map_err(|_| PyValueError::new_err(format!("{name}: must be a C-contiguous float32 array")))
-}
-
-fn camera(viewmat: &Arr<'_>, k: &Arr<'_>, width: u32, height: u32) -> PyResult<Camera> {
-    let (v, kk) = (slice("viewmat", viewmat)?, slice("K", k)?);
-    if v.len() != 16 || kk.len() != 9 {
-        return Err(PyValueError::new_err(format!("viewmat must be (4, 4) and K (3, 3), got {:?} and {:?}", viewmat.shape(), k.shape())));
-    }
-    Ok(Camera {
-        viewmat: std::array::from_fn(|r| std::array::from_fn(|c| v[4 * r + c])),
-        k: std::array::from_fn(|r| std::array::from_fn(|c| kk[3 * r + c])),
-        width,
-        height,
-    })
-}
 
 /// The arguments both functions share, converted.
 struct Inputs<'a> {
@@ -69,12 +51,12 @@ fn inputs<'a>(
             features,
             num_features,
         },
-        camera: camera(viewmat, k, width, height)?,
+        camera: camera(k, viewmat, width, height)?,
         opts: RenderOptions { near, far, background },
     })
 }
 
-fn array<'py>(py: Python<'py>, data: Vec<f32>, shape: &[usize]) -> PyResult<Bound<'py, PyAny>> {
+pub fn array<'py>(py: Python<'py>, data: Vec<f32>, shape: &[usize]) -> PyResult<Bound<'py, PyAny>> {
     Ok(PyArray1::from_vec(py, data).reshape(shape.to_vec())?.into_any())
 }
 
@@ -106,14 +88,19 @@ pub fn render<'py>(
     let out = py
         .detach(|| GpuContext::shared(&choice).and_then(|ctx| core::render_host(&ctx, &inp.splats, &inp.camera, &inp.opts)))
         .py_err()?;
-    let (h, w, f) = (out.height, out.width, inp.splats.num_features);
+    gbuffer_dict(py, out, features.is_some().then_some(inp.splats.num_features))
+}
+
+/// The G-buffer maps as a dict of numpy arrays (`features` only when `num_features` is given).
+pub fn gbuffer_dict<'py>(py: Python<'py>, out: core::GBuffer, num_features: Option<usize>) -> PyResult<Bound<'py, PyDict>> {
+    let (h, w) = (out.height, out.width);
     let d = PyDict::new(py);
     d.set_item("color", array(py, out.color, &[h, w, 3])?)?;
     d.set_item("alpha", array(py, out.alpha, &[h, w])?)?;
     d.set_item("depth", array(py, out.depth, &[h, w])?)?;
     d.set_item("normal", array(py, out.normal, &[h, w, 3])?)?;
     d.set_item("distance", array(py, out.distance, &[h, w])?)?;
-    if features.is_some() {
+    if let Some(f) = num_features {
         d.set_item("features", array(py, out.features, &[h, w, f])?)?;
     }
     d.set_item("radii", PyArray1::from_vec(py, out.radii.iter().map(|&r| r as i32).collect()))?;

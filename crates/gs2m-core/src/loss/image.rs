@@ -4,8 +4,8 @@
 //! [`LOSS_WORKGROUP`], recorded in this order by [`l1_dssim`]:
 //! 1. `ssim_blur_h`: horizontal 11-tap Gaussian blur of x, y, x², y², x·y (x = clamp(pred, 0, 1),
 //!    y = target) into 15 scratch planes;
-//! 2. `ssim_map`: the vertical blur gives μx, μy, E[x²], E[y²], E[xy] per pixel and channel, then
-//!    SSIM S and pw·∂S/∂(μx, E[x²], E[xy]) (9 planes), and per-workgroup sums of pw·|x − y|, pw·S;
+//! 2. `ssim_map`: the vertical blur gives μx, μy, E\[x²\], E\[y²\], E\[xy\] per pixel and channel, then
+//!    SSIM S and pw·∂S/∂(μx, E\[x²\], E\[xy\]) (9 planes), and per-workgroup sums of pw·|x − y|, pw·S;
 //! 3. `ssim_back_h` and 4. `ssim_grad`: the same separable blur of the 9 partial planes (the
 //!    window is symmetric and zero padding makes the adjoint of the blur the blur itself), chained
 //!    with ∂(x, x², xy)/∂x and the L1 part, masked where pred was clamped, ADDED into `grad`;
@@ -19,7 +19,7 @@ use bytemuck::{Pod, Zeroable};
 
 use crate::error::{Error, Result};
 use crate::gpu::{record, shaders, GpuContext, KernelSpec, Work};
-use crate::reference::loss::{gaussian_window, SSIM_WINDOW};
+use crate::reference::loss::gaussian_window;
 
 /// Invocations (pixels) per workgroup of every loss kernel; one partial sum per workgroup.
 pub const LOSS_WORKGROUP: u32 = 256;
@@ -134,7 +134,7 @@ fn setup(
     let denominator = f64::from(channels) * f64::from(pixels);
     let g = gaussian_window();
     let mut window = [[0.0f32; 4]; 3];
-    for (k, v) in g.iter().enumerate().take(SSIM_WINDOW) {
+    for (k, v) in g.iter().enumerate() {
         window[k / 4][k % 4] = *v as f32;
     }
     let params = LossParams {
@@ -175,8 +175,8 @@ fn reduce(ctx: &GpuContext, enc: &mut wgpu::CommandEncoder, lp: &wgpu::Buffer, p
 /// ADDS dL/dpred into `grad` (channels offset..offset+3 of each pixel; zero where pred is outside
 /// [0, 1], as PyTorch's clamp), and writes the two unweighted terms [mean of pw·|x − y|, mean of
 /// pw·S] (means over pixels × 3, no `weight`, no λ) into `terms` (2 f32) by a deterministic
-/// reduction; without pixel weights (pw = 1) these are the plain mean L1 and mean SSIM, and
-/// L = weight · ((1 − λ)·terms[0] + λ·(1 − terms[1])).
+/// reduction; without pixel weights (pw = 1) these are the plain mean L1 and mean SSIM. In general
+/// L = weight · ((1 − λ)·terms\[0\] + λ·(mean(pw) − terms\[1\])).
 ///
 /// `pixel_weight`: optional `[H, W]` f32 weights multiplying each pixel's contribution (masks);
 /// None = 1. Views: 3 channels each; `grad` must not share a buffer with an input. Scratch
@@ -224,7 +224,7 @@ pub fn l1_dssim(
 /// Records the binary cross-entropy of a rendered alpha (1 channel at `pred.offset`) against a
 /// mask in [0, 1]: L = weight · mean(−(m·ln a + (1 − m)·ln(1 − a))), each log clamped at −100 as
 /// PyTorch does. ADDS PyTorch's dL/da = weight/(H·W) · (a − m) / max(a·(1 − a), 1e-12) into
-/// `grad` (1 channel) and writes the unweighted mean into `terms[0]` (terms[1] is left alone).
+/// `grad` (1 channel) and writes the unweighted mean into `terms[0]` (terms\[1\] is left alone).
 /// Alpha must lie in [0, 1]. Nothing runs until the caller submits `enc`.
 #[allow(clippy::too_many_arguments)]
 pub fn bce(

@@ -6,9 +6,9 @@
 //! are `[H, W]`.
 //!
 //! SSIM (fused-ssim / the 3DGS `ssim`): x = clamp(pred, 0, 1), y = target, per channel and pixel p
-//! μx = Σ g·x, μy = Σ g·y, E[x²] = Σ g·x², E[y²] = Σ g·y², E[xy] = Σ g·x·y over the window
+//! μx = Σ g·x, μy = Σ g·y, E\[x²\] = Σ g·x², E\[y²\] = Σ g·y², E\[xy\] = Σ g·x·y over the window
 //! centred on p (weights g = the 2D Gaussian, zero outside the image: "same" padding), σx² =
-//! E[x²] − μx², σy² = E[y²] − μy², σxy = E[xy] − μx·μy and
+//! E\[x²\] − μx², σy² = E\[y²\] − μy², σxy = E\[xy\] − μx·μy and
 //! S = (2μxμy + C1)(2σxy + C2) / ((μx² + μy² + C1)(σx² + σy² + C2)).
 
 /// Window radius: the window is 2·5 + 1 = 11 pixels wide.
@@ -49,7 +49,7 @@ struct Stats {
     exy: f64,
 }
 
-/// SSIM at one pixel and its partials with respect to μx, E[x²] and E[xy].
+/// SSIM at one pixel and its partials with respect to μx, E\[x²\] and E\[xy\].
 #[derive(Clone, Copy, Debug)]
 struct Local {
     s: f64,

@@ -1,0 +1,155 @@
+//! `_core.Trainer`: a training run held by Python; see `gs2m.Trainer` for the documented class.
+
+use std::path::PathBuf;
+
+use gs2m_core::gpu::{AdapterChoice, GpuContext};
+use gs2m_core::train::{Background, Dataset, TrainConfig, Trainer, View};
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+use crate::convert::{camera, floats, Arr};
+use crate::errors::IntoPy;
+
+/// Sets the fields of `TrainConfig` named in `d`; an unknown key is an error naming it.
+fn config(d: &Bound<'_, PyDict>) -> PyResult<TrainConfig> {
+    let mut c = TrainConfig::default();
+    for (key, value) in d.iter() {
+        let key: String = key.extract()?;
+        macro_rules! set {
+            ($($field:ident),*) => {
+                match key.as_str() {
+                    $(stringify!($field) => c.$field = value.extract()?,)*
+                    "background" => {
+                        let b: String = value.extract()?;
+                        c.background = match b.as_str() {
+                            "black" => Background::Black,
+                            "white" => Background::White,
+                            "random" => Background::Random,
+                            other => return Err(PyValueError::new_err(format!("background: expected 'black', 'white' or 'random', got {other:?}"))),
+                        };
+                    }
+                    other => return Err(PyValueError::new_err(format!("TrainConfig: unknown field {other:?}"))),
+                }
+            };
+        }
+        set!(
+            iterations, seed, max_gaussians, init_points, lr_means, lr_means_final, lr_means_steps, lr_sh_dc, lr_sh_rest,
+            lr_opacity, lr_scales, lr_quats, adam_eps, lambda_dssim, lambda_alpha, sh_degree, sh_up_every, densify_from,
+            densify_until, densify_every, densify_grad, densify_grad_abs, percent_dense, prune_opacity, prune_big_from,
+            prune_radius, prune_scale, opacity_reset_every, opacity_reset_value, trim_every, trim_min_views
+        );
+    }
+    Ok(c)
+}
+
+/// Builds the core dataset from per-view tuples (K, viewmat, width, height, name, image, mask).
+#[allow(clippy::type_complexity)]
+fn dataset(views: Vec<(Arr<'_>, Arr<'_>, u32, u32, String, Arr<'_>, Option<Arr<'_>>)>, points: Option<Arr<'_>>, colors: Option<Arr<'_>>) -> PyResult<Dataset> {
+    let mut data = Dataset::default();
+    for (k, viewmat, w, h, name, image, mask) in views {
+        let pixels = (w * h) as usize;
+        data.views.push(View {
+            camera: camera(&k, &viewmat, w, h)?,
+            image: floats(&format!("image of view '{name}'"), &image, Some(3 * pixels))?,
+            mask: mask.map(|m| floats(&format!("mask of view '{name}'"), &m, Some(pixels))).transpose()?,
+            name,
+        });
+    }
+    if let (Some(p), Some(c)) = (points, colors) {
+        let (p, c) = (floats("points", &p, None)?, floats("point_colors", &c, None)?);
+        data.points = p.chunks_exact(3).map(|v| [v[0], v[1], v[2]]).collect();
+        data.point_colors = c.chunks_exact(3).map(|v| [v[0], v[1], v[2]]).collect();
+    }
+    Ok(data)
+}
+
+/// A training run (see `gs2m.Trainer`).
+#[pyclass(name = "Trainer", module = "gs2m._core")]
+pub struct PyTrainer {
+    inner: Trainer,
+}
+
+#[pymethods]
+impl PyTrainer {
+    /// Starts a run (or resumes one when `checkpoint` is given).
+    #[new]
+    #[pyo3(signature = (views, points, point_colors, config, adapter=None, checkpoint=None))]
+    #[allow(clippy::type_complexity)]
+    fn new(
+        py: Python<'_>,
+        views: Vec<(Arr<'_>, Arr<'_>, u32, u32, String, Arr<'_>, Option<Arr<'_>>)>,
+        points: Option<Arr<'_>>,
+        point_colors: Option<Arr<'_>>,
+        config: Bound<'_, PyDict>,
+        adapter: Option<&str>,
+        checkpoint: Option<PathBuf>,
+    ) -> PyResult<Self> {
+        let data = dataset(views, points, point_colors)?;
+        let cfg = self::config(&config)?;
+        let choice = AdapterChoice::resolve(adapter);
+        let inner = py
+            .detach(|| {
+                let ctx = GpuContext::shared(&choice)?;
+                match checkpoint {
+                    Some(path) => Trainer::resume(ctx, data, cfg, &path),
+                    None => Trainer::new(ctx, data, cfg),
+                }
+            })
+            .py_err()?;
+        Ok(Self { inner })
+    }
+
+    /// One iteration; a dict of loss terms.
+    fn step<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let inner = &mut self.inner;
+        let r = py.detach(|| inner.step()).py_err()?;
+        let d = PyDict::new(py);
+        d.set_item("iteration", r.iteration)?;
+        d.set_item("loss", r.loss)?;
+        d.set_item("l1", r.l1)?;
+        d.set_item("ssim", r.ssim)?;
+        d.set_item("alpha_bce", r.alpha_bce)?;
+        d.set_item("num_gaussians", r.num_gaussians)?;
+        Ok(d)
+    }
+
+    /// Renders the current scene; the same maps as `gs2m.render`.
+    #[pyo3(signature = (k, viewmat, width, height, background=None))]
+    fn render<'py>(&self, py: Python<'py>, k: Arr<'py>, viewmat: Arr<'py>, width: u32, height: u32, background: Option<[f32; 3]>) -> PyResult<Bound<'py, PyDict>> {
+        let cam = camera(&k, &viewmat, width, height)?;
+        let inner = &self.inner;
+        let out = py.detach(|| cam.validate().and_then(|_| inner.render(&cam, background))).py_err()?;
+        crate::render::gbuffer_dict(py, out, None)
+    }
+
+    /// Writes a checkpoint atomically.
+    fn save_checkpoint(&self, py: Python<'_>, path: PathBuf) -> PyResult<()> {
+        let inner = &self.inner;
+        py.detach(|| inner.save_checkpoint(&path)).py_err()
+    }
+
+    /// Writes the scene as an INRIA 3DGS splat PLY, atomically.
+    fn export_splats(&self, py: Python<'_>, path: PathBuf) -> PyResult<()> {
+        let inner = &self.inner;
+        py.detach(|| inner.export_splats(&path)).py_err()
+    }
+
+    /// Iterations completed.
+    #[getter]
+    fn iteration(&self) -> u32 {
+        self.inner.iteration()
+    }
+
+    /// Gaussians in the scene.
+    #[getter]
+    fn num_gaussians(&self) -> usize {
+        self.inner.num_gaussians()
+    }
+
+    /// Scene extent (camera-centre radius × 1.1).
+    #[getter]
+    fn extent(&self) -> f32 {
+        self.inner.extent()
+    }
+}

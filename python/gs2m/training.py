@@ -1,0 +1,195 @@
+"""Training a Gaussian scene from posed images: ``TrainConfig`` and ``Trainer``.
+
+Everything runs on the GPU except scheduling and densification (a read-back every
+``densify_every`` iterations). Defaults are GS-2M's (3DGS learning rates, Adam ε = 1e-15,
+L1 + 0.2·D-SSIM, AbsGS densification, multi-view trim).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Optional, Union
+
+import numpy as np
+
+from . import _core
+from .cameras import Camera
+from .datasets import Dataset
+
+__all__ = ["TrainConfig", "Trainer"]
+
+
+@dataclass
+class TrainConfig:
+    """Hyper-parameters and schedule of a training run (iterations are 1-based).
+
+    Every schedule iteration is a field, so short runs can scale the schedule. Defaults follow
+    GS-2M's public code (``shared/reference/gs2m-method.md`` §1–2).
+    """
+
+    iterations: int = 30_000
+    seed: int = 0
+    max_gaussians: int = 2_000_000
+    init_points: int = 100_000
+    lr_means: float = 1.6e-4
+    lr_means_final: float = 1.6e-6
+    lr_means_steps: int = 30_000
+    lr_sh_dc: float = 2.5e-3
+    lr_sh_rest: float = 2.5e-3 / 20
+    lr_opacity: float = 0.05
+    lr_scales: float = 5e-3
+    lr_quats: float = 1e-3
+    adam_eps: float = 1e-15
+    lambda_dssim: float = 0.2
+    lambda_alpha: float = 0.2
+    sh_degree: int = 3
+    sh_up_every: int = 1000
+    densify_from: int = 500
+    densify_until: int = 15_000
+    densify_every: int = 100
+    densify_grad: float = 2e-4
+    densify_grad_abs: float = 8e-4
+    percent_dense: float = 0.001
+    prune_opacity: float = 0.005
+    prune_big_from: int = 3000
+    prune_radius: float = 20.0
+    prune_scale: float = 0.1
+    opacity_reset_every: int = 3000
+    opacity_reset_value: float = 0.01
+    trim_every: int = 1000
+    trim_min_views: int = 2
+    background: str = "black"  # "black", "white" or "random" (a new colour every iteration)
+
+    def scaled(self, iterations: int) -> "TrainConfig":
+        """The same schedule compressed (or stretched) to ``iterations`` iterations.
+
+        Intervals keep a floor (densify and trim every ≥ 10 iterations, SH steps ≥ 1) so that a
+        short run is not dominated by read-backs.
+        """
+        f = iterations / self.iterations
+        floors = {"lr_means_steps": 1, "sh_up_every": 1, "densify_from": 1, "densify_until": 1,
+                  "densify_every": 10, "prune_big_from": 1, "opacity_reset_every": 10, "trim_every": 10}
+        changes = {k: max(low, round(getattr(self, k) * f)) if getattr(self, k) else 0 for k, low in floors.items()}
+        return dataclasses.replace(self, iterations=iterations, **changes)
+
+
+def _views(dataset: Dataset) -> list:
+    views = []
+    masks = dataset.masks or [None] * len(dataset.cameras)
+    for cam, image, mask in zip(dataset.cameras, dataset.images, masks):
+        views.append((
+            np.ascontiguousarray(cam.K, np.float32),
+            np.ascontiguousarray(cam.viewmat, np.float32),
+            int(cam.width),
+            int(cam.height),
+            cam.name,
+            np.ascontiguousarray(image, np.float32),
+            None if mask is None else np.ascontiguousarray(mask, np.float32),
+        ))
+    return views
+
+
+def _points(dataset: Dataset):
+    if dataset.points is None or dataset.point_colors is None or len(dataset.points) == 0:
+        return None, None
+    return (np.ascontiguousarray(dataset.points, np.float32), np.ascontiguousarray(dataset.point_colors, np.float32))
+
+
+class Trainer:
+    """Optimises 3D Gaussians so their renders match a dataset's images.
+
+    Args:
+        dataset: posed images (``gs2m.load_dataset``); masks, when present, add the alpha loss
+            and composite the target over the background.
+        config: a :class:`TrainConfig` (default: GS-2M's defaults).
+        adapter: "auto", "cpu" or part of an adapter name (default ``GS2M_ADAPTER`` or auto).
+
+    Raises:
+        InputError: inconsistent images, masks or cameras (the message names the view).
+        AdapterError: no GPU adapter.
+
+    Example:
+        >>> trainer = gs2m.Trainer(gs2m.load_dataset("scene/"), gs2m.TrainConfig(iterations=7000))  # doctest: +SKIP
+        >>> trainer.train()  # doctest: +SKIP
+        >>> trainer.export_splats("splats.ply")  # doctest: +SKIP
+    """
+
+    def __init__(self, dataset: Dataset, config: Optional[TrainConfig] = None, adapter: Optional[str] = None,
+                 *, _checkpoint: Optional[Path] = None) -> None:
+        self.dataset = dataset
+        self.config = config or TrainConfig()
+        points, colors = _points(dataset)
+        self._core = _core.Trainer(_views(dataset), points, colors, dataclasses.asdict(self.config), adapter,
+                                   None if _checkpoint is None else Path(_checkpoint))
+
+    @classmethod
+    def resume(cls, path: Union[str, Path], dataset: Dataset, config: Optional[TrainConfig] = None,
+               adapter: Optional[str] = None) -> "Trainer":
+        """Continue a run from a checkpoint; bit-identical to the uninterrupted run on the same device."""
+        return cls(dataset, config, adapter, _checkpoint=Path(path))
+
+    @property
+    def iteration(self) -> int:
+        """Iterations completed."""
+        return self._core.iteration
+
+    @property
+    def num_gaussians(self) -> int:
+        """Gaussians in the scene now."""
+        return self._core.num_gaussians
+
+    def step(self) -> dict:
+        """Run one iteration.
+
+        Returns:
+            dict with **iteration**, **loss** (total), **l1**, **ssim**, **alpha_bce** (0 without
+            masks) and **num_gaussians** (after this iteration's densification).
+        """
+        return self._core.step()
+
+    def train(self, callback: Optional[Callable[[dict], None]] = None, *, progress: bool = True,
+              checkpoint: Optional[Union[str, Path]] = None, checkpoint_every: int = 0) -> dict:
+        """Run to ``config.iterations`` with a progress bar (rate, ETA, loss, #Gaussians).
+
+        Args:
+            callback: called with each step's dict.
+            progress: show a tqdm bar.
+            checkpoint: where to write checkpoints (atomically), every ``checkpoint_every``
+                iterations (0: only at the end) — nothing is written when None.
+
+        Returns:
+            The last step's dict.
+        """
+        from tqdm import tqdm
+
+        last: dict = {}
+        bar = tqdm(total=self.config.iterations, initial=self.iteration, disable=not progress, unit="it", dynamic_ncols=True)
+        try:
+            while self.iteration < self.config.iterations:
+                last = self.step()
+                bar.update(1)
+                bar.set_postfix(loss=f"{last['loss']:.4f}", gaussians=last["num_gaussians"], refresh=False)
+                if callback is not None:
+                    callback(last)
+                if checkpoint is not None and checkpoint_every and self.iteration % checkpoint_every == 0:
+                    self.save_checkpoint(checkpoint)
+        finally:
+            bar.close()
+        if checkpoint is not None:
+            self.save_checkpoint(checkpoint)
+        return last
+
+    def render(self, camera: Camera, background: Optional[tuple] = None) -> dict:
+        """Render the current scene from ``camera``: the same dict as :func:`gs2m.render`."""
+        return self._core.render(np.ascontiguousarray(camera.K, np.float32), np.ascontiguousarray(camera.viewmat, np.float32),
+                                 int(camera.width), int(camera.height), background)
+
+    def save_checkpoint(self, path: Union[str, Path]) -> None:
+        """Write parameters, Adam moments, statistics, iteration and RNG state atomically."""
+        self._core.save_checkpoint(Path(path))
+
+    def export_splats(self, path: Union[str, Path]) -> None:
+        """Write the scene in the INRIA 3DGS ``.ply`` layout (SuperSplat and other viewers open it)."""
+        self._core.export_splats(Path(path))

@@ -1,0 +1,92 @@
+"""gs2m.Trainer on a downscaled development scene through the installed wheel."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from _png import scene_dir
+
+import gs2m
+
+SCENE = scene_dir("shiny_courtyard_256")
+pytestmark = pytest.mark.skipif(SCENE is None, reason="shared/scenes is not available")
+
+
+@pytest.fixture(scope="module")
+def dataset():
+    # 32×32 views: the object with its mask (the alpha), true poses.
+    return gs2m.load_dataset(SCENE, split="train", downscale=8)
+
+
+def _config(iterations: int) -> gs2m.TrainConfig:
+    base = gs2m.TrainConfig(init_points=2000).scaled(iterations)
+    return dataclasses.replace(base, densify_every=25, trim_every=100, opacity_reset_every=0, sh_up_every=50)
+
+
+def _psnr(trainer: gs2m.Trainer, dataset) -> float:
+    errs = []
+    for cam, image, mask in zip(dataset.cameras, dataset.images, dataset.masks):
+        out = trainer.render(cam)["color"]
+        errs.append(np.mean((out - image * mask[..., None]) ** 2))
+    return float(-10 * np.log10(np.mean(errs)))
+
+
+def test_training_lowers_the_loss_and_raises_psnr(dataset):
+    trainer = gs2m.Trainer(dataset, _config(200))
+    before = _psnr(trainer, dataset)
+    steps = []
+    last = trainer.train(callback=steps.append, progress=False)
+    after = _psnr(trainer, dataset)
+    assert last["iteration"] == 200 and len(steps) == 200
+    first = np.mean([s["loss"] for s in steps[:10]])
+    final = np.mean([s["loss"] for s in steps[-10:]])
+    assert final < 0.6 * first, (first, final)
+    assert after > before + 6.0, (before, after)
+    assert steps[-1]["alpha_bce"] > 0  # the masks drive the alpha loss
+    assert trainer.num_gaussians != 2000
+
+
+def test_resume_reproduces_the_uninterrupted_run(dataset, tmp_path):
+    cfg = _config(60)
+    a = gs2m.Trainer(dataset, cfg)
+    for _ in range(30):
+        a.step()
+    a.save_checkpoint(tmp_path / "run.ckpt")
+    b = gs2m.Trainer.resume(tmp_path / "run.ckpt", dataset, cfg)
+    assert b.iteration == 30
+    for _ in range(30):
+        assert a.step() == b.step()
+    a.export_splats(tmp_path / "a.ply")
+    b.export_splats(tmp_path / "b.ply")
+    assert (tmp_path / "a.ply").read_bytes() == (tmp_path / "b.ply").read_bytes()
+
+
+def test_exported_splats_use_the_inria_layout(dataset, tmp_path):
+    trainer = gs2m.Trainer(dataset, _config(5))
+    trainer.train(progress=False)
+    path = tmp_path / "splats.ply"
+    trainer.export_splats(path)
+    header = path.read_bytes().split(b"end_header\n")[0].decode()
+    names = [line.split()[-1] for line in header.splitlines() if line.startswith("property")]
+    assert names[:9] == ["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2"]
+    assert names[9:54] == [f"f_rest_{i}" for i in range(45)]
+    assert names[54:] == ["opacity", "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3"]
+    assert f"element vertex {trainer.num_gaussians}" in header
+    assert not list(tmp_path.glob(".*tmp*"))
+
+
+def test_unknown_config_field_is_rejected(dataset):
+    from gs2m import _core
+    from gs2m.training import _views
+
+    with pytest.raises(ValueError, match="not_a_field"):
+        _core.Trainer(_views(dataset), None, None, {"not_a_field": 1})
+
+
+def test_a_corrupt_checkpoint_is_an_input_error(dataset, tmp_path):
+    bad = tmp_path / "bad.ckpt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(gs2m.InputError, match="checkpoint"):
+        gs2m.Trainer.resume(bad, dataset, _config(10))
