@@ -10,6 +10,7 @@ from __future__ import annotations
 from ._core import __version__
 from .devices import adapter_info, list_adapters
 from .errors import AdapterError, DeviceLostError, GpuError, GpuMemoryError, InputError, SfmError
+from .mesh import evaluate, extract_mesh
 from .rendering import render, render_backward
 
 __all__ = [
@@ -18,6 +19,8 @@ __all__ = [
     "list_adapters",
     "render",
     "render_backward",
+    "extract_mesh",
+    "evaluate",
     "InputError",
     "SfmError",
     "AdapterError",

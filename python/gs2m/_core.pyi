@@ -1,7 +1,7 @@
 """Type stubs of the native module ``gs2m._core`` (thin wrappers; see the public modules for docs)."""
 
 from pathlib import Path
-from typing import Optional
+from typing import Callable, Optional
 
 import numpy as np
 
@@ -56,3 +56,24 @@ def render_backward(
     grad_outputs: dict,
 ) -> dict:
     """Gradients of Σ grad_outputs ⊙ outputs (see ``gs2m.render_backward``)."""
+
+def fuse_depth(
+    depths: list[np.ndarray],
+    ks: np.ndarray,
+    viewmats: np.ndarray,
+    colors: Optional[list[np.ndarray]],
+    masks: Optional[list[np.ndarray]],
+    voxel_size: Optional[float],
+    truncation: Optional[float],
+    depth_max: Optional[float],
+    bounds: Optional[tuple[tuple[float, float, float], tuple[float, float, float]]],
+    free_space: bool,
+    keep_min_faces: Optional[int],
+    out: Optional[str],
+    adapter: Optional[str],
+    log: Optional[Callable[[str], object]],
+) -> dict:
+    """Fuse depth maps on the GPU and extract the cleaned mesh (see ``gs2m.extract_mesh``)."""
+
+def marching_cubes(sdf: np.ndarray, origin: tuple[float, float, float], voxel_size: float) -> dict:
+    """Marching cubes of a dense float32 field sdf[x, y, z] sampled at origin + index * voxel_size."""

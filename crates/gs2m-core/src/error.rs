@@ -83,9 +83,25 @@ pub enum Error {
     },
 }
 
+/// The `what` of the [`Error::BadInput`] that mesh extraction returns when the volume holds no
+/// surface (nothing observed, no zero crossing, or every component dropped by clean-up): raised
+/// instead of writing an empty mesh. Test for it with [`Error::is_empty_volume`].
+pub const EMPTY_VOLUME: &str = "empty volume, no mesh was produced";
+
 impl Error {
     /// Shorthand for [`Error::BadInput`].
     pub fn bad_input(what: impl Into<String>, why: impl Into<String>) -> Self {
         Self::BadInput { what: what.into(), why: why.into() }
+    }
+
+    /// The error of a volume without surface ([`EMPTY_VOLUME`]); `why` says what was found and
+    /// what to check. It is bad input (Python: `gs2m.InputError`), not a failure of the tool.
+    pub fn empty_volume(why: impl Into<String>) -> Self {
+        Self::bad_input(EMPTY_VOLUME, why)
+    }
+
+    /// True for the error of a volume without surface (see [`Error::empty_volume`]).
+    pub fn is_empty_volume(&self) -> bool {
+        matches!(self, Self::BadInput { what, .. } if what == EMPTY_VOLUME)
     }
 }

@@ -1,5 +1,6 @@
 //! Tests of mesh extraction: marching cubes on analytic fields, chunk seams, TSDF fusion of
 //! analytic depth maps, masking, empty volumes, clean-up, statistics and PLY.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use gs2m_core::mesh as m;
 
@@ -347,11 +348,11 @@ fn memory_estimate_and_defaults_follow_the_extent() {
     assert_eq!(spec.dims, [512, 512, 384]);
     assert!((spec.voxel_size - 2.0 / 512.0).abs() < 1e-12);
     assert!((spec.truncation - 4.0 * spec.voxel_size).abs() < 1e-12);
-    assert_eq!(spec.bytes_per_chunk(128), 128 * 128 * 128 * 20);
-    assert_eq!(spec.total_bytes_if_dense(), 512 * 512 * 384 * 20);
+    assert_eq!(spec.bytes_per_chunk(128), 128 * 128 * 128 * 24);
+    assert_eq!(spec.total_bytes_if_dense(), 512 * 512 * 384 * 24);
     assert_eq!(spec.chunk_count(128), 5 * 5 * 4);
     let report = spec.memory_report(128);
-    assert!(report.contains("40.0 MiB per chunk"), "{report}");
+    assert!(report.contains("48.0 MiB per chunk"), "{report}");
     println!("{report}");
     assert!(m::VolumeSpec::from_bounds([0.0; 3], [0.0, 1.0, 1.0], None, None).is_err());
     assert!(m::VolumeSpec::new([0.0; 3], 0.1, [10, 1, 10], 0.4).is_err());
@@ -586,7 +587,8 @@ fn cells_touching_unobserved_voxels_emit_nothing() {
     // A field with surface but no observed voxel gives no mesh.
     let unseen = analytic_chunks(&spec, 16, &sdf, &|_| false);
     match m::extract_mesh(&unseen) {
-        Err(m::MeshError::EmptyVolume { why }) => {
+        Err(e) if e.is_empty_volume() => {
+            let why = e.to_string();
             assert!(why.contains("no voxel was observed"), "{why}")
         }
         other => panic!("expected EmptyVolume, got {other:?}"),
@@ -748,7 +750,7 @@ fn integration_of_a_plane_follows_open3d_rule() {
             },
             10.0
         ),
-        Err(m::MeshError::InvalidInput { .. })
+        Err(gs2m_core::Error::BadInput { .. })
     ));
 }
 
@@ -917,7 +919,7 @@ fn unobserved_volume_is_a_clear_error() {
     let err = m::extract_mesh(&chunks).expect_err("must fail");
     let msg = err.to_string();
     println!("{msg}");
-    assert!(matches!(err, m::MeshError::EmptyVolume { .. }));
+    assert!(err.is_empty_volume(), "{err}");
     assert!(
         msg.contains("z-depth") && msg.contains("world-to-camera"),
         "{msg}"
@@ -936,12 +938,13 @@ fn unobserved_volume_is_a_clear_error() {
     let chunks = fuse(&spec, 32, &flipped, &shapes, &[], f32::INFINITY);
     assert!(matches!(
         m::extract_mesh(&chunks),
-        Err(m::MeshError::EmptyVolume { .. })
+        Err(e) if e.is_empty_volume()
     ));
     // A volume that is all free space (observed, no surface) says so.
     let empty = analytic_chunks(&spec, 32, &|_| 1.0, &|_| true);
     match m::extract_mesh(&empty) {
-        Err(m::MeshError::EmptyVolume { why }) => {
+        Err(e) if e.is_empty_volume() => {
+            let why = e.to_string();
             assert!(why.contains("none lies behind a surface"), "{why}")
         }
         other => panic!("expected EmptyVolume, got {other:?}"),
@@ -951,7 +954,7 @@ fn unobserved_volume_is_a_clear_error() {
     let path = d.join("mesh.ply");
     assert!(matches!(
         m::write_ply(&path, &m::Mesh::default()),
-        Err(m::MeshError::EmptyVolume { .. })
+        Err(e) if e.is_empty_volume()
     ));
     assert!(dir_entries(&d).is_empty());
 }
@@ -995,7 +998,7 @@ fn clean_keeps_the_chosen_components_and_drops_unused_vertices() {
     assert_eq!(all.colors.len(), all.vertices.len());
     assert!(matches!(
         m::clean(&mesh, m::Keep::AtLeast(usize::MAX)),
-        Err(m::MeshError::EmptyVolume { .. })
+        Err(e) if e.is_empty_volume()
     ));
 }
 
@@ -1109,7 +1112,7 @@ fn failed_ply_writes_leave_nothing_behind() {
     let d = tmp_dir("failed");
     let missing = d.join("no-such-dir").join("mesh.ply");
     match m::write_ply(&missing, &mesh) {
-        Err(m::MeshError::Io { path, .. }) => assert!(path.starts_with(d.join("no-such-dir"))),
+        Err(gs2m_core::Error::Io { path, .. }) => assert!(path.starts_with(d.join("no-such-dir"))),
         other => panic!("expected an I/O error, got {other:?}"),
     }
     assert!(!missing.exists());
@@ -1120,7 +1123,7 @@ fn failed_ply_writes_leave_nothing_behind() {
     std::fs::write(target.join("x"), b"x").expect("write");
     assert!(matches!(
         m::write_ply(&target, &mesh),
-        Err(m::MeshError::Io { .. })
+        Err(gs2m_core::Error::Io { .. })
     ));
     assert_eq!(dir_entries(&d), vec!["occupied".to_string()]);
     // A face past the vertices is refused before anything is written.
@@ -1128,7 +1131,7 @@ fn failed_ply_writes_leave_nothing_behind() {
     bad.faces.push([0, 1, u32::MAX]);
     assert!(matches!(
         m::write_ply(&d.join("bad.ply"), &bad),
-        Err(m::MeshError::InvalidInput { .. })
+        Err(gs2m_core::Error::BadInput { .. })
     ));
     assert_eq!(dir_entries(&d), vec!["occupied".to_string()]);
 }
@@ -1156,12 +1159,12 @@ fn ply_reader_accepts_ascii_doubles_polygons_and_extra_elements() {
     .expect("write");
     assert!(matches!(
         m::read_ply(&path),
-        Err(m::MeshError::BadPly { .. })
+        Err(gs2m_core::Error::BadInput { what, .. }) if what.contains("PLY")
     ));
     std::fs::write(&path, "not a ply").expect("write");
     assert!(matches!(
         m::read_ply(&path),
-        Err(m::MeshError::BadPly { .. })
+        Err(gs2m_core::Error::BadInput { what, .. }) if what.contains("PLY")
     ));
     std::fs::write(
         &path,
@@ -1170,7 +1173,7 @@ fn ply_reader_accepts_ascii_doubles_polygons_and_extra_elements() {
     )
     .expect("write");
     assert!(
-        matches!(m::read_ply(&path), Err(m::MeshError::BadPly { .. })),
+        matches!(m::read_ply(&path), Err(gs2m_core::Error::BadInput { what, .. }) if what.contains("PLY")),
         "out-of-range face accepted"
     );
 }

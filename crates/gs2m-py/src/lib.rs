@@ -5,6 +5,7 @@
 mod device;
 mod errors;
 mod image;
+mod mesh;
 mod render;
 
 use pyo3::prelude::*;
@@ -17,5 +18,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(render::render, m)?)?;
     m.add_function(wrap_pyfunction!(render::render_backward, m)?)?;
     m.add_function(wrap_pyfunction!(image::read_image, m)?)?;
+    m.add_function(wrap_pyfunction!(mesh::fuse_depth, m)?)?;
+    m.add_function(wrap_pyfunction!(mesh::marching_cubes, m)?)?;
     Ok(())
 }

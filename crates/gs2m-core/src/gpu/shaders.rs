@@ -17,6 +17,8 @@ pub const BIN: &str = include_str!("../../../../shaders/bin.wgsl");
 pub const RASTERIZE: &str = include_str!("../../../../shaders/rasterize.wgsl");
 /// Rasterizer backward and the per-Gaussian gather of its partials.
 pub const RASTERIZE_BACKWARD: &str = include_str!("../../../../shaders/rasterize_backward.wgsl");
+/// TSDF integration of a batch of volume chunks from a group of depth views.
+pub const TSDF: &str = include_str!("../../../../shaders/tsdf.wgsl");
 
 /// One kernel variant: an entry point of a family with its compile-time constants.
 #[derive(Clone, Debug)]

@@ -3,7 +3,8 @@
 //! Components are sets of faces connected through shared vertices (union-find over vertex
 //! indices), so two surfaces touching at one vertex count as one component.
 
-use super::{Mesh, MeshError};
+use super::Mesh;
+use crate::error::{Error, Result};
 
 /// Which connected components [`clean`] keeps.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -93,7 +94,7 @@ impl UnionFind {
 
 /// Labels each face with its component (`0..count`, numbered in order of each component's first
 /// face) and returns `(labels, count)`. Errors if a face indexes past the vertices.
-pub fn face_components(mesh: &Mesh) -> Result<(Vec<u32>, usize), MeshError> {
+pub fn face_components(mesh: &Mesh) -> Result<(Vec<u32>, usize)> {
     mesh.validate()?;
     let mut uf = UnionFind::new(mesh.vertices.len());
     for f in &mesh.faces {
@@ -134,8 +135,8 @@ fn is_degenerate(mesh: &Mesh, f: &[u32; 3]) -> bool {
 
 /// Removes degenerate faces (a repeated index or zero area), keeps the components chosen by
 /// `keep`, and drops vertices no kept face uses (vertex order is preserved). Errors with
-/// [`MeshError::EmptyVolume`] if no face is left.
-pub fn clean(mesh: &Mesh, keep: Keep) -> Result<Mesh, MeshError> {
+/// the empty-volume error ([`Error::empty_volume`]) if no face is left.
+pub fn clean(mesh: &Mesh, keep: Keep) -> Result<Mesh> {
     mesh.validate()?;
     let mut work = Mesh {
         faces: mesh
@@ -171,14 +172,12 @@ pub fn clean(mesh: &Mesh, keep: Keep) -> Result<Mesh, MeshError> {
         .map(|(f, _)| *f)
         .collect();
     if faces.is_empty() {
-        return Err(MeshError::EmptyVolume {
-            why: format!(
-                "clean-up kept no face ({} faces in {count} component(s) before, {:?}); \
-                 lower the minimum component size",
-                mesh.faces.len(),
-                keep
-            ),
-        });
+        return Err(Error::empty_volume(format!(
+            "clean-up kept no face ({} faces in {count} component(s) before, {:?}); \
+             lower the minimum component size",
+            mesh.faces.len(),
+            keep
+        )));
     }
     let mut new_index = vec![u32::MAX; mesh.vertices.len()];
     for f in &faces {
@@ -209,7 +208,7 @@ pub fn clean(mesh: &Mesh, keep: Keep) -> Result<Mesh, MeshError> {
 
 /// Vertex/face/edge/component counts and watertightness of `mesh`. Errors if a face indexes
 /// past the vertices.
-pub fn mesh_stats(mesh: &Mesh) -> Result<MeshStats, MeshError> {
+pub fn mesh_stats(mesh: &Mesh) -> Result<MeshStats> {
     let (_, components) = face_components(mesh)?;
     // (low, high, forward): forward when the face walks low → high.
     let mut half: Vec<(u32, u32, bool)> = Vec::with_capacity(mesh.faces.len() * 3);

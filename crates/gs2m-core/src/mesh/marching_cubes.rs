@@ -32,7 +32,8 @@ use std::sync::OnceLock;
 
 use rayon::prelude::*;
 
-use super::{Mesh, MeshError, TsdfChunk, VolumeSpec};
+use super::{invalid, Mesh, TsdfChunk, VolumeSpec};
+use crate::error::{Error, Result};
 
 /// Cube corner offsets `(x, y, z)`, Lorensen–Cline / Bourke numbering.
 pub const CORNERS: [[usize; 3]; 8] = [
@@ -233,7 +234,7 @@ pub struct ChunkSurface {
 /// Runs marching cubes over every cell of `chunk` (parallel over z-slabs).
 ///
 /// A chunk whose observed voxels are all of one sign is skipped without visiting its cells.
-pub fn extract_chunk(chunk: &TsdfChunk) -> Result<ChunkSurface, MeshError> {
+pub fn extract_chunk(chunk: &TsdfChunk) -> Result<ChunkSurface> {
     chunk.validate()?;
     let (observed, negative) = chunk
         .tsdf
@@ -424,13 +425,11 @@ impl MeshBuilder {
     }
 
     /// Merges the surfaces: one vertex per global edge id (ordered by id), faces ordered by cell,
-    /// area-weighted normals, 8-bit colours. Errors with [`MeshError::EmptyVolume`] and a
+    /// area-weighted normals, 8-bit colours. Errors with the empty-volume error ([`Error::empty_volume`]) and a
     /// diagnosis when there is no triangle.
-    pub fn finish(mut self) -> Result<Mesh, MeshError> {
+    pub fn finish(mut self) -> Result<Mesh> {
         if self.triangles.is_empty() {
-            return Err(MeshError::EmptyVolume {
-                why: self.diagnose(),
-            });
+            return Err(Error::empty_volume(self.diagnose()));
         }
         self.vertices.par_sort_by_key(|v| v.edge);
         self.vertices.dedup_by_key(|v| v.edge);
@@ -445,7 +444,7 @@ impl MeshBuilder {
             })
             .collect();
         if faces.iter().any(|f| f.contains(&u32::MAX)) || keys.len() > u32::MAX as usize {
-            return Err(MeshError::invalid(
+            return Err(invalid(
                 "a triangle refers to an edge vertex no chunk produced (or more than 2³² vertices)",
             ));
         }
@@ -498,11 +497,11 @@ impl MeshBuilder {
 }
 
 /// Runs [`extract_chunk`] on every chunk (in parallel) and merges the result.
-pub fn extract_mesh(chunks: &[TsdfChunk]) -> Result<Mesh, MeshError> {
+pub fn extract_mesh(chunks: &[TsdfChunk]) -> Result<Mesh> {
     let surfaces: Vec<ChunkSurface> = chunks
         .par_iter()
         .map(extract_chunk)
-        .collect::<Result<_, _>>()?;
+        .collect::<Result<_>>()?;
     let mut builder = MeshBuilder::new();
     for s in surfaces {
         builder.add(s);

@@ -1,25 +1,37 @@
 //! Mesh extraction from a fused TSDF: volume layout and chunks ([`volume`]), the CPU reference
 //! integrator that the GPU kernel must match ([`tsdf_reference`]), marching cubes with global
 //! edge-id vertex sharing ([`marching_cubes`]), connected-component clean-up and statistics
-//! ([`components`]), and binary PLY in/out ([`ply`]).
+//! ([`components`]), binary PLY in/out ([`ply`]), and the GPU path: the plan of a fusion (volume,
+//! chunks, memory; [`plan`]) and the WGSL integration with the whole depth → mesh pipeline
+//! ([`fusion`], [`extract_from_depth`]).
 //!
 //! Pipeline: [`VolumeSpec`] → for each [`ChunkRegion`] a [`TsdfChunk`] is integrated (all views)
 //! → [`extract_chunk`] → [`MeshBuilder::add`] → [`MeshBuilder::finish`] → [`clean`] →
 //! [`write_ply`]. Only one chunk needs to be in memory at a time.
 
 pub mod components;
-pub mod error;
+pub mod fusion;
 pub mod marching_cubes;
+pub mod plan;
 pub mod ply;
 pub mod tsdf_reference;
 pub mod volume;
 
 pub use components::{clean, mesh_stats, Keep, MeshStats};
-pub use error::MeshError;
+pub use fusion::{extract_from_depth, extract_with_plan, FusionReport, GpuFusion};
 pub use marching_cubes::{extract_chunk, extract_mesh, ChunkSurface, MeshBuilder};
+pub use plan::{FusionOptions, FusionPlan};
 pub use ply::{read_ply, write_ply};
-pub use tsdf_reference::{integrate, Camera, DepthView};
+pub use tsdf_reference::{integrate, integrate_with, Camera, DepthView, Integration};
 pub use volume::{ChunkRegion, TsdfChunk, VolumeSpec};
+
+use crate::error::{Error, Result};
+
+/// The error of an argument that does not fit the others (buffer lengths, a volume spec, a
+/// camera): [`Error::BadInput`] with `what = "invalid input"`.
+pub(crate) fn invalid(why: impl Into<String>) -> Error {
+    Error::bad_input("invalid input", why)
+}
 
 /// An indexed triangle mesh. `normals` and `colors` are either empty or one per vertex.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -36,16 +48,16 @@ pub struct Mesh {
 
 impl Mesh {
     /// Checks the array lengths agree and every face index is in range.
-    pub fn validate(&self) -> Result<(), MeshError> {
+    pub fn validate(&self) -> Result<()> {
         let n = self.vertices.len();
         if !self.normals.is_empty() && self.normals.len() != n {
-            return Err(MeshError::invalid(format!(
+            return Err(invalid(format!(
                 "mesh has {n} vertices but {} normals",
                 self.normals.len()
             )));
         }
         if !self.colors.is_empty() && self.colors.len() != n {
-            return Err(MeshError::invalid(format!(
+            return Err(invalid(format!(
                 "mesh has {n} vertices but {} colours",
                 self.colors.len()
             )));
@@ -56,7 +68,7 @@ impl Mesh {
             .enumerate()
             .find(|(_, f)| f.iter().any(|&i| i as usize >= n))
         {
-            return Err(MeshError::invalid(format!(
+            return Err(invalid(format!(
                 "face {fi} {f:?} refers past the {n} vertices"
             )));
         }

@@ -12,10 +12,11 @@ use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 
-use super::{Mesh, MeshError};
+use super::{invalid, Mesh};
+use crate::error::{Error, Result};
 
-fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> MeshError + '_ {
-    move |source| MeshError::Io {
+fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> Error + '_ {
+    move |source| Error::Io {
         path: path.to_path_buf(),
         source,
     }
@@ -23,25 +24,23 @@ fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> MeshError + '_ {
 
 /// Writes `mesh` to `path` as binary little-endian PLY, atomically (temporary file + rename).
 ///
-/// Refuses a mesh without faces ([`MeshError::EmptyVolume`]) rather than writing an empty file.
-pub fn write_ply(path: &Path, mesh: &Mesh) -> Result<(), MeshError> {
+/// Refuses a mesh without faces (the empty-volume error, [`Error::empty_volume`]) rather than writing an empty file.
+pub fn write_ply(path: &Path, mesh: &Mesh) -> Result<()> {
     mesh.validate()?;
     if mesh.faces.is_empty() {
-        return Err(MeshError::EmptyVolume {
-            why: format!(
-                "the mesh has no faces; refusing to write an empty {}",
-                path.display()
-            ),
-        });
+        return Err(Error::empty_volume(format!(
+            "the mesh has no faces; refusing to write an empty {}",
+            path.display()
+        )));
     }
     if mesh.vertices.len() > i32::MAX as usize {
-        return Err(MeshError::invalid(format!(
+        return Err(invalid(format!(
             "{} vertices do not fit PLY's int vertex indices",
             mesh.vertices.len()
         )));
     }
     let name = path.file_name().ok_or_else(|| {
-        MeshError::invalid(format!("output path {} has no file name", path.display()))
+        invalid(format!("output path {} has no file name", path.display()))
     })?;
     let dir = match path.parent() {
         Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
@@ -62,7 +61,7 @@ pub fn write_ply(path: &Path, mesh: &Mesh) -> Result<(), MeshError> {
     result
 }
 
-fn write_to(tmp: &Path, mesh: &Mesh) -> Result<(), MeshError> {
+fn write_to(tmp: &Path, mesh: &Mesh) -> Result<()> {
     let file = fs::OpenOptions::new()
         .write(true)
         .create_new(true)
@@ -279,12 +278,9 @@ fn parse_header(text: &str) -> Result<(Format, Vec<Element>), String> {
 }
 
 /// Reads a PLY triangle (or polygon) mesh: positions, and normals and colours when present.
-pub fn read_ply(path: &Path) -> Result<Mesh, MeshError> {
+pub fn read_ply(path: &Path) -> Result<Mesh> {
     let bytes = fs::read(path).map_err(io_err(path))?;
-    let bad = |why: String| MeshError::BadPly {
-        path: path.to_path_buf(),
-        why,
-    };
+    let bad = |why: String| Error::bad_input(format!("cannot read PLY {}", path.display()), why);
     let marker = b"end_header";
     let end = bytes
         .windows(marker.len())

@@ -14,11 +14,13 @@
 //! **Arrays** are stored x fastest, then y, then z: local voxel `(x, y, z)` is element
 //! `x + dims[0] · (y + dims[1] · z)`.
 
-use super::MeshError;
+use super::invalid;
+use crate::error::Result;
 
-/// Bytes one voxel takes in a [`TsdfChunk`]: tsdf `f32` + weight `f32` + colour `3 × f32`.
-pub const BYTES_PER_VOXEL: u64 = 20;
-/// Default chunk edge `C` in voxels (a 128³ chunk takes 40 MiB).
+/// Bytes one voxel takes in a [`TsdfChunk`]: tsdf `f32` + weight `f32` + colour `3 × f32` +
+/// colour weight `f32`.
+pub const BYTES_PER_VOXEL: u64 = 24;
+/// Default chunk edge `C` in voxels of the CPU path (a 128³ chunk takes 48 MiB).
 pub const DEFAULT_CHUNK_SIZE: usize = 128;
 /// Default number of voxels along the longest side of the volume when no voxel size is given.
 pub const DEFAULT_RESOLUTION: usize = 512;
@@ -63,24 +65,24 @@ impl VolumeSpec {
         voxel_size: f64,
         dims: [usize; 3],
         truncation: f64,
-    ) -> Result<Self, MeshError> {
+    ) -> Result<Self> {
         if !(voxel_size.is_finite() && voxel_size > 0.0) {
-            return Err(MeshError::invalid(format!(
+            return Err(invalid(format!(
                 "voxel size must be positive and finite, got {voxel_size}"
             )));
         }
         if !(truncation.is_finite() && truncation > 0.0) {
-            return Err(MeshError::invalid(format!(
+            return Err(invalid(format!(
                 "truncation must be positive and finite, got {truncation}"
             )));
         }
         if origin.iter().any(|o| !o.is_finite()) {
-            return Err(MeshError::invalid(format!(
+            return Err(invalid(format!(
                 "volume origin must be finite, got {origin:?}"
             )));
         }
         if dims.iter().any(|&d| d < 2) {
-            return Err(MeshError::invalid(format!(
+            return Err(invalid(format!(
                 "the volume needs at least 2 voxels per axis to hold one marching-cubes cell, got {dims:?}"
             )));
         }
@@ -100,12 +102,12 @@ impl VolumeSpec {
         max: [f64; 3],
         voxel_size: Option<f64>,
         truncation: Option<f64>,
-    ) -> Result<Self, MeshError> {
+    ) -> Result<Self> {
         let mut extent = [0.0f64; 3];
         for a in 0..3 {
             extent[a] = max[a] - min[a];
             if !(extent[a].is_finite() && extent[a] > 0.0) {
-                return Err(MeshError::invalid(format!(
+                return Err(invalid(format!(
                     "bounding box must have max > min on every axis, got min {min:?} max {max:?}"
                 )));
             }
@@ -114,7 +116,7 @@ impl VolumeSpec {
         let v = voxel_size.unwrap_or(longest / DEFAULT_RESOLUTION as f64);
         let t = truncation.unwrap_or(DEFAULT_TRUNCATION_VOXELS * v);
         if !(v.is_finite() && v > 0.0) {
-            return Err(MeshError::invalid(format!(
+            return Err(invalid(format!(
                 "voxel size must be positive, got {v}"
             )));
         }
@@ -147,9 +149,9 @@ impl VolumeSpec {
 
     /// The chunks of at most `chunk_size³` voxels, overlapping by one voxel layer.
     /// `chunk_size` must be at least 2 (a chunk must hold a cell).
-    pub fn chunks(&self, chunk_size: usize) -> Result<ChunkIter, MeshError> {
+    pub fn chunks(&self, chunk_size: usize) -> Result<ChunkIter> {
         if chunk_size < 2 {
-            return Err(MeshError::invalid(format!(
+            return Err(invalid(format!(
                 "chunk size must be at least 2 voxels, got {chunk_size}"
             )));
         }
@@ -266,6 +268,9 @@ pub struct TsdfChunk {
     pub weight: Vec<f32>,
     /// Mean colour, linear RGB in `[0, 1]`.
     pub color: Vec<[f32; 3]>,
+    /// Number of observations that carried a colour (the colour mean's weight); empty when not
+    /// tracked (chunks read back from the GPU, which keeps it on the device).
+    pub color_weight: Vec<f32>,
 }
 
 impl TsdfChunk {
@@ -279,6 +284,7 @@ impl TsdfChunk {
             tsdf: vec![1.0; n],
             weight: vec![0.0; n],
             color: vec![[0.0; 3]; n],
+            color_weight: vec![0.0; n],
         }
     }
 
@@ -294,17 +300,18 @@ impl TsdfChunk {
 
     /// Checks that the chunk has at least 2 voxels per axis, that the arrays have its size and
     /// that it lies inside its volume.
-    pub fn validate(&self) -> Result<(), MeshError> {
+    pub fn validate(&self) -> Result<()> {
         if self.dims.iter().any(|&d| d < 2) {
-            return Err(MeshError::invalid(format!(
+            return Err(invalid(format!(
                 "chunk at {:?} has dims {:?}; it needs at least 2 voxels per axis",
                 self.offset, self.dims
             )));
         }
         let n = self.voxel_count();
-        if self.tsdf.len() != n || self.weight.len() != n || self.color.len() != n {
-            return Err(MeshError::invalid(format!(
-                "chunk at {:?} with dims {:?} needs {n} voxels, got tsdf {}, weight {}, color {}",
+        let cw = self.color_weight.len();
+        if self.tsdf.len() != n || self.weight.len() != n || self.color.len() != n || (cw != 0 && cw != n) {
+            return Err(invalid(format!(
+                "chunk at {:?} with dims {:?} needs {n} voxels, got tsdf {}, weight {}, color {}, color weight {cw}",
                 self.offset,
                 self.dims,
                 self.tsdf.len(),
@@ -314,7 +321,7 @@ impl TsdfChunk {
         }
         for a in 0..3 {
             if self.offset[a] + self.dims[a] > self.spec.dims[a] {
-                return Err(MeshError::invalid(format!(
+                return Err(invalid(format!(
                     "chunk at {:?} with dims {:?} reaches past the volume dims {:?}",
                     self.offset, self.dims, self.spec.dims
                 )));

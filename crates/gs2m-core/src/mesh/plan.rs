@@ -1,0 +1,413 @@
+//! What a depth fusion will do before it starts: the volume, the chunks worth integrating, and
+//! the memory it takes ([`FusionPlan`]), from the views and the [`FusionOptions`].
+//!
+//! **Defaults.**
+//! - *Depth cut-off*: twice the cameras' extent, `2 · 1.1 · max |centre − mean centre|` (GS-2M's
+//!   `max_depth = 2E`, with 3DGS's camera extent E); no cut-off when there is one camera or all
+//!   centres coincide. Depth beyond the cut-off counts as no depth.
+//! - *Volume*: the bounding box of every back-projected valid depth pixel (unmasked, `> 0`, not
+//!   beyond the cut-off), grown on every side by `1.5 · truncation + 2` voxels so the band behind
+//!   the surface fits (1.5 covers the ray's slant at the image corners of a 90° view).
+//! - *Voxel size*: the longest side of that (ungrown) box / [`DEFAULT_RESOLUTION`] (512).
+//! - *Truncation*: [`DEFAULT_TRUNCATION_VOXELS`] (4) voxels, Open3D's and GS-2M's `sdf_trunc = 4v`.
+//!
+//! **Chunks worth integrating.** A chunk can only yield triangles if one of its voxels ends with a
+//! negative TSDF, and a voxel only gets a negative observation from a pixel whose depth `d` puts it
+//! between `d` and `d + truncation` along that pixel's cone. Every valid pixel therefore marks the
+//! chunks that meet the box around that stretch of its ray, grown by the pixel's footprint at
+//! `d + truncation` and half a voxel. The same is done at the finer grain of [`BRICK`]³-voxel
+//! bricks, grown by one more voxel (a crossing cell's other corners): only chunks with a marked
+//! brick are integrated, and inside them only the voxels of marked bricks (the others are written
+//! as unobserved, which changes no triangle: they are no corner of a crossing cell).
+
+use rayon::prelude::*;
+
+use super::tsdf_reference::check_view;
+use super::volume::{DEFAULT_RESOLUTION, DEFAULT_TRUNCATION_VOXELS};
+use super::{invalid, ChunkRegion, DepthView, Integration, Keep, VolumeSpec};
+use crate::error::{Error, Result};
+
+/// Default chunk edge of the GPU path, in voxels: small chunks skip more empty space, and many
+/// are integrated per dispatch.
+pub const GPU_CHUNK_SIZE: usize = 32;
+/// Default budget of one batch of chunks on the device (tsdf, weight, colour, colour weight).
+pub const DEFAULT_BATCH_BYTES: u64 = 192 << 20;
+/// Bytes per voxel on the device: tsdf, weight, 3 colour channels, colour weight.
+pub const DEVICE_BYTES_PER_VOXEL: u64 = 24;
+/// Bytes per pixel of the views on the device: depth `f32` and RGBA8 colour.
+pub const DEVICE_BYTES_PER_PIXEL: u64 = 8;
+
+/// Options of depth fusion; `Default` gives the documented defaults (see the module docs).
+#[derive(Clone, Debug, PartialEq)]
+pub struct FusionOptions {
+    /// Voxel edge in world units; `None`: longest side of the volume / 512.
+    pub voxel_size: Option<f64>,
+    /// Truncation in world units; `None`: 4 voxels.
+    pub truncation: Option<f64>,
+    /// Depth cut-off; `None`: twice the cameras' extent; `Some(f32::INFINITY)` for none.
+    pub depth_max: Option<f32>,
+    /// Volume as `[min, max]` corners; `None`: the box of the back-projected depth.
+    pub bounds: Option<[[f64; 3]; 2]>,
+    /// Pixels without depth (masked out, 0, beyond the cut-off) observe free space up to the
+    /// cut-off, instead of being skipped as Open3D does.
+    pub free_space: bool,
+    /// Which connected components to keep.
+    pub keep: Keep,
+    /// Chunk edge in voxels (≥ 2).
+    pub chunk_size: usize,
+    /// Device memory for one batch of chunks.
+    pub batch_bytes: u64,
+}
+
+impl Default for FusionOptions {
+    fn default() -> Self {
+        Self {
+            voxel_size: None,
+            truncation: None,
+            depth_max: None,
+            bounds: None,
+            free_space: false,
+            keep: Keep::Largest,
+            chunk_size: GPU_CHUNK_SIZE,
+            batch_bytes: DEFAULT_BATCH_BYTES,
+        }
+    }
+}
+
+/// The volume, the chunks to integrate and the memory, decided before anything runs.
+#[derive(Clone, Debug)]
+pub struct FusionPlan {
+    /// The voxel volume.
+    pub spec: VolumeSpec,
+    /// The integration rule (cut-off, free space).
+    pub rule: Integration,
+    /// Chunk edge in voxels.
+    pub chunk_size: usize,
+    /// Chunks of the whole volume.
+    pub total_chunks: usize,
+    /// The chunks that may hold surface, in volume order.
+    pub chunks: Vec<ChunkRegion>,
+    /// Chunks integrated per dispatch.
+    pub chunks_per_batch: usize,
+    /// Pixels of every view together.
+    pub pixels: u64,
+    /// Valid depth pixels (unmasked, > 0, within the cut-off).
+    pub valid_pixels: u64,
+    /// The bricks worth integrating; voxels elsewhere are written as unobserved.
+    pub bricks: BrickMask,
+}
+
+impl FusionPlan {
+    /// Decides the volume and the chunks for `views` (see the module docs for every default).
+    ///
+    /// Errors on bad views or options, and with the empty-volume error when no valid depth pixel
+    /// lies in the volume.
+    pub fn new(views: &[DepthView<'_>], opts: &FusionOptions) -> Result<Self> {
+        if views.is_empty() {
+            return Err(Error::bad_input("views", "no view was given; fusion needs at least one depth map"));
+        }
+        for (i, v) in views.iter().enumerate() {
+            check_view(v).map_err(|e| Error::bad_input(format!("view {i}"), e.to_string()))?;
+            check_camera(v).map_err(|why| Error::bad_input(format!("view {i}"), why))?;
+        }
+        if opts.chunk_size < 2 {
+            return Err(invalid(format!("chunk size must be at least 2 voxels, got {}", opts.chunk_size)));
+        }
+        for (name, value) in [("voxel size", opts.voxel_size), ("truncation", opts.truncation)] {
+            if let Some(x) = value {
+                if !(x.is_finite() && x > 0.0) {
+                    return Err(invalid(format!("{name} must be positive and finite, got {x}")));
+                }
+            }
+        }
+        let max_depth = match opts.depth_max {
+            Some(d) if d > 0.0 => d,
+            Some(d) => return Err(invalid(format!("the depth cut-off must be positive, got {d}"))),
+            None => default_depth_max(views),
+        };
+        let rule = Integration { max_depth, free_space: opts.free_space };
+        let valid_pixels: u64 = views
+            .par_iter()
+            .map(|v| (0..v.depth.len()).filter(|&p| valid(v, p, max_depth)).count() as u64)
+            .sum();
+        let pixels = views.iter().map(|v| v.depth.len() as u64).sum();
+        if valid_pixels == 0 {
+            return Err(Error::empty_volume(format!(
+                "none of the {pixels} depth pixels is valid (> 0, finite, unmasked and not beyond the \
+                 depth cut-off {max_depth}): check that the depth maps are z-depth in world units, that \
+                 the masks are true on the object, and the depth cut-off (depth_max)"
+            )));
+        }
+        let spec = match opts.bounds {
+            Some([lo, hi]) => VolumeSpec::from_bounds(lo, hi, opts.voxel_size, opts.truncation)?,
+            None => {
+                let (lo, hi) = depth_bounds(views, max_depth);
+                let longest = (0..3).map(|a| hi[a] - lo[a]).fold(0.0, f64::max);
+                let v = opts
+                    .voxel_size
+                    .unwrap_or(if longest > 0.0 { longest / DEFAULT_RESOLUTION as f64 } else { 1e-3 });
+                let t = opts.truncation.unwrap_or(DEFAULT_TRUNCATION_VOXELS * v);
+                let m = 1.5 * t + 2.0 * v;
+                VolumeSpec::from_bounds(lo.map(|x| x - m), hi.map(|x| x + m), Some(v), Some(t))?
+            }
+        };
+        let c = opts.chunk_size;
+        let counts = spec.dims.map(|d| if d <= c { 1 } else { (d - 1).div_ceil(c - 1) });
+        let total_chunks = counts.iter().product::<usize>();
+        if total_chunks > u32::MAX as usize / 2 {
+            return Err(invalid(format!(
+                "the volume {:?} at voxel size {} has {total_chunks} chunks; use a larger voxel size or tighter bounds",
+                spec.dims, spec.voxel_size
+            )));
+        }
+        let bricks = mark_bricks(views, &spec, &rule);
+        let marks = mark_chunks(&bricks, &spec, c, counts);
+        let chunks: Vec<ChunkRegion> = spec.chunks(c)?.zip(&marks).filter(|(_, &m)| m).map(|(r, _)| r).collect();
+        if chunks.is_empty() {
+            return Err(Error::empty_volume(format!(
+                "{valid_pixels} depth pixels are valid but none lies in the volume {:?}..{:?}: check the \
+                 bounds and that the cameras are world-to-camera (not camera-to-world) with OpenCV axes",
+                spec.origin,
+                std::array::from_fn::<f64, 3, _>(|a| spec.origin[a] + spec.dims[a] as f64 * spec.voxel_size)
+            )));
+        }
+        let slot = (c * c * c) as u64 * DEVICE_BYTES_PER_VOXEL;
+        let chunks_per_batch = ((opts.batch_bytes / slot).max(1) as usize).min(chunks.len());
+        Ok(Self { spec, rule, chunk_size: c, total_chunks, chunks, chunks_per_batch, pixels, valid_pixels, bricks })
+    }
+
+    /// Device bytes of one batch of chunks.
+    pub fn batch_bytes(&self) -> u64 {
+        (self.chunks_per_batch * self.chunk_size.pow(3)) as u64 * DEVICE_BYTES_PER_VOXEL
+    }
+
+    /// A statement of the volume and the memory fusion will take, to print before it starts.
+    pub fn memory_report(&self) -> String {
+        const MIB: f64 = 1024.0 * 1024.0;
+        let s = &self.spec;
+        let cut = if self.rule.max_depth.is_finite() { format!("{:.4}", self.rule.max_depth) } else { "none".into() };
+        format!(
+            "TSDF volume {}x{}x{} voxels of {:.5} (truncation {:.5} = {:.1} voxels, depth cut-off {cut}, \
+             free space {}), origin [{:.4}, {:.4}, {:.4}]: {} of {} chunks of {}³ may hold surface; \
+             device memory {:.1} MiB for the views ({} pixels) + {:.1} MiB per batch of {} chunks \
+             (the dense volume would take {:.1} MiB)",
+            s.dims[0],
+            s.dims[1],
+            s.dims[2],
+            s.voxel_size,
+            s.truncation,
+            s.truncation / s.voxel_size,
+            if self.rule.free_space { "on" } else { "off" },
+            s.origin[0],
+            s.origin[1],
+            s.origin[2],
+            self.chunks.len(),
+            self.total_chunks,
+            self.chunk_size,
+            (self.pixels * DEVICE_BYTES_PER_PIXEL) as f64 / MIB,
+            self.pixels,
+            self.batch_bytes() as f64 / MIB,
+            self.chunks_per_batch,
+            (s.voxel_count() * DEVICE_BYTES_PER_VOXEL) as f64 / MIB,
+        )
+    }
+}
+
+fn check_camera(v: &DepthView<'_>) -> std::result::Result<(), String> {
+    let cam = v.camera;
+    if cam.k.iter().flatten().chain(cam.world_to_camera.iter().flatten()).any(|x| !x.is_finite()) {
+        return Err("K and the world-to-camera matrix must be finite".into());
+    }
+    let det = cam.k[0][0] * cam.k[1][1] - cam.k[0][1] * cam.k[1][0];
+    if det.abs() < 1e-12 {
+        return Err(format!("intrinsics K {:?} are singular (focal lengths 0?)", cam.k));
+    }
+    if cam.world_to_camera[3] != [0.0, 0.0, 0.0, 1.0] {
+        return Err(format!("the world-to-camera matrix's last row must be [0, 0, 0, 1], got {:?}", cam.world_to_camera[3]));
+    }
+    Ok(())
+}
+
+/// Whether pixel `p` of `v` carries depth the rule uses.
+fn valid(v: &DepthView<'_>, p: usize, max_depth: f32) -> bool {
+    let d = v.depth[p];
+    d > 0.0 && d.is_finite() && d <= max_depth && v.mask.is_none_or(|m| m[p])
+}
+
+/// Camera centre `−Rᵀt` of a world-to-camera matrix.
+fn centre(m: &[[f64; 4]; 4]) -> [f64; 3] {
+    std::array::from_fn(|c| -(m[0][c] * m[0][3] + m[1][c] * m[1][3] + m[2][c] * m[2][3]))
+}
+
+/// `2 · 1.1 · max |centre − mean|`, or no cut-off when the centres do not spread.
+pub fn default_depth_max(views: &[DepthView<'_>]) -> f32 {
+    let centres: Vec<[f64; 3]> = views.iter().map(|v| centre(&v.camera.world_to_camera)).collect();
+    let n = centres.len() as f64;
+    let mean: [f64; 3] = std::array::from_fn(|a| centres.iter().map(|c| c[a]).sum::<f64>() / n);
+    let radius = centres
+        .iter()
+        .map(|c| (0..3).map(|a| (c[a] - mean[a]).powi(2)).sum::<f64>().sqrt())
+        .fold(0.0, f64::max);
+    let cut = 2.0 * 1.1 * radius;
+    if cut > 0.0 && cut.is_finite() {
+        cut as f32
+    } else {
+        f32::INFINITY
+    }
+}
+
+/// Back-projection of pixel `(px, py)` at z-depth `d`: the world point on the pixel centre's ray.
+struct Unproject {
+    kinv: [[f64; 2]; 2],
+    k02: f64,
+    k12: f64,
+    r: [[f64; 4]; 4],
+    focal: f64,
+}
+
+impl Unproject {
+    fn new(v: &DepthView<'_>) -> Self {
+        let k = v.camera.k;
+        let det = k[0][0] * k[1][1] - k[0][1] * k[1][0];
+        Self {
+            kinv: [[k[1][1] / det, -k[0][1] / det], [-k[1][0] / det, k[0][0] / det]],
+            k02: k[0][2],
+            k12: k[1][2],
+            r: v.camera.world_to_camera,
+            focal: k[0][0].abs().min(k[1][1].abs()),
+        }
+    }
+
+    fn point(&self, px: usize, py: usize, d: f64) -> [f64; 3] {
+        let (du, dv) = (px as f64 + 0.5 - self.k02, py as f64 + 0.5 - self.k12);
+        let x = (self.kinv[0][0] * du + self.kinv[0][1] * dv) * d;
+        let y = (self.kinv[1][0] * du + self.kinv[1][1] * dv) * d;
+        let q = [x - self.r[0][3], y - self.r[1][3], d - self.r[2][3]];
+        std::array::from_fn(|c| self.r[0][c] * q[0] + self.r[1][c] * q[1] + self.r[2][c] * q[2])
+    }
+}
+
+/// Bounding box of every valid back-projected pixel.
+fn depth_bounds(views: &[DepthView<'_>], max_depth: f32) -> ([f64; 3], [f64; 3]) {
+    let empty = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+    let merge = |a: ([f64; 3], [f64; 3]), b: ([f64; 3], [f64; 3])| {
+        (std::array::from_fn(|i| a.0[i].min(b.0[i])), std::array::from_fn(|i| a.1[i].max(b.1[i])))
+    };
+    views
+        .par_iter()
+        .map(|v| {
+            let un = Unproject::new(v);
+            let w = v.camera.width;
+            let mut acc = empty;
+            for p in (0..v.depth.len()).filter(|&p| valid(v, p, max_depth)) {
+                let q = un.point(p % w, p / w, f64::from(v.depth[p]));
+                acc = merge(acc, (q, q));
+            }
+            acc
+        })
+        .reduce(|| empty, merge)
+}
+
+/// Edge of the bricks the plan marks, in voxels: a voxel outside every marked brick can be no
+/// corner of a cell the surface crosses, and is written as unobserved without integrating.
+pub const BRICK: usize = 2;
+
+/// Active bricks of a volume: bit `b` of `bits` for brick `(x, y, z)`, `b = x + dims₀ (y + dims₁ z)`.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct BrickMask {
+    /// Bricks per axis, `ceil(volume dims / BRICK)`.
+    pub dims: [usize; 3],
+    /// The bits, 32 per word.
+    pub bits: Vec<u32>,
+}
+
+impl BrickMask {
+    /// Whether brick `(x, y, z)` is marked.
+    pub fn get(&self, x: usize, y: usize, z: usize) -> bool {
+        let b = x + self.dims[0] * (y + self.dims[1] * z);
+        self.bits[b / 32] >> (b % 32) & 1 == 1
+    }
+}
+
+/// Marks the bricks within one voxel of a voxel a valid pixel may make negative.
+fn mark_bricks(views: &[DepthView<'_>], spec: &VolumeSpec, rule: &Integration) -> BrickMask {
+    let dims = spec.dims.map(|d| d.div_ceil(BRICK));
+    let total = dims.iter().product::<usize>();
+    let marks = views
+        .par_iter()
+        .map(|v| {
+            let mut marks = vec![false; total];
+            let un = Unproject::new(v);
+            let w = v.camera.width;
+            let t = spec.truncation;
+            for p in (0..v.depth.len()).filter(|&p| valid(v, p, rule.max_depth)) {
+                let d = f64::from(v.depth[p]);
+                let (a, b) = (un.point(p % w, p / w, d), un.point(p % w, p / w, d + t));
+                let grow = (d + t) * std::f64::consts::FRAC_1_SQRT_2 / un.focal + 0.5 * spec.voxel_size;
+                let mut range = [[0usize; 2]; 3];
+                let mut inside = true;
+                for ax in 0..3 {
+                    // Voxel-index range, one more voxel each side for the cells' other corners.
+                    let lo = (a[ax].min(b[ax]) - grow - spec.origin[ax]) / spec.voxel_size - 1.5;
+                    let hi = (a[ax].max(b[ax]) + grow - spec.origin[ax]) / spec.voxel_size + 0.5;
+                    let last = (spec.dims[ax] - 1) as f64;
+                    if hi < 0.0 || lo > last {
+                        inside = false;
+                        break;
+                    }
+                    range[ax] = [lo.max(0.0).floor() as usize / BRICK, hi.min(last).ceil() as usize / BRICK];
+                }
+                if !inside {
+                    continue;
+                }
+                for z in range[2][0]..=range[2][1] {
+                    for y in range[1][0]..=range[1][1] {
+                        for x in range[0][0]..=range[0][1] {
+                            marks[x + dims[0] * (y + dims[1] * z)] = true;
+                        }
+                    }
+                }
+            }
+            marks
+        })
+        .reduce(
+            || vec![false; total],
+            |mut a, b| {
+                a.iter_mut().zip(&b).for_each(|(x, y)| *x |= *y);
+                a
+            },
+        );
+    let mut bits = vec![0u32; total.div_ceil(32).max(1)];
+    for (b, _) in marks.iter().enumerate().filter(|(_, &m)| m) {
+        bits[b / 32] |= 1 << (b % 32);
+    }
+    BrickMask { dims, bits }
+}
+
+/// Flags, in [`VolumeSpec::chunks`] order, of the chunks that meet a marked brick.
+fn mark_chunks(bricks: &BrickMask, spec: &VolumeSpec, c: usize, counts: [usize; 3]) -> Vec<bool> {
+    let step = c - 1;
+    let mut marks = vec![false; counts.iter().product()];
+    let span = |b: usize, ax: usize| {
+        let (lo, hi) = (b * BRICK, (b * BRICK + BRICK - 1).min(spec.dims[ax] - 1));
+        let first = if lo == 0 { 0 } else { (lo - 1) / step };
+        first.min(counts[ax] - 1)..=(hi / step).min(counts[ax] - 1)
+    };
+    for z in 0..bricks.dims[2] {
+        for y in 0..bricks.dims[1] {
+            for x in 0..bricks.dims[0] {
+                if !bricks.get(x, y, z) {
+                    continue;
+                }
+                for cz in span(z, 2) {
+                    for cy in span(y, 1) {
+                        for cx in span(x, 0) {
+                            marks[cx + counts[0] * (cy + counts[1] * cz)] = true;
+                        }
+                    }
+                }
+            }
+        }
+    }
+    marks
+}

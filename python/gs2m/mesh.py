@@ -1,0 +1,213 @@
+"""Mesh extraction (TSDF fusion of depth maps on the GPU → marching cubes → clean-up) and evaluation.
+
+``extract_mesh`` is also a stand-alone RGB-D fusion tool: it takes z-depth maps, optional colours
+and masks, and pinhole cameras (OpenCV axes, world-to-camera ``viewmat``, pixel centres at +0.5).
+``evaluate`` compares a mesh with a reference by symmetric Chamfer distance and F1.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from pathlib import Path
+from typing import Any, Mapping, Optional, Sequence, Union
+
+import numpy as np
+
+from . import _core
+from .errors import InputError
+
+__all__ = ["extract_mesh", "evaluate"]
+
+_log = logging.getLogger("gs2m.mesh")
+
+
+def _camera_arrays(cameras: Any, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 3, 3) K and (N, 4, 4) viewmat float64 arrays from camera objects or a dict."""
+    if isinstance(cameras, Mapping):
+        if "K" not in cameras or "viewmat" not in cameras:
+            raise InputError("cameras: a dict needs 'K' (N, 3, 3) and 'viewmat' (N, 4, 4) arrays")
+        ks, vms = np.asarray(cameras["K"], np.float64), np.asarray(cameras["viewmat"], np.float64)
+        if ks.ndim == 2:
+            ks = np.broadcast_to(ks, (n, 3, 3))
+    else:
+        cams = list(cameras)
+        try:
+            ks = np.stack([np.asarray(c["K"] if isinstance(c, Mapping) else c.K, np.float64) for c in cams]) if cams else np.zeros((0, 3, 3))
+            vms = np.stack([np.asarray(c["viewmat"] if isinstance(c, Mapping) else c.viewmat, np.float64) for c in cams]) if cams else np.zeros((0, 4, 4))
+        except (AttributeError, KeyError, ValueError) as err:
+            raise InputError(f"cameras: each camera needs .K (3, 3) and .viewmat (4, 4) ({err})") from err
+    if ks.shape != (n, 3, 3) or vms.shape != (n, 4, 4):
+        raise InputError(f"cameras: expected {n} cameras with K (3, 3) and viewmat (4, 4), got K {ks.shape} and viewmat {vms.shape}")
+    if not (np.isfinite(ks).all() and np.isfinite(vms).all()):
+        raise InputError("cameras: K and viewmat must be finite")
+    return np.ascontiguousarray(ks), np.ascontiguousarray(vms)
+
+
+def _per_view(name: str, value: Any, n: int) -> list[np.ndarray]:
+    arrays = list(value) if not isinstance(value, np.ndarray) else [value[i] for i in range(value.shape[0])]
+    if len(arrays) != n:
+        raise InputError(f"{name}: expected {n} arrays (one per depth map), got {len(arrays)}")
+    return arrays
+
+
+def extract_mesh(
+    depths: Union[np.ndarray, Sequence[np.ndarray]],
+    cameras: Any,
+    *,
+    colors: Optional[Union[np.ndarray, Sequence[np.ndarray]]] = None,
+    masks: Optional[Union[np.ndarray, Sequence[np.ndarray]]] = None,
+    voxel_size: Optional[float] = None,
+    truncation: Optional[float] = None,
+    depth_max: Optional[float] = None,
+    bounds: Optional[Sequence[Sequence[float]]] = None,
+    free_space: bool = False,
+    keep: Union[str, int] = "largest",
+    out: Optional[Union[str, Path]] = None,
+    adapter: Optional[str] = None,
+) -> Any:
+    """Fuse depth maps into a TSDF on the GPU and extract a cleaned, coloured triangle mesh.
+
+    The depth maps are integrated with Open3D's ``ScalableTSDFVolume`` rule (weight 1 per
+    observation, nearest pixel, ``tsdf = min(1, (d − z) / truncation)``, skipped below
+    −truncation) into dense 32³ chunks; only chunks a depth pixel can put surface into are
+    integrated, a batch at a time, so memory stays bounded (the plan and its memory are logged on
+    the ``gs2m.mesh`` logger before fusion starts). Marching cubes then runs per chunk, the chunks
+    are joined into one indexed mesh, and the connected components are cleaned up.
+
+    .. note:: Only plain arrays are accepted for now; taking a trained GS-2M scene (rendering its
+       depth and colour) comes with the training API.
+
+    Args:
+        depths: (N, H, W) array or N (H, W) arrays of z-depth (not ray length) in world units;
+            0, negative, NaN or infinite means no depth.
+        cameras: N objects with ``.K`` (3, 3) and ``.viewmat`` (4, 4) world-to-camera (OpenCV
+            axes; ``gs2m.cameras.Camera`` works), N dicts with those keys, or one dict of arrays
+            ``{"K": (N, 3, 3) or (3, 3), "viewmat": (N, 4, 4)}``.
+        colors: optional (N, H, W, 3) images, uint8 or float in [0, 1]; quantised to 8 bits.
+        masks: optional (N, H, W) bools, True where the depth may be used.
+        voxel_size: voxel edge; default the longest side of the volume / 512.
+        truncation: TSDF truncation in world units; default 4 voxels (Open3D's and GS-2M's).
+        depth_max: depth cut-off (depth beyond it counts as no depth); default twice the cameras'
+            extent (GS-2M's ``2E``, E = 1.1 × the largest camera distance from their mean centre),
+            none for a single camera. Pass ``float("inf")`` for no cut-off.
+        bounds: ``[[xmin, ymin, zmin], [xmax, ymax, zmax]]``; default the box of the back-projected
+            valid depth, grown by 1.5 truncations + 2 voxels.
+        free_space: observe pixels without depth (masked out, 0, beyond the cut-off) as free space
+            up to the cut-off. Off by default (Open3D's rule); turn it on for object-only depth
+            (masked renders), where otherwise free space beside the silhouettes is never observed
+            and fins and holes remain. Never use it with sensor depth that has dropouts on surfaces.
+        keep: "largest" (default) keeps the largest connected component; an int keeps every
+            component with at least that many faces (0 keeps all).
+        out: optional path of a binary PLY (vertex colours and normals), written atomically.
+        adapter: "auto", "cpu" or part of an adapter name; default ``GS2M_ADAPTER`` or auto.
+
+    Returns:
+        ``trimesh.Trimesh`` with vertex colours and normals; ``mesh.metadata["gs2m"]`` holds
+        ``stats`` (vertices, faces, components, watertight, boundary edges, times, the voxel
+        size, truncation, cut-off and volume used) and the text ``report``.
+
+    Raises:
+        InputError: bad shapes or cameras, or an empty volume (no valid depth, the volume away
+            from the depth, or no surface); the message says what to check. No file is written.
+        AdapterError: no GPU adapter (the message says how to install the CPU fallback).
+        GpuMemoryError: a batch or the views do not fit the device.
+
+    Example:
+        >>> mesh = gs2m.extract_mesh(depths, cameras, colors=images, out="mesh.ply")  # doctest: +SKIP
+        >>> mesh.is_watertight  # doctest: +SKIP
+        True
+    """
+    import trimesh
+
+    depth_list = [np.ascontiguousarray(d, dtype=np.float32) for d in _per_view("depths", depths, len(depths))]
+    n = len(depth_list)
+    if n == 0:
+        raise InputError("depths: no depth map was given")
+    for i, d in enumerate(depth_list):
+        if d.ndim != 2 or d.shape[0] == 0 or d.shape[1] == 0:
+            raise InputError(f"depths[{i}]: expected an (H, W) array, got shape {d.shape}")
+    ks, vms = _camera_arrays(cameras, n)
+    color_list = None
+    if colors is not None:
+        color_list = []
+        for i, c in enumerate(_per_view("colors", colors, n)):
+            c = np.asarray(c)
+            if c.shape != depth_list[i].shape + (3,):
+                raise InputError(f"colors[{i}]: expected shape {depth_list[i].shape + (3,)}, got {c.shape}")
+            c = c.astype(np.float32) / 255.0 if c.dtype == np.uint8 else c.astype(np.float32)
+            color_list.append(np.ascontiguousarray(c))
+    mask_list = None
+    if masks is not None:
+        mask_list = []
+        for i, m in enumerate(_per_view("masks", masks, n)):
+            m = np.ascontiguousarray(np.asarray(m).astype(bool))
+            if m.shape != depth_list[i].shape:
+                raise InputError(f"masks[{i}]: expected shape {depth_list[i].shape}, got {m.shape}")
+            mask_list.append(m)
+    if isinstance(keep, str):
+        if keep not in ("largest", "all"):
+            raise InputError(f"keep: expected 'largest', 'all' or a minimum face count, got {keep!r}")
+        keep_min = None if keep == "largest" else 0
+    else:
+        keep_min = int(keep)
+        if keep_min < 0:
+            raise InputError(f"keep: the minimum face count must be >= 0, got {keep}")
+    box = None
+    if bounds is not None:
+        b = np.asarray(bounds, dtype=np.float64)
+        if b.shape != (2, 3):
+            raise InputError(f"bounds: expected [[xmin, ymin, zmin], [xmax, ymax, zmax]], got shape {b.shape}")
+        box = (tuple(b[0]), tuple(b[1]))
+    path = None if out is None else os.fspath(out)
+    result = _core.fuse_depth(
+        depth_list, ks, vms, color_list, mask_list,
+        None if voxel_size is None else float(voxel_size),
+        None if truncation is None else float(truncation),
+        None if depth_max is None else float(depth_max),
+        box, bool(free_space), keep_min, path, adapter, _log.info,
+    )
+    _log.info(result["report"])
+    mesh = trimesh.Trimesh(
+        vertices=result["vertices"],
+        faces=result["faces"].astype(np.int64),
+        vertex_normals=result.get("normals"),
+        vertex_colors=result.get("colors"),
+        process=False,
+    )
+    mesh.metadata["gs2m"] = {"stats": result["stats"], "report": result["report"]}
+    return mesh
+
+
+def evaluate(
+    mesh: Any,
+    gt: Any,
+    *,
+    threshold: Optional[float] = None,
+    samples: int = 200_000,
+    seed: int = 0,
+) -> dict[str, float]:
+    """Symmetric Chamfer distance and F1 of a mesh against a reference (``gs2m.metrics.chamfer``).
+
+    Args:
+        mesh: the evaluated mesh: a ``trimesh.Trimesh``, a ``(vertices, faces)`` tuple or a path.
+        gt: the reference mesh, same kinds.
+        threshold: distance for precision / recall / F1; None uses 0.5 % of ``gt``'s bounding-box
+            diagonal.
+        samples: points sampled on each mesh (area-weighted).
+        seed: sampling seed (a mesh against itself gives exactly 0).
+
+    Returns:
+        dict of floats: ``accuracy`` (mean distance mesh → gt), ``completeness`` (gt → mesh),
+        ``chamfer`` (their mean), ``precision``, ``recall``, ``f1`` and the ``threshold`` used.
+
+    Raises:
+        InputError: a missing or unreadable file, a mesh without faces, ``samples`` < 1 or
+            ``threshold`` <= 0.
+    """
+    from .metrics import chamfer
+
+    for what, m in (("mesh", mesh), ("gt", gt)):
+        if isinstance(m, (str, Path)) and not Path(m).is_file():
+            raise InputError(f"{what}: mesh file {m} does not exist; check the path")
+    return chamfer(mesh, gt, samples=samples, threshold=threshold, seed=seed)
