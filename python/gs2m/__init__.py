@@ -12,6 +12,7 @@ from .cameras import Camera
 from .datasets import Dataset, load_dataset
 from .devices import adapter_info, list_adapters
 from .errors import AdapterError, DeviceLostError, GpuError, GpuMemoryError, InputError, SfmError
+from .mesh import evaluate, extract_mesh
 from .rendering import render, render_backward
 from .training import TrainConfig, Trainer
 
@@ -26,6 +27,8 @@ __all__ = [
     "load_dataset",
     "TrainConfig",
     "Trainer",
+    "extract_mesh",
+    "evaluate",
     "InputError",
     "SfmError",
     "AdapterError",

@@ -17,6 +17,8 @@ pub const BIN: &str = include_str!("../../../../shaders/bin.wgsl");
 pub const RASTERIZE: &str = include_str!("../../../../shaders/rasterize.wgsl");
 /// Rasterizer backward and the per-Gaussian gather of its partials.
 pub const RASTERIZE_BACKWARD: &str = include_str!("../../../../shaders/rasterize_backward.wgsl");
+/// TSDF integration of a batch of volume chunks from a group of depth views.
+pub const TSDF: &str = include_str!("../../../../shaders/tsdf.wgsl");
 
 /// Image losses: L1 + D-SSIM forward and backward, binary cross-entropy, and their reductions.
 pub const LOSS_IMAGE: &str = include_str!("../../../../shaders/loss_image.wgsl");
