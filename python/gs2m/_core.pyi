@@ -1,8 +1,7 @@
 """Type stubs of the native module ``gs2m._core`` (thin wrappers; see the public modules for docs)."""
 
 from pathlib import Path
-from typing import Optional, final
-from typing import Callable, Optional
+from typing import Callable, Optional, final
 
 import numpy as np
 
