@@ -33,11 +33,17 @@ def _psnr(trainer: gs2m.Trainer, dataset) -> float:
     return float(-10 * np.log10(np.mean(errs)))
 
 
-def test_training_lowers_the_loss_and_raises_psnr(dataset):
+@pytest.fixture(scope="module")
+def trained(dataset):
     trainer = gs2m.Trainer(dataset, _config(200))
     before = _psnr(trainer, dataset)
-    steps = []
+    steps: list = []
     last = trainer.train(callback=steps.append, progress=False)
+    return trainer, before, steps, last
+
+
+def test_training_lowers_the_loss_and_raises_psnr(dataset, trained):
+    trainer, before, steps, last = trained
     after = _psnr(trainer, dataset)
     assert last["iteration"] == 200 and len(steps) == 200
     first = np.mean([s["loss"] for s in steps[:10]])
@@ -90,3 +96,17 @@ def test_a_corrupt_checkpoint_is_an_input_error(dataset, tmp_path):
     bad.write_bytes(b"not a checkpoint")
     with pytest.raises(gs2m.InputError, match="checkpoint"):
         gs2m.Trainer.resume(bad, dataset, _config(10))
+
+
+def test_extract_mesh_renders_and_fuses_a_trained_scene(trained, tmp_path):
+    import trimesh
+
+    trainer = trained[0]
+    mesh = gs2m.extract_mesh(trainer, keep=0, out=tmp_path / "mesh.ply")
+    assert len(mesh.faces) > 100
+    gt = trimesh.load(SCENE / "gt_mesh.ply")
+    lo, hi = gt.bounds
+    margin = 0.25 * (hi - lo).max()
+    inside = np.all((mesh.vertices > lo - margin) & (mesh.vertices < hi + margin), axis=1)
+    assert inside.mean() > 0.95, inside.mean()
+    assert trimesh.load(tmp_path / "mesh.ply").faces.shape == mesh.faces.shape

@@ -51,9 +51,25 @@ def _per_view(name: str, value: Any, n: int) -> list[np.ndarray]:
     return arrays
 
 
+def _render_views(trainer: Any, masks: Any) -> tuple[list, list, list, list]:
+    """Depth, colour and validity of every training view of a trained scene."""
+    cams = trainer.dataset.cameras
+    given = trainer.dataset.masks if masks is None else _per_view("masks", masks, len(cams))
+    depths, colors, valid = [], [], []
+    for i, cam in enumerate(cams):
+        out = trainer.render(cam)
+        ok = out["alpha"] > 0.5
+        if given is not None:
+            ok &= np.asarray(given[i]) > 0.5
+        depths.append(out["depth"])
+        colors.append(np.clip(out["color"], 0.0, 1.0))
+        valid.append(ok)
+    return depths, cams, colors, valid
+
+
 def extract_mesh(
-    depths: Union[np.ndarray, Sequence[np.ndarray]],
-    cameras: Any,
+    depths: Any,
+    cameras: Any = None,
     *,
     colors: Optional[Union[np.ndarray, Sequence[np.ndarray]]] = None,
     masks: Optional[Union[np.ndarray, Sequence[np.ndarray]]] = None,
@@ -61,7 +77,7 @@ def extract_mesh(
     truncation: Optional[float] = None,
     depth_max: Optional[float] = None,
     bounds: Optional[Sequence[Sequence[float]]] = None,
-    free_space: bool = False,
+    free_space: Optional[bool] = None,
     keep: Union[str, int] = "largest",
     out: Optional[Union[str, Path]] = None,
     adapter: Optional[str] = None,
@@ -75,13 +91,16 @@ def extract_mesh(
     the ``gs2m.mesh`` logger before fusion starts). Marching cubes then runs per chunk, the chunks
     are joined into one indexed mesh, and the connected components are cleaned up.
 
-    .. note:: Only plain arrays are accepted for now; taking a trained GS-2M scene (rendering its
-       depth and colour) comes with the training API.
+    .. note:: **From a trained scene** (``extract_mesh(trainer)``): every training view is rendered
+       (unbiased plane depth, PGSR/GS-2M, and colour) and fused; pixels whose rendered alpha is
+       below 0.5 (or outside the dataset's masks, when it has them) carry no depth, as GS-2M's
+       extraction does, and ``free_space`` defaults to True then, since the depth is object-only.
 
     Args:
-        depths: (N, H, W) array or N (H, W) arrays of z-depth (not ray length) in world units;
+        depths: a ``gs2m.Trainer`` (its scene is rendered from its training cameras), or
+            (N, H, W) array or N (H, W) arrays of z-depth (not ray length) in world units;
             0, negative, NaN or infinite means no depth.
-        cameras: N objects with ``.K`` (3, 3) and ``.viewmat`` (4, 4) world-to-camera (OpenCV
+        cameras: (arrays only) N objects with ``.K`` (3, 3) and ``.viewmat`` (4, 4) world-to-camera (OpenCV
             axes; ``gs2m.cameras.Camera`` works), N dicts with those keys, or one dict of arrays
             ``{"K": (N, 3, 3) or (3, 3), "viewmat": (N, 4, 4)}``.
         colors: optional (N, H, W, 3) images, uint8 or float in [0, 1]; quantised to 8 bits.
@@ -93,7 +112,7 @@ def extract_mesh(
             none for a single camera. Pass ``float("inf")`` for no cut-off.
         bounds: ``[[xmin, ymin, zmin], [xmax, ymax, zmax]]``; default the box of the back-projected
             valid depth, grown by 1.5 truncations + 2 voxels.
-        free_space: observe pixels without depth (masked out, 0, beyond the cut-off) as free space
+        free_space: (default: True for a trained scene, False for arrays) observe pixels without depth (masked out, 0, beyond the cut-off) as free space
             up to the cut-off. Off by default (Open3D's rule); turn it on for object-only depth
             (masked renders), where otherwise free space beside the silhouettes is never observed
             and fins and holes remain. Never use it with sensor depth that has dropouts on surfaces.
@@ -120,6 +139,10 @@ def extract_mesh(
     """
     import trimesh
 
+    if hasattr(depths, "render") and hasattr(depths, "dataset"):
+        depths, cameras, colors, masks = _render_views(depths, masks)
+        free_space = True if free_space is None else free_space
+    free_space = bool(free_space)
     depth_list = [np.ascontiguousarray(d, dtype=np.float32) for d in _per_view("depths", depths, len(depths))]
     n = len(depth_list)
     if n == 0:
