@@ -1,0 +1,71 @@
+"""Training benchmark on a development scene: PSNR on the train and test views, #Gaussians,
+iteration time (median and percentiles), host peak memory, and the wall time of the run.
+
+    python benchmarks/train.py [--scene ../shared/scenes/shiny_courtyard_256] [--iterations 7000]
+                               [--downscale 1] [--adapter cpu]
+
+The schedule is GS-2M's compressed to --iterations (TrainConfig.scaled). Not a test.
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+
+import gs2m
+import gs2m.metrics
+
+
+def psnr(trainer: gs2m.Trainer, data) -> float:
+    values = []
+    for cam, image, mask in zip(data.cameras, data.images, data.masks or [None] * len(data.cameras)):
+        target = image if mask is None else image * mask[..., None]
+        out = np.clip(trainer.render(cam)["color"], 0, 1)
+        values.append(gs2m.metrics.psnr(out, target))
+    return float(np.mean(values))
+
+
+def main() -> None:
+    here = Path(__file__).resolve().parent
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--scene", type=Path, default=here.parent.parent / "shared" / "scenes" / "shiny_courtyard_256")
+    parser.add_argument("--iterations", type=int, default=7000)
+    parser.add_argument("--downscale", type=int, default=1)
+    parser.add_argument("--adapter", default=None)
+    args = parser.parse_args()
+
+    train = gs2m.load_dataset(args.scene, split="train", downscale=args.downscale)
+    test = gs2m.load_dataset(args.scene, split="test", downscale=args.downscale)
+    info = gs2m.adapter_info(args.adapter)
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=here).stdout.strip()
+    print(f"gs2m training benchmark — {args.scene.name}, {len(train.cameras)} train / {len(test.cameras)} test views, "
+          f"{train.cameras[0].width}x{train.cameras[0].height}, adapter {info['name']} ({info['backend']}), commit {commit}")
+    cfg = gs2m.TrainConfig().scaled(args.iterations)
+    trainer = gs2m.Trainer(train, cfg, adapter=args.adapter)
+    times = []
+    start = time.perf_counter()
+    while trainer.iteration < cfg.iterations:
+        t0 = time.perf_counter()
+        last = trainer.step()
+        times.append(time.perf_counter() - t0)
+        if trainer.iteration % max(1, cfg.iterations // 10) == 0:
+            print(f"  it {trainer.iteration:6d}  loss {last['loss']:.4f}  gaussians {last['num_gaussians']:8d}  "
+                  f"{1e3 * np.median(times[-50:]):7.1f} ms/it")
+    wall = time.perf_counter() - start
+    ms = 1e3 * np.array(times)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f"iterations {cfg.iterations}, wall {wall:.1f} s; ms/it median {np.median(ms):.1f}, p10 {np.percentile(ms, 10):.1f}, "
+          f"p90 {np.percentile(ms, 90):.1f} (densification iterations included)")
+    print(f"Gaussians {trainer.num_gaussians}; host peak RSS {peak:.0f} MiB; GPU parameters+moments "
+          f"≈ {trainer.num_gaussians * 59 * 4 * 4 / 2**20:.1f} MiB")
+    print(f"PSNR train {psnr(trainer, train):.2f} dB, test {psnr(trainer, test):.2f} dB "
+          f"(targets after 7000 iterations at 256²: train ≥ 30, test ≥ 26)")
+
+
+if __name__ == "__main__":
+    main()
