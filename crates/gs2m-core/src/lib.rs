@@ -9,6 +9,7 @@ pub mod mesh;
 pub mod reference;
 pub mod render;
 pub mod rng;
+pub mod shading;
 pub mod train;
 
 pub use error::{Error, Result};

@@ -5,5 +5,7 @@
 //! packed per-pixel buffers. The f64 twins are in [`crate::reference::loss`].
 
 pub mod image;
+pub mod roughness;
+pub mod smoothness;
 
 pub use image::{bce, l1_dssim, ImageView};

@@ -20,6 +20,7 @@ pub mod render;
 pub use crate::rng;
 pub mod scene;
 pub mod sh;
+pub mod shading;
 
 use glam::{DMat3, DVec3};
 

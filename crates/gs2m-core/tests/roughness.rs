@@ -1,0 +1,285 @@
+//! The material losses against their f64 reference (`reference::shading::losses`): L_ro on a
+//! synthetic plane seen by two cameras (GPU vs reference, the Lambertian/mirror behaviour, both
+//! patch sizes, determinism) and the edge-aware TVs (GPU vs reference, reference vs finite
+//! differences).
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+mod common;
+
+use glam::DVec3;
+use gs2m_core::gpu::{kernel, GpuContext};
+use gs2m_core::loss::{roughness, smoothness, ImageView};
+use gs2m_core::reference as r;
+use gs2m_core::reference::shading::losses as rl;
+use gs2m_core::render::Camera;
+use gs2m_core::rng::SplitMix64;
+
+const F: usize = 4;
+const STRIDE: usize = 7 + F + 3;
+
+fn cameras(eye: [f64; 3], target: [f64; 3], w: usize, h: usize) -> (r::Camera, Camera) {
+    let mut c = r::look_at_camera(eye, target, w, h, 0.95 * w as f64);
+    c.viewmat = c.viewmat.map(|row| row.map(|v| v as f32 as f64));
+    c.k = c.k.map(|row| row.map(|v| v as f32 as f64));
+    let g = Camera { viewmat: c.viewmat.map(|row| row.map(|v| v as f32)), k: c.k.map(|row| row.map(|v| v as f32)), width: w as u32, height: h as u32 };
+    (c, g)
+}
+
+#[derive(Clone, Copy, PartialEq)]
+enum Surface {
+    Lambertian,
+    Mirror,
+}
+
+/// The plane z = 0 seen by `cam`: its G-buffer `[P, STRIDE]` (alpha 1, roughness from `rough`)
+/// and its GT gray image.
+fn plane_view(cam: &r::Camera, surface: Surface, rough: &mut dyn FnMut() -> f64) -> (Vec<f32>, Vec<f32>) {
+    let rot = cam.rotation();
+    let t = cam.translation();
+    let c = cam.centre();
+    let mut n = rot * DVec3::Z;
+    let d = n.dot(t);
+    if d > 0.0 {
+        n = -n; // face the camera: n·X = −dist on the plane
+    }
+    let dist = n.dot(t).abs();
+    let (mut gb, mut gray) = (vec![0.0f32; cam.width * cam.height * STRIDE], vec![0.0f32; cam.width * cam.height]);
+    for p in 0..cam.width * cam.height {
+        let (x, y) = ((p % cam.width) as f64, (p / cam.width) as f64);
+        let ray = DVec3::new((x + 0.5 - cam.cx()) / cam.fx(), (y + 0.5 - cam.cy()) / cam.fy(), 1.0);
+        let s = -dist / n.dot(ray);
+        let xw = rot.transpose() * (s * ray - t);
+        let v = (xw - c).normalize();
+        let g = match surface {
+            Surface::Lambertian => 0.5 + 0.2 * (9.0 * xw.x + 1.0).sin() * (7.0 * xw.y).cos() + 0.15 * (23.0 * xw.x - 17.0 * xw.y).sin(),
+            Surface::Mirror => {
+                let rf = v - 2.0 * v.z * DVec3::Z;
+                0.5 + 0.4 * (30.0 * rf.x).sin() * (30.0 * rf.y).cos()
+            }
+        };
+        gray[p] = g as f32;
+        let vals = [g, g, g, n.x, n.y, n.z, dist, 0.5, 0.5, 0.5, rough(), 1.0, s];
+        for (k, v) in vals.iter().enumerate() {
+            gb[p * STRIDE + k] = *v as f32;
+        }
+    }
+    (gb, gray)
+}
+
+fn f64s(v: &[f32]) -> Vec<f64> {
+    v.iter().map(|&x| f64::from(x)).collect()
+}
+
+struct Pair {
+    rc: r::Camera,
+    rg: Camera,
+    nc: r::Camera,
+    ng: Camera,
+    gb: Vec<f32>,
+    gray: Vec<f32>,
+    nb_gb: Vec<f32>,
+    nb_gray: Vec<f32>,
+}
+
+fn pair(surface: Surface, seed: u64, (w, h): (usize, usize)) -> Pair {
+    let mut rng = SplitMix64::new(seed);
+    let (rc, rg) = cameras([0.3, -0.2, 2.0], [0.0, 0.0, 0.0], w, h);
+    let (nc, ng) = cameras([-0.05, 0.15, 2.1], [0.02, 0.01, 0.0], w + 5, h - 3);
+    let (gb, gray) = plane_view(&rc, surface, &mut || rng.next_f64());
+    let (nb_gb, nb_gray) = plane_view(&nc, surface, &mut || 0.5);
+    Pair { rc, rg, nc, ng, gb, gray, nb_gb, nb_gray }
+}
+
+/// GPU L_ro: (terms, v_gbuffer − its initial value).
+fn gpu_ro(ctx: &GpuContext, s: &Pair, lambda_ref: f32, radius: u32, v_init: &[f32]) -> ([f32; 4], Vec<f32>) {
+    let gb = ctx.buffer_from("gb", &s.gb).unwrap();
+    let nb = ctx.buffer_from("nb", &s.nb_gb).unwrap();
+    let gray = ctx.buffer_from("gray", &s.gray).unwrap();
+    let nb_gray = ctx.buffer_from("nb gray", &s.nb_gray).unwrap();
+    let vg = ctx.buffer_from("vg", v_init).unwrap();
+    let terms = ctx.buffer_zeroed::<f32>("terms", 4).unwrap();
+    let vs = (7 + F + 2) as u32;
+    let mut enc = ctx.device.create_command_encoder(&Default::default());
+    roughness::roughness_loss_sized(
+        ctx,
+        &mut enc,
+        ImageView { buffer: &gb, stride: STRIDE as u32, offset: 0 },
+        &gray,
+        &s.rg,
+        ImageView { buffer: &nb, stride: STRIDE as u32, offset: 0 },
+        &nb_gray,
+        &s.ng,
+        F as u32,
+        lambda_ref,
+        8.0,
+        2.0,
+        ImageView { buffer: &vg, stride: vs, offset: 0 },
+        &terms,
+        radius,
+    )
+    .unwrap();
+    ctx.queue.submit([enc.finish()]);
+    let t: Vec<f32> = ctx.read(&terms, 4).unwrap();
+    let v: Vec<f32> = ctx.read(&vg, v_init.len()).unwrap();
+    ([t[0], t[1], t[2], t[3]], v.iter().zip(v_init).map(|(a, b)| a - b).collect())
+}
+
+fn ref_ro(s: &Pair, lambda_ref: f64, radius: usize) -> rl::RoOut {
+    rl::roughness_loss(&f64s(&s.gb), (STRIDE, 0), &f64s(&s.gray), &s.rc, &f64s(&s.nb_gb), (STRIDE, 0), &f64s(&s.nb_gray), &s.nc, F, lambda_ref, 8.0, radius)
+}
+
+#[test]
+fn kernels_validate() {
+    let mut specs = roughness::kernel_specs();
+    specs.extend(smoothness::kernel_specs());
+    for spec in specs {
+        kernel::validate(spec.entry, &spec.compose()).unwrap_or_else(|e| panic!("{}: {e}", spec.entry));
+    }
+}
+
+#[test]
+fn lambertian_pushes_roughness_up_mirror_pushes_it_down() {
+    let ctx = common::gpu();
+    let vs = 7 + F + 2;
+    for radius in [1u32, 3] {
+        let mut means = Vec::new();
+        for surface in [Surface::Lambertian, Surface::Mirror] {
+            let s = pair(surface, 5, (64, 48));
+            let n = 64 * 48;
+            let (terms, grad) = gpu_ro(&ctx, &s, 0.6, radius, &vec![0.0; vs * n]);
+            let want = ref_ro(&s, 0.6, radius as usize);
+            let valid = (0..n).filter(|&p| want.ncc[p].is_finite()).count();
+            eprintln!(
+                "{}×{} {}: valid {} kept {} mean L_NCC {:.3} (reference {:.3}), L_ro {:.3}",
+                2 * radius + 1,
+                2 * radius + 1,
+                if surface == Surface::Mirror { "mirror" } else { "Lambertian" },
+                terms[2],
+                terms[1],
+                terms[3],
+                want.terms[3],
+                terms[0],
+            );
+            assert!(valid as f32 == terms[2] && terms[2] > 0.5 * n as f32, "most pixels see the plane in both views");
+            let rough: Vec<f32> = (0..n).map(|p| grad[vs * p + 10]).collect();
+            let (up, down) = (rough.iter().filter(|g| **g < 0.0).count(), rough.iter().filter(|g| **g > 0.0).count());
+            eprintln!("    pixels pushed up {up}, down {down}");
+            // Measured shares of kept pixels pushed the right way: 3×3 95 % (Lambertian) / 73 %
+            // (mirror), 7×7 85 % / 94 % (the near-Nyquist texture term hurts the larger patch).
+            let share = if radius == 1 { 0.65 } else { 0.8 };
+            match surface {
+                Surface::Lambertian => {
+                    assert!(terms[3] < 0.15, "consistent texture: low NCC error, got {}", terms[3]);
+                    assert!(up as f32 > share * terms[1] && terms[0] < 0.0, "pushes roughness up ({up} up, {down} down)");
+                }
+                Surface::Mirror => {
+                    assert!(terms[3] > 0.65, "view-dependent reflection: high NCC error, got {}", terms[3]);
+                    assert!(down as f32 > share * terms[1] && terms[0] > 0.0, "pushes roughness down ({up} up, {down} down)");
+                }
+            }
+            // The other slots are untouched.
+            assert!((0..vs * n).filter(|i| i % vs != 10).all(|i| grad[i] == 0.0));
+            means.push(terms[3]);
+        }
+        eprintln!("{0}×{0}: separation of mean L_NCC mirror − Lambertian = {1:.3}", 2 * radius + 1, means[1] - means[0]);
+    }
+}
+
+#[test]
+fn roughness_loss_matches_reference_and_is_deterministic() {
+    let ctx = common::gpu();
+    let vs = 7 + F + 2;
+    for (surface, size) in [(Surface::Lambertian, (53usize, 41usize)), (Surface::Mirror, (37, 29))] {
+        let s = pair(surface, 9, size);
+        let n = size.0 * size.1;
+        let mut rng = SplitMix64::new(1);
+        let v_init: Vec<f32> = (0..vs * n).map(|_| rng.uniform(-1.0, 1.0) as f32).collect();
+        let (terms, grad) = gpu_ro(&ctx, &s, 0.6, 3, &v_init);
+        let (terms2, grad2) = gpu_ro(&ctx, &s, 0.6, 3, &v_init);
+        assert_eq!(terms.map(f32::to_bits), terms2.map(f32::to_bits));
+        assert!(grad.iter().zip(&grad2).all(|(a, b)| a.to_bits() == b.to_bits()));
+        let want = ref_ro(&s, 0.6, 3);
+        // Pixel counts are exact; the NCC error runs through f32 patch sums (49 taps, O(1)).
+        assert_eq!(terms[2] as f64, want.terms[2], "valid pixels");
+        let kept_diff = (f64::from(terms[1]) - want.terms[1]).abs();
+        assert!(kept_diff <= 0.01 * want.terms[1], "kept pixels {} vs {}", terms[1], want.terms[1]);
+        let err_ncc = (f64::from(terms[3]) - want.terms[3]).abs();
+        let err_l = (f64::from(terms[0]) - want.terms[0]).abs();
+        // Per pixel: dL/dR = weight·e/kept, weight 2.
+        let mut worst = 0.0f64;
+        for p in 0..n {
+            let g = f64::from(grad[vs * p + 10]);
+            let w = 2.0 * want.e[p] / want.terms[1];
+            worst = worst.max((g - w).abs() * want.terms[1] / 2.0);
+        }
+        eprintln!("L_ro {size:?}: |ΔL| {err_l:.2e}, |Δ mean NCC| {err_ncc:.2e}, worst |Δe| {worst:.2e}");
+        assert!(err_ncc < 1e-3 && err_l < 1e-3, "terms vs reference");
+        assert!(worst < 2e-2, "per-pixel e vs reference: {worst}");
+    }
+}
+
+#[test]
+fn smoothness_matches_reference_and_finite_differences() {
+    let ctx = common::gpu();
+    let (w, h) = (29usize, 19usize);
+    let n = w * h;
+    let (rc, rg) = cameras([1.0, -0.5, 2.0], [0.0, 0.0, 0.0], w, h);
+    let mut rng = SplitMix64::new(4);
+    let stride = STRIDE + 2;
+    let gbv: Vec<f32> = (0..n * stride).map(|_| rng.uniform(-1.0, 1.0) as f32).collect();
+    let img: Vec<f32> = (0..3 * n).map(|_| rng.next_f64() as f32).collect();
+    let vs = 7 + F + 2;
+    let v_init: Vec<f32> = (0..vs * n).map(|_| rng.uniform(-1.0, 1.0) as f32).collect();
+    let gb = ctx.buffer_from("gb", &gbv).unwrap();
+    let im = ctx.buffer_from("img", &img).unwrap();
+    let vg = ctx.buffer_from("vg", &v_init).unwrap();
+    let t1 = ctx.buffer_zeroed::<f32>("t1", 2).unwrap();
+    let t2 = ctx.buffer_zeroed::<f32>("t2", 2).unwrap();
+    let view = ImageView { buffer: &gb, stride: stride as u32, offset: 1 };
+    let iv = ImageView { buffer: &im, stride: 3, offset: 0 };
+    let vv = ImageView { buffer: &vg, stride: vs as u32, offset: 0 };
+    let mut enc = ctx.device.create_command_encoder(&Default::default());
+    smoothness::normal_tv(&ctx, &mut enc, view, iv, &rg, F as u32, 0.1, vv, &t1).unwrap();
+    smoothness::brdf_smoothness(&ctx, &mut enc, view, iv, &rg, F as u32, 0.5, 0.01, vv, &t2).unwrap();
+    ctx.queue.submit([enc.finish()]);
+    let t1: Vec<f32> = ctx.read(&t1, 2).unwrap();
+    let t2: Vec<f32> = ctx.read(&t2, 2).unwrap();
+    let got: Vec<f64> = ctx.read::<f32>(&vg, vs * n).unwrap().iter().zip(&v_init).map(|(a, b)| f64::from(*a) - f64::from(*b)).collect();
+    let (gbd, imd) = (f64s(&gbv), f64s(&img));
+    let (tv, gn) = rl::normal_tv(&gbd, (stride, 1), &imd, &rc, F);
+    let (tb, gr, ga) = rl::brdf_tv(&gbd, (stride, 1), &imd, &rc, F);
+    eprintln!("TV: normal {} vs {tv}, rough {} vs {}, albedo {} vs {}", t1[0], t2[0], tb[0], t2[1], tb[1]);
+    // f32 sums of ~1k O(0.1) terms.
+    assert!((f64::from(t1[0]) - tv).abs() < 1e-5 * tv.max(1.0));
+    assert!((f64::from(t2[0]) - tb[0]).abs() < 1e-5 * tb[0].max(1.0));
+    assert!((f64::from(t2[1]) - tb[1]).abs() < 1e-5 * tb[1].max(1.0));
+    let want: Vec<f64> = (0..vs * n).map(|i| 0.1 * gn[i] + 0.5 * gr[i] + 0.01 * ga[i]).collect();
+    let err = got.iter().zip(&want).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+    eprintln!("TV gradients: max abs err {err:.2e}");
+    assert!(err < 1e-6, "TV gradients vs reference: {err}");
+    // The reference's analytic gradients vs central differences (TV¹ is piecewise linear: away
+    // from kinks the difference is exact up to rounding).
+    let h_fd = 1e-6;
+    for &(p, c) in &[(40usize, 3usize), (200, 4), (301, 5), (77, 10), (150, 7), (222, 9)] {
+        let i = p * stride + 1 + c;
+        let (mut up, mut dn) = (gbd.clone(), gbd.clone());
+        up[i] += h_fd;
+        dn[i] -= h_fd;
+        let value = |g: &[f64]| {
+            let (a, _) = rl::normal_tv(g, (stride, 1), &imd, &rc, F);
+            let (b, _, _) = rl::brdf_tv(g, (stride, 1), &imd, &rc, F);
+            0.1 * a + 0.5 * b[0] + 0.01 * b[1]
+        };
+        let fd = (value(&up) - value(&dn)) / (2.0 * h_fd);
+        // The roughness weight of the normal TV is detached: exclude its FD contribution.
+        let detached = if c == 10 {
+            let (a_up, _) = rl::normal_tv(&up, (stride, 1), &imd, &rc, F);
+            let (a_dn, _) = rl::normal_tv(&dn, (stride, 1), &imd, &rc, F);
+            0.1 * (a_up - a_dn) / (2.0 * h_fd)
+        } else {
+            0.0
+        };
+        let g = want[vs * p + c];
+        assert!((fd - detached - g).abs() < 1e-6, "TV FD at pixel {p} channel {c}: {} vs {g}", fd - detached);
+    }
+}
