@@ -194,7 +194,7 @@ impl EnvMap {
     }
 
     /// Records one Adam step of the texels from [`EnvMap::grad`] (`adam_step`; the reference uses
-    /// lr 0.01 and ε = 1e-8 for the cubemap, see method §1.2), then clamps the texels at 0.
+    /// lr 0.05, betas (0.9, 0.999) and ε = 1e-8 for the cubemap, method §1.2), then clamps the texels at 0.
     pub fn step(&self, ctx: &GpuContext, enc: &mut wgpu::CommandEncoder, params: &AdamParams) -> Result<()> {
         adam_step(ctx, enc, &self.base, &self.grad, &self.adam_m, &self.adam_v, self.num_floats(), params)?;
         let mut p = EnvParams::zeroed();
