@@ -2,8 +2,6 @@
 //! analytic depth maps, masking, empty volumes, clean-up, statistics and PLY.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-#![allow(clippy::unwrap_used, clippy::expect_used)]
-
 use gs2m_core::mesh as m;
 
 use std::path::{Path, PathBuf};

@@ -1,5 +1,6 @@
 //! The training engine on a synthetic scene: images rendered by the renderer itself from a ring
 //! of cameras are fitted from a random start; resume is bit-identical; the splat PLY round-trips.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 mod common;
 

@@ -56,7 +56,7 @@ impl Reader<'_> {
     }
     fn f32s(&mut self) -> Result<Vec<f32>> {
         let n = self.u64()? as usize;
-        let bytes = self.take(n.checked_mul(4).unwrap_or(usize::MAX))?;
+        let bytes = self.take(n.saturating_mul(4))?;
         Ok(bytes.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect())
     }
 }

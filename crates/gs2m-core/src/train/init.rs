@@ -79,9 +79,12 @@ pub fn from_points(points: &[[f32; 3]], colors: &[[f32; 3]]) -> HostParams {
     h
 }
 
+/// Points and their colours, `[P, 3]` each.
+pub type Points = (Vec<[f32; 3]>, Vec<[f32; 3]>);
+
 /// `count` random points (random colours) inside the region every camera sees: a cube around the
 /// point nearest to all optical axes, keeping points that project into at least half the views.
-pub fn random_in_view(data: &Dataset, count: usize, rng: &mut SplitMix64) -> Result<(Vec<[f32; 3]>, Vec<[f32; 3]>)> {
+pub fn random_in_view(data: &Dataset, count: usize, rng: &mut SplitMix64) -> Result<Points> {
     let centres: Vec<[f32; 3]> = data.views.iter().map(|v| camera_centre(&v.camera)).collect();
     let axes: Vec<[f32; 3]> = data.views.iter().map(|v| [v.camera.viewmat[2][0], v.camera.viewmat[2][1], v.camera.viewmat[2][2]]).collect();
     // Least-squares point closest to every optical axis: Σ (I − a aᵀ) x = Σ (I − a aᵀ) c.

@@ -141,17 +141,16 @@ impl Trainer {
 
     fn scratch(&mut self, w: u32, h: u32) -> Result<&Scratch> {
         let ctx = &self.ctx;
-        if !self.scratch.contains_key(&(w, h)) {
-            let pixels = (w * h) as usize;
-            let s = Scratch {
+        let pixels = (w * h) as usize;
+        match self.scratch.entry((w, h)) {
+            std::collections::hash_map::Entry::Occupied(e) => Ok(e.into_mut()),
+            std::collections::hash_map::Entry::Vacant(e) => Ok(e.insert(Scratch {
                 v_gbuffer: ctx.buffer_zeroed::<f32>("v_gbuffer", pixels * (GEOM_CHANNELS + 2))?,
                 target: ctx.buffer_zeroed::<f32>("target", pixels * 3)?,
                 terms: ctx.buffer_zeroed::<f32>("loss terms", 4)?,
                 bce_terms: ctx.buffer_zeroed::<f32>("bce term", 4)?,
-            };
-            self.scratch.insert((w, h), s);
+            })),
         }
-        self.scratch.get(&(w, h)).ok_or_else(|| Error::DeviceLost("scratch buffers vanished".into()))
     }
 
     /// Runs one iteration and returns its loss terms.
