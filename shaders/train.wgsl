@@ -67,6 +67,8 @@ fn activate(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgrou
 }
 
 // Chains the renderer's gradients through the activations: d/dlog s = s·d/ds, d/dlogit = o(1−o)·d/do.
+// Gradients ACCUMULATE (the trainer clears them once per iteration): a step may back-propagate
+// several renders (the reference view and its multi-view neighbour).
 @compute @workgroup_size(128)
 fn split_geom_grads(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let i = linear_index(gid, nwg, 128u);
@@ -75,14 +77,14 @@ fn split_geom_grads(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_
     }
     let g = 11u * i;
     for (var k = 0u; k < 3u; k++) {
-        g_means[3u * i + k] = v_geom[g + k];
-        g_log_scales[3u * i + k] = v_geom[g + 7u + k] * scales_in[3u * i + k];
+        g_means[3u * i + k] += v_geom[g + k];
+        g_log_scales[3u * i + k] += v_geom[g + 7u + k] * scales_in[3u * i + k];
     }
     for (var k = 0u; k < 4u; k++) {
-        g_quats[4u * i + k] = v_geom[g + 3u + k];
+        g_quats[4u * i + k] += v_geom[g + 3u + k];
     }
     let o = opacities_in[i];
-    g_logits[i] = v_geom[g + 10u] * o * (1.0 - o);
+    g_logits[i] += v_geom[g + 10u] * o * (1.0 - o);
 }
 
 @compute @workgroup_size(128)
@@ -93,10 +95,10 @@ fn split_color_grads(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num
     }
     let stride = 3u * (tp.num_rest + 1u);
     for (var c = 0u; c < 3u; c++) {
-        g_sh_dc[3u * i + c] = v_colors[stride * i + c];
+        g_sh_dc[3u * i + c] += v_colors[stride * i + c];
     }
     for (var k = 0u; k < 3u * tp.num_rest; k++) {
-        g_sh_rest[3u * tp.num_rest * i + k] = v_colors[stride * i + 3u + k];
+        g_sh_rest[3u * tp.num_rest * i + k] += v_colors[stride * i + 3u + k];
     }
 }
 

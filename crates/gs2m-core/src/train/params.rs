@@ -177,7 +177,15 @@ impl ParamBuffers {
         )
     }
 
-    /// Records the chain from the renderer's gradients to the raw-parameter gradients, and
+    /// Records clearing every parameter gradient (once per iteration, before the renders' chains).
+    pub fn clear_grads(&self, enc: &mut wgpu::CommandEncoder) {
+        for g in &self.grads {
+            enc.clear_buffer(g, 0, None);
+        }
+    }
+
+    /// Records the chain from the renderer's gradients to the raw-parameter gradients (added to
+    /// what is there), and
     /// (when `stats` is true) the densification statistics of this view.
     pub fn gather_grads(&self, ctx: &GpuContext, enc: &mut wgpu::CommandEncoder, grads: &crate::render::GradBuffers, splats: &wgpu::Buffer, size: [u32; 2], stats: bool) -> Result<()> {
         let u = self.uniform(ctx, size[0], size[1]);

@@ -193,6 +193,7 @@ impl Trainer {
 
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         let stats = it <= cfg.densify_until;
+        self.params.clear_grads(&mut enc);
         self.params.gather_grads(&ctx, &mut enc, &grads, &state.splats, [w, h], stats)?;
         let lrs = cfg.learning_rates(it, self.extent);
         for (g, (_, width)) in GROUPS.iter().enumerate() {
