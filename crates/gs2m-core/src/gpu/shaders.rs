@@ -20,6 +20,10 @@ pub const RASTERIZE_BACKWARD: &str = include_str!("../../../../shaders/rasterize
 
 /// Image losses: L1 + D-SSIM forward and backward, binary cross-entropy, and their reductions.
 pub const LOSS_IMAGE: &str = include_str!("../../../../shaders/loss_image.wgsl");
+/// Geometric losses: L_plane and the depth–normal consistency L_dn, forward and backward.
+pub const GEOMETRY: &str = include_str!("../../../../shaders/geometry.wgsl");
+/// Multi-view loss: forward–backward reprojection, normal consistency, homography NCC, gray images.
+pub const MULTIVIEW: &str = include_str!("../../../../shaders/multiview.wgsl");
 /// One bias-corrected Adam step in place.
 pub const ADAM: &str = include_str!("../../../../shaders/adam.wgsl");
 /// The trainer's elementwise kernels: activations, gradient chains, statistics, targets.

@@ -4,6 +4,8 @@
 //! [`image`]: L1 + D-SSIM (method §2.1) and binary cross-entropy (§2.3) on strided views into
 //! packed per-pixel buffers. The f64 twins are in [`crate::reference::loss`].
 
+pub mod geometry;
 pub mod image;
+pub mod multiview;
 
 pub use image::{bce, l1_dssim, ImageView};

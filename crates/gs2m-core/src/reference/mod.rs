@@ -13,7 +13,9 @@
 
 mod math;
 pub mod adam;
+pub mod geometry;
 pub mod loss;
+pub mod multiview;
 pub mod project;
 pub mod rasterize;
 pub mod render;
