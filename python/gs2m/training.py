@@ -61,6 +61,13 @@ class TrainConfig:
     trim_every: int = 1000
     trim_min_views: int = 2
     background: str = "black"  # "black", "white" or "random" (a new colour every iteration)
+    # GS-2M / PGSR geometry: L_plane always, then depth–normal consistency and the multi-view
+    # geometric + NCC terms (occlusion-filtered, with normal consistency) after the bootstrap.
+    geometry: bool = True
+    geometry_from_iter: int = 5000
+    lambda_plane: float = 100.0
+    lambda_dn: float = 0.03  # 0.015 for DTU-like data
+    lambda_mv: float = 1.0
 
     def scaled(self, iterations: int) -> "TrainConfig":
         """The same schedule compressed (or stretched) to ``iterations`` iterations.
@@ -69,7 +76,7 @@ class TrainConfig:
         short run is not dominated by read-backs.
         """
         f = iterations / self.iterations
-        floors = {"lr_means_steps": 1, "sh_up_every": 1, "densify_from": 1, "densify_until": 1,
+        floors = {"lr_means_steps": 1, "sh_up_every": 1, "densify_from": 1, "densify_until": 1, "geometry_from_iter": 1,
                   "densify_every": 10, "prune_big_from": 1, "opacity_reset_every": 10, "trim_every": 10}
         changes = {k: max(low, round(getattr(self, k) * f)) if getattr(self, k) else 0 for k, low in floors.items()}
         return dataclasses.replace(self, iterations=iterations, **changes)
@@ -144,8 +151,10 @@ class Trainer:
         """Run one iteration.
 
         Returns:
-            dict with **iteration**, **loss** (total), **l1**, **ssim**, **alpha_bce** (0 without
-            masks) and **num_gaussians** (after this iteration's densification).
+            dict with **iteration**, **loss** (total, weighted), the unweighted terms **l1**,
+            **ssim**, **alpha_bce** (0 without masks), **plane**, **depth_normal** (0 before the
+            geometry stage), the weighted **multiview** term, and **num_gaussians** (after this
+            iteration's densification).
         """
         return self._core.step()
 

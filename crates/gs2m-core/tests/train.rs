@@ -169,3 +169,21 @@ fn densify_decisions_follow_the_criteria_and_the_budget() {
     densify::apply(&mut p, &mut m, &mut v, &d, &mut rng);
     assert!(p.len() <= cfg.max_gaussians);
 }
+
+#[test]
+fn the_geometry_stage_adds_depth_normal_and_multiview_terms() {
+    // 16 views on the ring: neighbours 22.5° apart, within the nearest-view thresholds.
+    let data = dataset(16);
+    let cfg = TrainConfig { geometry_from_iter: 60, ..config(100) };
+    let mut t = Trainer::new(common::gpu(), data.clone(), cfg).unwrap();
+    let mut reports = vec![];
+    for _ in 0..100 {
+        reports.push(t.step().unwrap());
+    }
+    assert!(reports.iter().all(|r| r.plane > 0.0), "L_plane runs from the start");
+    assert!(reports[..60].iter().all(|r| r.depth_normal == 0.0 && r.multiview == 0.0), "bootstrap: no L_dn / L_mv");
+    assert!(reports[60..].iter().all(|r| r.depth_normal > 0.0), "L_dn after the bootstrap");
+    let with_mv = reports[60..].iter().filter(|r| r.multiview > 0.0).count();
+    assert!(with_mv > 30, "L_mv after the bootstrap: only {with_mv} of 40 iterations");
+    assert!(psnr(&t, &data) > 18.0);
+}

@@ -37,7 +37,8 @@ fn config(d: &Bound<'_, PyDict>) -> PyResult<TrainConfig> {
             iterations, seed, max_gaussians, init_points, lr_means, lr_means_final, lr_means_steps, lr_sh_dc, lr_sh_rest,
             lr_opacity, lr_scales, lr_quats, adam_eps, lambda_dssim, lambda_alpha, sh_degree, sh_up_every, densify_from,
             densify_until, densify_every, densify_grad, densify_grad_abs, percent_dense, prune_opacity, prune_big_from,
-            prune_radius, prune_scale, opacity_reset_every, opacity_reset_value, trim_every, trim_min_views
+            prune_radius, prune_scale, opacity_reset_every, opacity_reset_value, trim_every, trim_min_views, geometry,
+            geometry_from_iter, lambda_plane, lambda_dn, lambda_mv
         );
     }
     Ok(c)
@@ -110,6 +111,9 @@ impl PyTrainer {
         d.set_item("l1", r.l1)?;
         d.set_item("ssim", r.ssim)?;
         d.set_item("alpha_bce", r.alpha_bce)?;
+        d.set_item("plane", r.plane)?;
+        d.set_item("depth_normal", r.depth_normal)?;
+        d.set_item("multiview", r.multiview)?;
         d.set_item("num_gaussians", r.num_gaussians)?;
         Ok(d)
     }

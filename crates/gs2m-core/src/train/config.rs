@@ -78,6 +78,17 @@ pub struct TrainConfig {
     pub trim_min_views: u32,
     /// Background behind the scene.
     pub background: Background,
+    /// The geometric terms of GS-2M (L_plane throughout; L_dn and L_mv after the bootstrap);
+    /// false gives the RGB-only ablation.
+    pub geometry: bool,
+    /// Bootstrap stage: L_dn and L_mv start after this iteration.
+    pub geometry_from_iter: u32,
+    /// Weight of L_plane (mean smallest scale).
+    pub lambda_plane: f32,
+    /// Weight of the depth–normal consistency (0.015 for DTU-like data).
+    pub lambda_dn: f32,
+    /// Weight of L_mv (its geometric and NCC parts carry 2e-3 and 0.15 inside).
+    pub lambda_mv: f32,
 }
 
 impl Default for TrainConfig {
@@ -115,6 +126,11 @@ impl Default for TrainConfig {
             trim_every: 1000,
             trim_min_views: 2,
             background: Background::Black,
+            geometry: true,
+            geometry_from_iter: 5000,
+            lambda_plane: 100.0,
+            lambda_dn: 0.03,
+            lambda_mv: 1.0,
         }
     }
 }

@@ -82,6 +82,8 @@ pub struct GpuView {
     pub image: wgpu::Buffer,
     /// `[H, W]`.
     pub mask: wgpu::Buffer,
+    /// `[H, W]` luma of the image (Y = 0.299 R + 0.587 G + 0.114 B), for the NCC terms.
+    pub gray: wgpu::Buffer,
 }
 
 /// Uploads every view once.
@@ -92,7 +94,16 @@ pub fn upload(ctx: &GpuContext, data: &Dataset) -> Result<Vec<GpuView>> {
             let pixels = v.image.len() / 3;
             let mask = v.mask.clone().unwrap_or_else(|| vec![1.0; pixels]);
             let image: Vec<f32> = v.image.iter().enumerate().map(|(i, x)| x * mask[i / 3]).collect();
-            Ok(GpuView { image: ctx.buffer_from("image", &image)?, mask: ctx.buffer_from("mask", &mask)? })
+            let gpu = GpuView {
+                image: ctx.buffer_from("image", &image)?,
+                mask: ctx.buffer_from("mask", &mask)?,
+                gray: ctx.buffer_zeroed::<f32>("gray", pixels)?,
+            };
+            let mut enc = ctx.device.create_command_encoder(&Default::default());
+            let view = crate::loss::ImageView { buffer: &gpu.image, stride: 3, offset: 0 };
+            crate::loss::multiview::to_gray(ctx, &mut enc, view, v.camera.width, v.camera.height, &gpu.gray)?;
+            ctx.queue.submit([enc.finish()]);
+            Ok(gpu)
         })
         .collect()
 }

@@ -15,7 +15,9 @@ use super::init;
 use super::params::{composite_target, HostParams, ParamBuffers, GROUPS};
 use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
+use crate::loss::geometry::{depth_normal_loss, plane_loss};
 use crate::loss::image::{bce, l1_dssim, ImageView};
+use crate::loss::multiview::{self, multiview_loss, MultiViewWeights};
 use crate::render::params::GEOM_CHANNELS;
 use crate::render::{self, Camera, GBuffer, RenderOptions};
 use crate::rng::SplitMix64;
@@ -33,6 +35,12 @@ pub struct StepReport {
     pub ssim: f32,
     /// Alpha–mask cross-entropy (0 without masks).
     pub alpha_bce: f32,
+    /// L_plane: mean smallest scale of the visible Gaussians (0 with geometry off).
+    pub plane: f32,
+    /// L_dn: depth–normal consistency (0 before the geometry stage).
+    pub depth_normal: f32,
+    /// L_mv: weighted multi-view geometric + photometric loss (0 before the geometry stage).
+    pub multiview: f32,
     /// Gaussians after this iteration's densification.
     pub num_gaussians: usize,
 }
@@ -40,11 +48,17 @@ pub struct StepReport {
 /// Per-image-size scratch: the upstream-gradient buffer, the composited target, the loss terms.
 struct Scratch {
     v_gbuffer: wgpu::Buffer,
+    /// The multi-view neighbour's upstream gradient.
+    v_neighbour: wgpu::Buffer,
     target: wgpu::Buffer,
     /// [mean L1, mean SSIM].
     terms: wgpu::Buffer,
     /// [mean BCE].
     bce_terms: wgpu::Buffer,
+    /// [L_plane], [L_dn], [L_mv pixel, angle, NCC, valid fraction].
+    plane_terms: wgpu::Buffer,
+    dn_terms: wgpu::Buffer,
+    mv_terms: wgpu::Buffer,
 }
 
 /// A Gaussian scene being optimised against a dataset.
@@ -60,6 +74,8 @@ pub struct Trainer {
     rng: SplitMix64,
     queue: Vec<u32>,
     scratch: HashMap<(u32, u32), Scratch>,
+    /// Per view, the multi-view neighbours (GS-2M §5 "nearest").
+    neighbours: Vec<Vec<usize>>,
 }
 
 impl Trainer {
@@ -95,7 +111,9 @@ impl Trainer {
         let views = dataset::upload(&ctx, &data)?;
         let params = ParamBuffers::upload(&ctx, host, moments, stats)?;
         let extent = data.extent();
-        Ok(Self { ctx, config, data, views, extent, params, iteration, rng: SplitMix64::new(rng_state), queue, scratch: HashMap::new() })
+        let cameras: Vec<Camera> = data.views.iter().map(|v| v.camera.clone()).collect();
+        let neighbours = multiview::neighbours(&cameras, extent);
+        Ok(Self { ctx, config, data, views, extent, params, iteration, rng: SplitMix64::new(rng_state), queue, scratch: HashMap::new(), neighbours })
     }
 
     /// Iterations completed.
@@ -146,9 +164,13 @@ impl Trainer {
             std::collections::hash_map::Entry::Occupied(e) => Ok(e.into_mut()),
             std::collections::hash_map::Entry::Vacant(e) => Ok(e.insert(Scratch {
                 v_gbuffer: ctx.buffer_zeroed::<f32>("v_gbuffer", pixels * (GEOM_CHANNELS + 2))?,
+                v_neighbour: ctx.buffer_zeroed::<f32>("v_neighbour", pixels * (GEOM_CHANNELS + 2))?,
                 target: ctx.buffer_zeroed::<f32>("target", pixels * 3)?,
                 terms: ctx.buffer_zeroed::<f32>("loss terms", 4)?,
                 bce_terms: ctx.buffer_zeroed::<f32>("bce term", 4)?,
+                plane_terms: ctx.buffer_zeroed::<f32>("plane term", 4)?,
+                dn_terms: ctx.buffer_zeroed::<f32>("depth-normal term", 4)?,
+                mv_terms: ctx.buffer_zeroed::<f32>("multi-view terms", 4)?,
             })),
         }
     }
@@ -156,45 +178,86 @@ impl Trainer {
     /// Runs one iteration and returns its loss terms.
     pub fn step(&mut self) -> Result<StepReport> {
         let it = self.iteration + 1;
+        let cfg = self.config.clone();
         let vi = self.next_view();
         let background = self.background();
+        let geometry_stage = cfg.geometry && it > cfg.geometry_from_iter;
+        // The neighbour is drawn from the seeded RNG only in the geometry stage, so the bootstrap
+        // draws do not depend on whether geometry is on.
+        let neighbour = match &self.neighbours[vi] {
+            list if geometry_stage && !list.is_empty() => Some(list[self.rng.below(list.len())]),
+            _ => None,
+        };
         let camera = self.data.views[vi].camera.clone();
         let masked = self.data.has_masks();
         let (w, h) = (camera.width, camera.height);
         let ctx = self.ctx.clone();
-        self.params.render.sh_degree = Some(self.config.sh_degree_at(it));
+        self.params.render.sh_degree = Some(cfg.sh_degree_at(it));
 
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         self.params.activate(&ctx, &mut enc)?;
         ctx.queue.submit([enc.finish()]);
         let opts = RenderOptions { background: Some(background), ..Default::default() };
         let state = render::render(&ctx, &self.params.render, &camera, &opts)?;
+        let nb_state = match neighbour {
+            Some(n) => Some((n, render::render(&ctx, &self.params.render, &self.data.views[n].camera, &opts)?)),
+            None => None,
+        };
 
-        let cfg = self.config.clone();
         let view = &self.views[vi];
-        let (image, mask) = (view.image.clone(), view.mask.clone());
-        let scratch = self.scratch(w, h)?;
-        let (v_gbuffer, target, terms, bce_terms) = (scratch.v_gbuffer.clone(), scratch.target.clone(), scratch.terms.clone(), scratch.bce_terms.clone());
+        let (image, mask, gray) = (view.image.clone(), view.mask.clone(), view.gray.clone());
+        let s = self.scratch(w, h)?;
+        let s = Scratch {
+            v_gbuffer: s.v_gbuffer.clone(),
+            v_neighbour: s.v_neighbour.clone(),
+            target: s.target.clone(),
+            terms: s.terms.clone(),
+            bce_terms: s.bce_terms.clone(),
+            plane_terms: s.plane_terms.clone(),
+            dn_terms: s.dn_terms.clone(),
+            mv_terms: s.mv_terms.clone(),
+        };
         let stride = GEOM_CHANNELS as u32 + 3;
+        let grad_view = |b| ImageView { buffer: b, stride: stride - 1, offset: 0 };
         let mut enc = ctx.device.create_command_encoder(&Default::default());
-        enc.clear_buffer(&v_gbuffer, 0, None);
-        composite_target(&ctx, &mut enc, &image, &mask, &target, w * h, background)?;
+        enc.clear_buffer(&s.v_gbuffer, 0, None);
+        composite_target(&ctx, &mut enc, &image, &mask, &s.target, w * h, background)?;
         let pred = ImageView { buffer: &state.gbuffer, stride, offset: 0 };
-        let grad = ImageView { buffer: &v_gbuffer, stride: stride - 1, offset: 0 };
-        l1_dssim(&ctx, &mut enc, pred, ImageView { buffer: &target, stride: 3, offset: 0 }, grad, None, w, h, cfg.lambda_dssim, 1.0, &terms)?;
+        let target = ImageView { buffer: &s.target, stride: 3, offset: 0 };
+        l1_dssim(&ctx, &mut enc, pred, target, grad_view(&s.v_gbuffer), None, w, h, cfg.lambda_dssim, 1.0, &s.terms)?;
         if masked {
             let alpha = ImageView { buffer: &state.gbuffer, stride, offset: GEOM_CHANNELS as u32 };
-            let v_alpha = ImageView { buffer: &v_gbuffer, stride: stride - 1, offset: GEOM_CHANNELS as u32 };
+            let v_alpha = ImageView { buffer: &s.v_gbuffer, stride: stride - 1, offset: GEOM_CHANNELS as u32 };
             let m = ImageView { buffer: &mask, stride: 1, offset: 0 };
-            bce(&ctx, &mut enc, alpha, m, v_alpha, w, h, cfg.lambda_alpha, &bce_terms)?;
+            bce(&ctx, &mut enc, alpha, m, v_alpha, w, h, cfg.lambda_alpha, &s.bce_terms)?;
+        }
+        if geometry_stage {
+            depth_normal_loss(&ctx, &mut enc, pred, target, grad_view(&s.v_gbuffer), &camera, 0, cfg.lambda_dn, &s.dn_terms)?;
+        }
+        if let Some((n, nb)) = &nb_state {
+            enc.clear_buffer(&s.v_neighbour, 0, None);
+            let weights = MultiViewWeights { geo: cfg.lambda_mv * 2e-3, ncc: cfg.lambda_mv * 0.15, ..Default::default() };
+            let nb_view = ImageView { buffer: &nb.gbuffer, stride, offset: 0 };
+            let nb_cam = &self.data.views[*n].camera;
+            multiview_loss(&ctx, &mut enc, pred, &gray, &camera, nb_view, &self.views[*n].gray, nb_cam, 0, &weights, grad_view(&s.v_gbuffer), grad_view(&s.v_neighbour), &s.mv_terms)?;
         }
         ctx.queue.submit([enc.finish()]);
-        let grads = render::render_backward(&ctx, &self.params.render, &state, &v_gbuffer)?;
+        let grads = render::render_backward(&ctx, &self.params.render, &state, &s.v_gbuffer)?;
+        let nb_grads = match &nb_state {
+            Some((_, nb)) => Some((render::render_backward(&ctx, &self.params.render, nb, &s.v_neighbour)?, nb)),
+            None => None,
+        };
 
         let mut enc = ctx.device.create_command_encoder(&Default::default());
-        let stats = it <= cfg.densify_until;
         self.params.clear_grads(&mut enc);
-        self.params.gather_grads(&ctx, &mut enc, &grads, &state.splats, [w, h], stats)?;
+        self.params.gather_grads(&ctx, &mut enc, &grads, &state.splats, [w, h], it <= cfg.densify_until)?;
+        if let Some((g, nb)) = &nb_grads {
+            // The neighbour's screen-space gradients do not feed densification (as in GS-2M).
+            self.params.gather_grads(&ctx, &mut enc, g, &nb.splats, [w, h], false)?;
+        }
+        if cfg.geometry {
+            plane_loss(&ctx, &mut enc, &self.params.params[2], &state.splats, self.params.count, cfg.lambda_plane, &self.params.grads[2], &s.plane_terms)?;
+        }
         let lrs = cfg.learning_rates(it, self.extent);
         for (g, (_, width)) in GROUPS.iter().enumerate() {
             let p = AdamParams { lr: lrs[g], beta1: 0.9, beta2: 0.999, eps: cfg.adam_eps, step: it };
@@ -202,22 +265,37 @@ impl Trainer {
             adam_step(&ctx, &mut enc, &self.params.params[g], &self.params.grads[g], &self.params.m[g], &self.params.v[g], n, &p)?;
         }
         ctx.queue.submit([enc.finish()]);
-        let t: Vec<f32> = ctx.read(&terms, 2)?;
-        let alpha_bce = if masked { ctx.read::<f32>(&bce_terms, 1)?[0] } else { 0.0 };
+        let t: Vec<f32> = ctx.read(&s.terms, 2)?;
+        let read1 = |b: &wgpu::Buffer, on: bool| -> Result<f32> { Ok(if on { ctx.read::<f32>(b, 1)?[0] } else { 0.0 }) };
+        let alpha_bce = read1(&s.bce_terms, masked)?;
+        let plane = read1(&s.plane_terms, cfg.geometry)?;
+        let depth_normal = read1(&s.dn_terms, geometry_stage)?;
+        let multiview = match nb_state {
+            Some(_) => {
+                let m: Vec<f32> = ctx.read(&s.mv_terms, 3)?;
+                cfg.lambda_mv * (2e-3 * (m[0] + m[1]) + 0.15 * m[2])
+            }
+            None => 0.0,
+        };
         self.iteration = it;
 
         if cfg.densifies_at(it) || cfg.resets_opacity_at(it) || cfg.trims_at(it) {
             self.refine(it)?;
         }
         let (l1, ssim) = (t[0], t[1]);
-        let loss = (1.0 - cfg.lambda_dssim) * l1 + cfg.lambda_dssim * (1.0 - ssim) + cfg.lambda_alpha * alpha_bce;
+        let loss = (1.0 - cfg.lambda_dssim) * l1
+            + cfg.lambda_dssim * (1.0 - ssim)
+            + cfg.lambda_alpha * alpha_bce
+            + cfg.lambda_plane * plane
+            + cfg.lambda_dn * depth_normal
+            + multiview;
         if !loss.is_finite() {
             return Err(Error::bad_input(
                 "training",
                 format!("the loss became {loss} at iteration {it}; lower the learning rates or resume from the last checkpoint"),
             ));
         }
-        Ok(StepReport { iteration: it, loss, l1, ssim, alpha_bce, num_gaussians: self.num_gaussians() })
+        Ok(StepReport { iteration: it, loss, l1, ssim, alpha_bce, plane, depth_normal, multiview, num_gaussians: self.num_gaussians() })
     }
 
     /// Reads everything back, applies densification / opacity reset / trim as scheduled, re-uploads.
