@@ -4,7 +4,6 @@
 
 mod common;
 
-use std::time::Instant;
 
 use gs2m_core::gpu::GpuContext;
 use gs2m_core::reference::adam as r;
@@ -194,23 +193,3 @@ fn adam_rejects_bad_parameters_and_buffers() {
     }
 }
 
-#[test]
-fn adam_timing_of_1m_elements_information_only() {
-    let ctx = common::gpu();
-    let n = 1 << 20;
-    let param: Vec<f32> = (0..n).map(|i| i as f32 * 1e-6).collect();
-    let t = upload(&ctx, &param, &vec![0.0; n], &vec![0.0; n]);
-    let grad: Vec<f32> = (0..n).map(|i| ((i % 13) as f32 - 6.0) * 1e-3).collect();
-    ctx.queue.write_buffer(&t.grad, 0, bytemuck::cast_slice(&grad));
-    let mut best = f64::INFINITY;
-    for s in 1..=5 {
-        ctx.finish("idle").unwrap();
-        let start = Instant::now();
-        let mut enc = ctx.device.create_command_encoder(&Default::default());
-        adam_step(&ctx, &mut enc, &t.param, &t.grad, &t.m, &t.v, n as u32, &AdamParams { step: s, ..Default::default() }).unwrap();
-        ctx.queue.submit([enc.finish()]);
-        ctx.finish("adam").unwrap();
-        best = best.min(start.elapsed().as_secs_f64());
-    }
-    eprintln!("adam_step of {n} elements: {:.2} ms on {}", best * 1e3, ctx.report.name);
-}

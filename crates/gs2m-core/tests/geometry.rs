@@ -280,6 +280,7 @@ fn depth_normal_gradients_match_finite_differences() {
     assert!(((term as f64) - want).abs() <= VALUE_RTOL * want * 10.0, "L_dn {term} vs {want}");
     let n = case.depth.len();
     let mut worst: f64 = 0.0;
+    #[allow(clippy::needless_range_loop)] // p and ch index several parallel arrays
     for p in 0..n {
         for ch in 0..5 {
             let eval = |delta: f64| {

@@ -5,7 +5,6 @@
 
 mod common;
 
-use std::time::Instant;
 
 use gs2m_core::gpu::{kernel, GpuContext};
 use gs2m_core::loss::{self, image, ImageView};
@@ -470,27 +469,3 @@ fn losses_reject_bad_views() {
     assert!(matches!(err, Error::BadInput { .. }), "{err}");
 }
 
-#[test]
-fn l1_dssim_timing_at_256x256_information_only() {
-    let ctx = common::gpu();
-    let (w, h) = (256, 256);
-    let mut rng = SplitMix64::new(41);
-    let target = target_image(&mut rng, w, h);
-    let pred = pred_image(&mut rng, &target);
-    let pred_buf = ctx.buffer_from("pred", &pack(&mut rng, &pred, 3, 5, 0)).unwrap();
-    let target_buf = ctx.buffer_from("target", &target).unwrap();
-    let grad_buf = ctx.buffer_zeroed::<f32>("grad", w * h * 4).unwrap();
-    let terms = ctx.buffer_zeroed::<f32>("terms", 2).unwrap();
-    let mut best = f64::INFINITY;
-    for _ in 0..4 {
-        ctx.finish("idle").unwrap();
-        let start = Instant::now();
-        let mut enc = ctx.device.create_command_encoder(&Default::default());
-        let view = |buffer, stride| ImageView { buffer, stride, offset: 0 };
-        loss::l1_dssim(&ctx, &mut enc, view(&pred_buf, 5), view(&target_buf, 3), view(&grad_buf, 4), None, 256, 256, 0.2, 1.0, &terms).unwrap();
-        ctx.queue.submit([enc.finish()]);
-        ctx.finish("l1_dssim").unwrap();
-        best = best.min(start.elapsed().as_secs_f64());
-    }
-    eprintln!("l1_dssim forward + backward at 256×256: {:.1} ms on {}", best * 1e3, ctx.report.name);
-}

@@ -411,16 +411,3 @@ fn neighbours_keep_close_views_with_similar_directions_nearest_first() {
     assert_eq!(neighbours(&scaled, 25.0), lists);
 }
 
-#[test]
-#[ignore = "timing: run with --ignored --nocapture"]
-fn multiview_loss_timing_at_256() {
-    let ctx = common::gpu();
-    let (rv, nv) = smooth_pair((256, 256), (256, 256));
-    let w = MultiViewWeights::default();
-    gpu(&ctx, &rv, &nv, &w);
-    let t = std::time::Instant::now();
-    for _ in 0..5 {
-        gpu(&ctx, &rv, &nv, &w);
-    }
-    eprintln!("multiview_loss 256² (upload + loss + read-back): {:.1} ms per call", t.elapsed().as_secs_f64() * 200.0);
-}

@@ -4,7 +4,6 @@
 
 mod common;
 
-use std::time::Instant;
 
 use gs2m_core::gpu::scan::exclusive_scan;
 use gs2m_core::gpu::sort::{pass_count, sort_pairs};
@@ -186,24 +185,3 @@ fn sort_pairs_rejects_bad_bits_and_small_buffers() {
     assert!(matches!(err, Error::BadInput { .. }), "{err}");
 }
 
-#[test]
-fn sort_timing_of_1m_pairs_information_only() {
-    let ctx = common::gpu();
-    let n = 1 << 20;
-    for bits in [32, 12] {
-        let (keys, values) = test_pairs(n, bits, 77);
-        let mut best = f64::INFINITY;
-        for _ in 0..3 {
-            let k = ctx.buffer_from("keys", &keys).unwrap();
-            let v = ctx.buffer_from("values", &values).unwrap();
-            ctx.finish("upload").unwrap();
-            let start = Instant::now();
-            let mut enc = ctx.device.create_command_encoder(&Default::default());
-            sort_pairs(&ctx, &mut enc, &k, &v, n as u32, bits).unwrap();
-            ctx.queue.submit([enc.finish()]);
-            ctx.finish("sort").unwrap();
-            best = best.min(start.elapsed().as_secs_f64());
-        }
-        eprintln!("sort_pairs: {n} pairs, {bits} bits ({} passes): {:.1} ms on {}", pass_count(bits), best * 1e3, ctx.report.name);
-    }
-}

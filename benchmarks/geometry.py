@@ -1,0 +1,75 @@
+"""Geometry benchmark: median absolute depth error on the test views with GS-2M's geometric terms
+on vs off at the same iteration count, and the iteration-time ratio (issue target: error halved,
+time ≤ 2.2×). Ground truth: the scene's EXR ``Depth`` pass, which is z-depth like gs2m's depth.
+
+    python benchmarks/geometry.py [--scene ../shared/scenes/shiny_courtyard_256] [--iterations 7000]
+                                  [--downscale 1] [--adapter cpu]
+
+Needs ``pip install OpenEXR`` (benchmark only). Not a test.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+import gs2m
+
+
+def gt_depth(scene: Path, name: str, downscale: int) -> np.ndarray:
+    import OpenEXR
+
+    with OpenEXR.File(str(scene / "test" / f"{name}.exr")) as f:
+        part = next(p for p in f.parts if p.name() == "ViewLayer.Depth")
+        z = np.asarray(part.channels["ViewLayer.Depth.Z"].pixels, np.float64)
+    h, w = z.shape[0] // downscale, z.shape[1] // downscale
+    z = z[: h * downscale, : w * downscale].reshape(h, downscale, w, downscale)
+    # Nearest, not mean: averaging across a silhouette would invent depths.
+    return z[:, downscale // 2, :, downscale // 2]
+
+
+def run(train, test, scene, cfg, adapter, downscale):
+    trainer = gs2m.Trainer(train, cfg, adapter=adapter)
+    times = []
+    while trainer.iteration < cfg.iterations:
+        t0 = time.perf_counter()
+        trainer.step()
+        times.append(time.perf_counter() - t0)
+    errors = []
+    for cam, mask in zip(test.cameras, test.masks):
+        depth = trainer.render(cam)["depth"]
+        name = Path(cam.name).stem
+        gt = gt_depth(scene, name, downscale)
+        ok = (mask > 0.99) & (gt < 1e3) & (depth > 0)
+        errors.append(np.abs(depth[ok] - gt[ok]))
+    late = times[len(times) // 2 :]  # the second half is in the geometry stage
+    return float(np.median(np.concatenate(errors))), 1e3 * float(np.median(late)), trainer.num_gaussians
+
+
+def main() -> None:
+    here = Path(__file__).resolve().parent
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--scene", type=Path, default=here.parent.parent / "shared" / "scenes" / "shiny_courtyard_256")
+    p.add_argument("--iterations", type=int, default=7000)
+    p.add_argument("--downscale", type=int, default=1)
+    p.add_argument("--adapter", default=None)
+    a = p.parse_args()
+    train = gs2m.load_dataset(a.scene, split="train", downscale=a.downscale)
+    test = gs2m.load_dataset(a.scene, split="test", downscale=a.downscale)
+    print(f"geometry benchmark — {a.scene.name} at {train.cameras[0].width}², {a.iterations} iterations, "
+          f"adapter {gs2m.adapter_info(a.adapter)['name']}")
+    base = gs2m.TrainConfig().scaled(a.iterations)
+    on = run(train, test, a.scene, base, a.adapter, a.downscale)
+    off = run(train, test, a.scene, dataclasses.replace(base, geometry=False), a.adapter, a.downscale)
+    print(json.dumps({"geometry_on": {"median_depth_error": on[0], "ms_per_it": on[1], "gaussians": on[2]},
+                      "geometry_off": {"median_depth_error": off[0], "ms_per_it": off[1], "gaussians": off[2]}}, indent=1))
+    print(f"depth error on/off = {on[0] / off[0]:.3f} (target ≤ 0.5); iteration time on/off = {on[1] / off[1]:.2f} (target ≤ 2.2)")
+
+
+if __name__ == "__main__":
+    main()
