@@ -13,6 +13,7 @@ from .datasets import Dataset, load_dataset
 from .devices import adapter_info, list_adapters
 from .errors import AdapterError, DeviceLostError, GpuError, GpuMemoryError, InputError, SfmError
 from .mesh import evaluate, extract_mesh
+from .reconstruct import Result, reconstruct
 from .rendering import render, render_backward
 from .training import TrainConfig, Trainer
 
@@ -29,6 +30,8 @@ __all__ = [
     "Trainer",
     "extract_mesh",
     "evaluate",
+    "reconstruct",
+    "Result",
     "InputError",
     "SfmError",
     "AdapterError",

@@ -6,9 +6,12 @@ import argparse
 import sys
 from typing import Optional, Sequence
 
-from .errors import AdapterError
+from .errors import AdapterError, GpuMemoryError, InputError, SfmError
 
 __all__ = ["main"]
+
+#: Exit codes of ``gs2m reconstruct``.
+EXIT_INPUT, EXIT_ADAPTER, EXIT_MEMORY, EXIT_INTERRUPTED, EXIT_OTHER = 2, 3, 4, 130, 1
 
 
 def _devices(args: argparse.Namespace) -> int:
@@ -47,6 +50,70 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _reconstruct(args: argparse.Namespace) -> int:
+    from .reconstruct import load_config, reconstruct
+
+    options: dict = load_config(args.config) if args.config else {}
+    for key in ("preset", "input_format", "iterations", "resolution", "max_gaussians", "masks", "voxel_size",
+                "materials", "lambda_ref", "seed", "adapter", "workdir", "checkpoint_every", "matcher", "log_json"):
+        value = getattr(args, key)
+        if value is not None:
+            options[key] = value
+    options["resume"] = bool(args.resume)
+    options["quiet"] = bool(args.quiet)
+    try:
+        reconstruct(args.input, args.out, **options)
+    except KeyboardInterrupt:
+        print("gs2m: interrupted; the checkpoint (if training had started) is in the work directory; "
+              "re-run the same command with --resume to continue", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except (SfmError, InputError) as e:
+        print(f"gs2m: error: {e}", file=sys.stderr)
+        return EXIT_INPUT
+    except AdapterError as e:
+        print(f"gs2m: error: {e}", file=sys.stderr)
+        return EXIT_ADAPTER
+    except (GpuMemoryError, MemoryError) as e:
+        print(f"gs2m: error: out of memory: {e}", file=sys.stderr)
+        return EXIT_MEMORY
+    return 0
+
+
+def _add_reconstruct(sub: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
+    rc = sub.add_parser(
+        "reconstruct",
+        help="photos (or a COLMAP / NeRF / DTU dataset) to a coloured mesh: sfm, train, extract, export",
+        description="Reconstruct a triangle mesh from photos with Gaussian splatting. Stages: sfm (pycolmap) -> "
+        "train -> extract (TSDF fusion) -> export. The work directory keeps every stage's output; a re-run skips "
+        "finished stages. Exit codes: 0 done, 2 bad input, 3 no GPU adapter, 4 out of memory, 130 interrupted.",
+    )
+    rc.add_argument("input", help="folder of photos, COLMAP workspace, NeRF transforms folder or DTU folder")
+    rc.add_argument("--out", default=None, help="the mesh (.ply) or a folder for it (default: only in the work directory)")
+    rc.add_argument("--preset", choices=("fast", "default", "quality"), default=None,
+                    help="fast (minutes on a CPU), default (7000 iterations) or quality (30000); default: default")
+    rc.add_argument("--input-format", choices=("auto", "images", "colmap", "nerf", "dtu"), default=None,
+                    help="force the input kind (default: detected)")
+    rc.add_argument("--iterations", type=int, default=None, help="training iterations in total (default: from the preset)")
+    rc.add_argument("--resolution", type=int, default=None,
+                    help="long side of the working images; larger photos are downscaled (default 1600; 0: full size)")
+    rc.add_argument("--max-gaussians", type=int, default=None, help="cap on the number of Gaussians (memory)")
+    rc.add_argument("--masks", default=None, help="folder of masks <image stem>.png, white = object (default: the alpha)")
+    rc.add_argument("--voxel-size", type=float, default=None, help="TSDF voxel size in scene units (default: volume / 512)")
+    rc.add_argument("--materials", action=argparse.BooleanOptionalAction, default=None,
+                    help="material estimation (not yet implemented: recorded and ignored)")
+    rc.add_argument("--lambda-ref", type=float, default=None, help="reflection weight of the material stage (not yet implemented)")
+    rc.add_argument("--seed", type=int, default=None, help="training seed (default 0)")
+    rc.add_argument("--adapter", default=None, help="auto, cpu or part of an adapter name (default: $GS2M_ADAPTER or auto)")
+    rc.add_argument("--workdir", default=None, help="work directory (default: <out stem>_gs2m next to --out)")
+    rc.add_argument("--resume", action="store_true", help="continue an interrupted training from its checkpoint")
+    rc.add_argument("--checkpoint-every", type=int, default=None, help="iterations between checkpoints (default: a tenth)")
+    rc.add_argument("--matcher", choices=("auto", "exhaustive", "sequential"), default=None, help="SfM feature matching")
+    rc.add_argument("--config", default=None, help="a config.toml (flat key = value; train.<field> for TrainConfig)")
+    rc.add_argument("--quiet", action="store_true", help="no progress bars, notices or summary")
+    rc.add_argument("--log-json", default=None, metavar="FILE", help="write JSON events (one a line) to FILE ('-': stdout)")
+    rc.set_defaults(run=_reconstruct)
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Entry point of the ``gs2m`` command; returns the exit code."""
     parser = argparse.ArgumentParser(prog="gs2m", description="Photos of an object to a mesh with materials (GS-2M).")
@@ -60,6 +127,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ev.add_argument("--threshold", type=float, default=None, help="F1 distance (default: 0.5%% of the reference's bounding-box diagonal)")
     ev.add_argument("--samples", type=int, default=200_000, help="points sampled on each mesh (default 200000)")
     ev.set_defaults(run=_evaluate)
+    _add_reconstruct(sub)
     args = parser.parse_args(argv)
     try:
         return args.run(args)
