@@ -3,7 +3,7 @@ on vs off at the same iteration count, and the iteration-time ratio (issue targe
 time ≤ 2.2×). Ground truth: the scene's EXR ``Depth`` pass, which is z-depth like gs2m's depth.
 
     python benchmarks/geometry.py [--scene ../shared/scenes/shiny_courtyard_256] [--iterations 7000]
-                                  [--downscale 1] [--adapter cpu]
+                                  [--downscale 1] [--adapter cpu] [--init-points 100000]
 
 Needs ``pip install OpenEXR`` (benchmark only). Not a test.
 """
@@ -58,12 +58,13 @@ def main() -> None:
     p.add_argument("--iterations", type=int, default=7000)
     p.add_argument("--downscale", type=int, default=1)
     p.add_argument("--adapter", default=None)
+    p.add_argument("--init-points", type=int, default=100_000)
     a = p.parse_args()
     train = gs2m.load_dataset(a.scene, split="train", downscale=a.downscale)
     test = gs2m.load_dataset(a.scene, split="test", downscale=a.downscale)
     print(f"geometry benchmark — {a.scene.name} at {train.cameras[0].width}², {a.iterations} iterations, "
           f"adapter {gs2m.adapter_info(a.adapter)['name']}")
-    base = gs2m.TrainConfig().scaled(a.iterations)
+    base = gs2m.TrainConfig(init_points=a.init_points).scaled(a.iterations)
     on = run(train, test, a.scene, base, a.adapter, a.downscale)
     off = run(train, test, a.scene, dataclasses.replace(base, geometry=False), a.adapter, a.downscale)
     print(json.dumps({"geometry_on": {"median_depth_error": on[0], "ms_per_it": on[1], "gaussians": on[2]},
