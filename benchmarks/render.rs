@@ -43,17 +43,52 @@ fn median(mut v: Vec<f64>) -> f64 {
 fn main() {
     let choice = AdapterChoice::resolve(None);
     let ctx = GpuContext::new_profiled(&choice).expect("a device with timestamp queries");
-    let commit = std::process::Command::new("git").args(["rev-parse", "--short", "HEAD"]).output().map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string()).unwrap_or_default();
-    println!("gs2m render benchmark — adapter: {} ({}, {}), commit {commit}", ctx.report.name, ctx.report.backend, ctx.report.device_type);
-    println!("{:>7} {:>9} {:>9} | {:>8} {:>8} {:>8} {:>8} | {:>8} {:>8} {:>8} | {:>9} {:>6}",
-        "N", "image", "isects", "project", "sort+bin", "raster", "fwd ms", "bwd rast", "bwd rest", "bwd ms", "Mspl·px/s", "b/f");
+    let commit = std::process::Command::new("git")
+        .args(["rev-parse", "--short", "HEAD"])
+        .output()
+        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+        .unwrap_or_default();
+    println!(
+        "gs2m render benchmark — adapter: {} ({}, {}), commit {commit}",
+        ctx.report.name, ctx.report.backend, ctx.report.device_type
+    );
+    println!(
+        "{:>7} {:>9} {:>9} | {:>8} {:>8} {:>8} {:>8} | {:>8} {:>8} {:>8} | {:>9} {:>6}",
+        "N",
+        "image",
+        "isects",
+        "project",
+        "sort+bin",
+        "raster",
+        "fwd ms",
+        "bwd rast",
+        "bwd rest",
+        "bwd ms",
+        "Mspl·px/s",
+        "b/f"
+    );
     for n in [10_000, 100_000] {
         let s = scene(n, 7);
-        let splats = Splats { means: &s.means, quats: &s.quats, scales: &s.scales, opacities: &s.opacities, colors: &s.colors, num_coeffs: 1, sh_degree: None, features: &[], num_features: 0 };
+        let splats = Splats {
+            means: &s.means,
+            quats: &s.quats,
+            scales: &s.scales,
+            opacities: &s.opacities,
+            colors: &s.colors,
+            num_coeffs: 1,
+            sh_degree: None,
+            features: &[],
+            num_features: 0,
+        };
         let g = GaussianBuffers::upload(&ctx, &splats).unwrap();
         for size in [128u32, 256, 512] {
             let f = size as f32;
-            let camera = Camera { viewmat: [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]], k: [[1.6 * f, 0.0, f / 2.0], [0.0, 1.6 * f, f / 2.0], [0.0, 0.0, 1.0]], width: size, height: size };
+            let camera = Camera {
+                viewmat: [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]],
+                k: [[1.6 * f, 0.0, f / 2.0], [0.0, 1.6 * f, f / 2.0], [0.0, 0.0, 1.0]],
+                width: size,
+                height: size,
+            };
             let opts = RenderOptions::default();
             let pixels = (size * size) as usize;
             let grads = GBufferGrads { color: vec![1e-3; pixels * 3], depth: vec![1e-4; pixels], ..Default::default() };
@@ -86,7 +121,12 @@ fn main() {
             }
             let t = |k: &str| per_kernel.get(k).map(|v| median(v.clone())).unwrap_or(0.0);
             let project = t("project");
-            let sort_bin = t("bin_keys") + t("sort_pairs") + t("bin_count") + t("exclusive_scan") + t("bin_emit") + t("bin_ranges");
+            let sort_bin = t("bin_keys")
+                + t("sort_pairs")
+                + t("bin_count")
+                + t("exclusive_scan")
+                + t("bin_emit")
+                + t("bin_ranges");
             let raster = t("rasterize");
             let fwd = project + sort_bin + raster;
             let bwd_raster = t("rasterize_backward");
@@ -95,8 +135,15 @@ fn main() {
             let evals = isects as f64 * 256.0;
             println!("{n:>7} {:>9} {isects:>9} | {project:>8.2} {sort_bin:>8.2} {raster:>8.2} {fwd:>8.2} | {bwd_raster:>8.2} {bwd_rest:>8.2} {bwd:>8.2} | {:>9.1} {:>6.2}",
                 format!("{size}x{size}"), evals / (raster * 1e-3) / 1e6, bwd / fwd);
-            println!("{:>29} wall-clock incl. host: forward {:.1} ms, backward {:.1} ms", "", median(wall.0), median(wall.1));
+            println!(
+                "{:>29} wall-clock incl. host: forward {:.1} ms, backward {:.1} ms",
+                "",
+                median(wall.0),
+                median(wall.1)
+            );
         }
     }
-    println!("Mspl·px/s = intersections × 256 pixels / rasterize time (every tile pixel tests every splat of its list).");
+    println!(
+        "Mspl·px/s = intersections × 256 pixels / rasterize time (every tile pixel tests every splat of its list)."
+    );
 }

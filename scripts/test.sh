@@ -27,7 +27,8 @@ python -m pip install -q "maturin>=1.7,<2" pytest mypy scikit-image
 echo "== building the gs2m wheel"
 python -m pip install -q "$root"
 
-# 3. Rust: every kernel against the reference, gradients against finite differences.
+# 3. Rust: formatting, then every kernel against the reference, gradients against finite differences.
+cargo fmt --all --check
 echo "== cargo test (adapter: $GS2M_ADAPTER)"
 cargo test --release -p gs2m-core
 

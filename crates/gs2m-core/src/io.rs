@@ -9,7 +9,12 @@ use crate::error::{Error, Result};
 pub fn read_image(path: &Path) -> Result<(Vec<u8>, usize, usize, usize)> {
     let bytes = std::fs::read(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
     let decoded = image::load_from_memory(&bytes).map_err(|e| {
-        Error::bad_input(path.display().to_string(), format!("cannot decode the image ({e}); is it a valid PNG or JPEG? Re-export it or remove it from the folder"))
+        Error::bad_input(
+            path.display().to_string(),
+            format!(
+                "cannot decode the image ({e}); is it a valid PNG or JPEG? Re-export it or remove it from the folder"
+            ),
+        )
     })?;
     let (w, h) = (decoded.width() as usize, decoded.height() as usize);
     let (data, c) = match decoded.color().channel_count() {

@@ -4,7 +4,6 @@
 
 mod common;
 
-
 use gs2m_core::gpu::GpuContext;
 use gs2m_core::reference::adam as r;
 use gs2m_core::reference::SplitMix64;
@@ -60,7 +59,13 @@ fn step(ctx: &GpuContext, t: &Tensors, grad: &[f32], n: usize, p: &AdamParams) {
 }
 
 fn reference_params(p: &AdamParams) -> r::AdamParams {
-    r::AdamParams { lr: f64::from(p.lr), beta1: f64::from(p.beta1), beta2: f64::from(p.beta2), eps: f64::from(p.eps), step: p.step }
+    r::AdamParams {
+        lr: f64::from(p.lr),
+        beta1: f64::from(p.beta1),
+        beta2: f64::from(p.beta2),
+        eps: f64::from(p.eps),
+        step: p.step,
+    }
 }
 
 fn d(v: &[f32]) -> Vec<f64> {
@@ -73,7 +78,8 @@ fn compare(ctx: &GpuContext, n: usize, eps: f32, seed: u64) -> (f64, f64) {
     let fresh: Vec<bool> = (0..n).map(|_| rng.below(10) == 0).collect();
     let param: Vec<f32> = (0..n).map(|_| rng.uniform(-2.0, 2.0) as f32).collect();
     // Some elements start with moments from earlier steps, fresh ones with zeros.
-    let m: Vec<f32> = (0..n).map(|i| if fresh[i] || rng.below(2) == 0 { 0.0 } else { (1e-3 * rng.normal()) as f32 }).collect();
+    let m: Vec<f32> =
+        (0..n).map(|i| if fresh[i] || rng.below(2) == 0 { 0.0 } else { (1e-3 * rng.normal()) as f32 }).collect();
     let v: Vec<f32> = m.iter().map(|&mi| if mi == 0.0 { 0.0 } else { (1e-6 * rng.next_f64()) as f32 }).collect();
     let t = upload(ctx, &param, &m, &v);
     let (mut rp, mut rm, mut rv) = (d(&param), d(&m), d(&v));
@@ -166,7 +172,13 @@ fn fresh_elements_stay_untouched_and_momentum_carries_others() {
     let gm: Vec<f32> = ctx.read(&t.m, 4).unwrap();
     let gv: Vec<f32> = ctx.read(&t.v, 4).unwrap();
     assert_eq!((p[0].to_bits(), gm[0], gv[0]), (0.5f32.to_bits(), 0.0, 0.0), "the fresh element changed");
-    assert!(p[1] < 0.5 && gm[1] < m[1] && gv[1] < v[1], "momentum must keep moving element 1: {} {} {}", p[1], gm[1], gv[1]);
+    assert!(
+        p[1] < 0.5 && gm[1] < m[1] && gv[1] < v[1],
+        "momentum must keep moving element 1: {} {} {}",
+        p[1],
+        gm[1],
+        gv[1]
+    );
     assert_eq!(p[2], 0.5, "m = 0 gives no step");
     assert!(gv[2] < v[2], "v decays even without a gradient");
     assert!(p[3] > 0.5, "a negative gradient moves the parameter up");
@@ -182,14 +194,14 @@ fn adam_rejects_bad_parameters_and_buffers() {
     let mut enc = ctx.device.create_command_encoder(&Default::default());
     let ok = AdamParams::default();
     let cases: [(&wgpu::Buffer, &wgpu::Buffer, AdamParams); 4] = [
-        (&small, &c, ok),                                  // m too small for n = 64
-        (&b, &a, ok),                                      // m aliases grad
-        (&b, &c, AdamParams { step: 0, ..ok }),            // steps are 1-based
-        (&b, &c, AdamParams { beta2: 1.0, ..ok }),         // β2 outside [0, 1)
+        (&small, &c, ok),                          // m too small for n = 64
+        (&b, &a, ok),                              // m aliases grad
+        (&b, &c, AdamParams { step: 0, ..ok }),    // steps are 1-based
+        (&b, &c, AdamParams { beta2: 1.0, ..ok }), // β2 outside [0, 1)
     ];
     for (m, v, p) in cases {
-        let err = adam_step(&ctx, &mut enc, &ctx.buffer_zeroed::<f32>("param", 64).unwrap(), &a, m, v, 64, &p).unwrap_err();
+        let err =
+            adam_step(&ctx, &mut enc, &ctx.buffer_zeroed::<f32>("param", 64).unwrap(), &a, m, v, 64, &p).unwrap_err();
         assert!(matches!(err, Error::BadInput { .. }), "{err}");
     }
 }
-

@@ -56,7 +56,9 @@ fn every_geometry_kernel_validates_on_core_wgsl_within_default_limits() {
         assert!(wg.iter().product::<u32>() <= 256, "{}: workgroup {wg:?}", spec.key());
         let mut layouter = naga::proc::Layouter::default();
         layouter.update(module.to_ctx()).unwrap();
-        for (name, size) in [("GeoParams", std::mem::size_of::<GeoParams>()), ("MvParams", std::mem::size_of::<multiview::MvParams>())] {
+        for (name, size) in
+            [("GeoParams", std::mem::size_of::<GeoParams>()), ("MvParams", std::mem::size_of::<multiview::MvParams>())]
+        {
             if let Some((h, _)) = module.types.iter().find(|(_, t)| t.name.as_deref() == Some(name)) {
                 assert_eq!(layouter[h].size as usize, size, "{name} size differs between Rust and WGSL");
             }
@@ -154,7 +156,10 @@ impl DnCase {
         let terms = ctx.buffer_zeroed::<f32>("terms", 4).unwrap();
         let cam = f32_camera(&self.cam);
         let view = |b, stride| ImageView { buffer: b, stride, offset: 0 };
-        run(ctx, |enc| depth_normal_loss(ctx, enc, view(&gb, 10 + f), view(&img, 3), view(&vg, 9 + f), &cam, f, weight, &terms).unwrap());
+        run(ctx, |enc| {
+            depth_normal_loss(ctx, enc, view(&gb, 10 + f), view(&img, 3), view(&vg, 9 + f), &cam, f, weight, &terms)
+                .unwrap()
+        });
         let raw: Vec<f32> = ctx.read(&vg, n * vs).unwrap();
         let fu = f as usize;
         let g = (0..n)
@@ -230,7 +235,11 @@ fn normal_from_depth_matches_the_true_normal_on_a_plane_and_a_sphere() {
             assert!(angle < angle_tol, "{what} pixel ({x}, {y}): {angle} rad off the true normal");
         }
         let (gpu, _, _) = case.gpu(&ctx, 1.0);
-        assert!((gpu as f64) < loss_tol && case.reference() < loss_tol, "{what}: L_dn {gpu} (reference {}) should vanish", case.reference());
+        assert!(
+            (gpu as f64) < loss_tol && case.reference() < loss_tol,
+            "{what}: L_dn {gpu} (reference {}) should vanish",
+            case.reference()
+        );
     }
 }
 
@@ -240,7 +249,10 @@ fn smooth_case(w: usize, h: usize, seed: u64) -> DnCase {
     let mut rng = SplitMix64::new(seed + 1);
     c.normal.iter_mut().for_each(|v| *v = (*v * 0.8 + rng.uniform(-0.3, 0.3)) as f32 as f64);
     c.alpha.iter_mut().for_each(|a| *a = rng.uniform(0.5, 0.99) as f32 as f64);
-    c.depth.iter_mut().enumerate().for_each(|(p, d)| *d = (*d * (1.0 + 0.02 * ((p % w) as f64 * 0.3).sin())) as f32 as f64);
+    c.depth
+        .iter_mut()
+        .enumerate()
+        .for_each(|(p, d)| *d = (*d * (1.0 + 0.02 * ((p % w) as f64 * 0.3).sin())) as f32 as f64);
     c
 }
 
@@ -284,7 +296,14 @@ fn depth_normal_gradients_match_finite_differences() {
     for p in 0..n {
         for ch in 0..5 {
             let eval = |delta: f64| {
-                let mut c = DnCase { cam: case.cam.clone(), depth: case.depth.clone(), normal: case.normal.clone(), alpha: case.alpha.clone(), image: case.image.clone(), features: 1 };
+                let mut c = DnCase {
+                    cam: case.cam.clone(),
+                    depth: case.depth.clone(),
+                    normal: case.normal.clone(),
+                    alpha: case.alpha.clone(),
+                    image: case.image.clone(),
+                    features: 1,
+                };
                 match ch {
                     0 => c.depth[p] += delta,
                     1..=3 => c.normal[3 * p + ch - 1] += delta,
@@ -325,8 +344,30 @@ fn bad_inputs_are_rejected_with_their_names() {
     assert!(matches!(&e, Error::BadInput { what, .. } if what.contains("log_scales")), "{e}");
     let cam = f32_camera(&camera([0.0, 0.0, -4.0], [0.0; 3], 20, 10));
     let v = |b| ImageView { buffer: b, stride: 10, offset: 0 };
-    let e = depth_normal_loss(&ctx, &mut enc, v(&big), ImageView { buffer: &small, stride: 3, offset: 0 }, v(&other), &cam, 1, 1.0, &other).unwrap_err();
+    let e = depth_normal_loss(
+        &ctx,
+        &mut enc,
+        v(&big),
+        ImageView { buffer: &small, stride: 3, offset: 0 },
+        v(&other),
+        &cam,
+        1,
+        1.0,
+        &other,
+    )
+    .unwrap_err();
     assert!(matches!(&e, Error::BadInput { .. }), "{e}");
-    let e = depth_normal_loss(&ctx, &mut enc, v(&big), ImageView { buffer: &big, stride: 3, offset: 0 }, v(&big), &cam, 0, 1.0, &other).unwrap_err();
+    let e = depth_normal_loss(
+        &ctx,
+        &mut enc,
+        v(&big),
+        ImageView { buffer: &big, stride: 3, offset: 0 },
+        v(&big),
+        &cam,
+        0,
+        1.0,
+        &other,
+    )
+    .unwrap_err();
     assert!(e.to_string().contains("v_gbuffer"), "{e}");
 }

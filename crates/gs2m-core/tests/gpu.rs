@@ -56,13 +56,15 @@ fn a_kernel_binds_by_name_and_runs_past_65535_workgroups() {
 #[test]
 fn a_missing_or_extra_binding_is_an_error_naming_it() {
     let ctx = common::gpu();
-    let kernel = Kernel::get(&ctx, &KernelSpec { source: ADD_ONE, entry: "add_one", consts: vec![("BIAS", 1)] }).unwrap();
+    let kernel =
+        Kernel::get(&ctx, &KernelSpec { source: ADD_ONE, entry: "add_one", consts: vec![("BIAS", 1)] }).unwrap();
     let a = ctx.buffer_zeroed::<u32>("a", 4).unwrap();
     let mut enc = ctx.device.create_command_encoder(&Default::default());
     let mut pass = enc.begin_compute_pass(&Default::default());
     let missing = kernel.dispatch(&ctx, &mut pass, &[("src", &a)], [1, 1, 1]).unwrap_err().to_string();
     assert!(missing.contains("'dst'"), "{missing}");
-    let extra = kernel.dispatch(&ctx, &mut pass, &[("src", &a), ("dst", &a), ("oops", &a)], [1, 1, 1]).unwrap_err().to_string();
+    let extra =
+        kernel.dispatch(&ctx, &mut pass, &[("src", &a), ("dst", &a), ("oops", &a)], [1, 1, 1]).unwrap_err().to_string();
     assert!(extra.contains("'oops'"), "{extra}");
 }
 
@@ -72,5 +74,10 @@ fn an_allocation_over_the_limit_names_its_size() {
     let huge = (ctx.limits.max_storage_buffer_binding_size / 4 + 1) as usize;
     let err = ctx.buffer_zeroed::<u32>("too-big", huge).unwrap_err();
     let text = err.to_string();
-    assert!(matches!(err, Error::OutOfMemory { .. }) && text.contains("too-big") && text.contains(&((huge * 4) as u64).to_string()), "{text}");
+    assert!(
+        matches!(err, Error::OutOfMemory { .. })
+            && text.contains("too-big")
+            && text.contains(&((huge * 4) as u64).to_string()),
+        "{text}"
+    );
 }

@@ -5,7 +5,6 @@
 
 mod common;
 
-
 use gs2m_core::gpu::{kernel, GpuContext};
 use gs2m_core::loss::{self, image, ImageView};
 use gs2m_core::reference::loss as r;
@@ -63,7 +62,8 @@ fn pack(rng: &mut SplitMix64, values: &[f32], channels: usize, stride: usize, of
     let pixels = values.len() / channels;
     let mut out: Vec<f32> = (0..pixels * stride).map(|_| rng.uniform(-3.0, 3.0) as f32).collect();
     for p in 0..pixels {
-        out[p * stride + offset..p * stride + offset + channels].copy_from_slice(&values[p * channels..(p + 1) * channels]);
+        out[p * stride + offset..p * stride + offset + channels]
+            .copy_from_slice(&values[p * channels..(p + 1) * channels]);
     }
     out
 }
@@ -86,7 +86,16 @@ struct L1DssimRun {
 }
 
 #[allow(clippy::too_many_arguments)]
-fn gpu_l1_dssim(ctx: &GpuContext, seed: u64, pred: &[f32], target: &[f32], weights: Option<&[f32]>, (w, h): (usize, usize), layout: Layout, weight: f64) -> L1DssimRun {
+fn gpu_l1_dssim(
+    ctx: &GpuContext,
+    seed: u64,
+    pred: &[f32],
+    target: &[f32],
+    weights: Option<&[f32]>,
+    (w, h): (usize, usize),
+    layout: Layout,
+    weight: f64,
+) -> L1DssimRun {
     let mut rng = SplitMix64::new(seed);
     let [(ps, po), (ts, to), (gs, _)] = layout;
     let pred_buf = ctx.buffer_from("pred", &pack(&mut rng, pred, 3, ps, po)).unwrap();
@@ -97,7 +106,8 @@ fn gpu_l1_dssim(ctx: &GpuContext, seed: u64, pred: &[f32], target: &[f32], weigh
     let grad_buf = ctx.buffer_from("grad", &grad_before).unwrap();
     let weight_buf = weights.map(|pw| ctx.buffer_from("pixel weights", pw).unwrap());
     let terms = ctx.buffer_from("terms", &[-7.0f32; 4]).unwrap();
-    let view = |buffer, (stride, offset): (usize, usize)| ImageView { buffer, stride: stride as u32, offset: offset as u32 };
+    let view =
+        |buffer, (stride, offset): (usize, usize)| ImageView { buffer, stride: stride as u32, offset: offset as u32 };
     let mut enc = ctx.device.create_command_encoder(&Default::default());
     loss::l1_dssim(
         ctx,
@@ -248,7 +258,12 @@ fn reference_gradient_matches_central_differences() {
             p[i] = pred[i] - H_STEP;
             let down = r::l1_dssim(&p, &target, w, h, LAMBDA, WEIGHT, weights).0;
             let fd = (up - down) / (2.0 * H_STEP);
-            assert!((fd - grad[i]).abs() <= FD_TOL * max, "element {i} (weights {}): analytic {} vs fd {fd}", weights.is_some(), grad[i]);
+            assert!(
+                (fd - grad[i]).abs() <= FD_TOL * max,
+                "element {i} (weights {}): analytic {} vs fd {fd}",
+                weights.is_some(),
+                grad[i]
+            );
             if !(0.0..=1.0).contains(&pred[i]) {
                 assert_eq!(grad[i], 0.0, "clamped element {i} must have no gradient");
             }
@@ -301,7 +316,11 @@ fn gpu_l1_dssim_matches_the_reference_at_awkward_sizes() {
                 let added: Vec<f64> = after.iter().zip(&before).map(|(a, b)| a - b).collect();
                 for (i, p) in pred.iter().enumerate() {
                     if !(0.0..=1.0).contains(p) {
-                        assert_eq!(after[i].to_bits(), before[i].to_bits(), "{what}: clamped element {i} got a gradient");
+                        assert_eq!(
+                            after[i].to_bits(),
+                            before[i].to_bits(),
+                            "{what}: clamped element {i} got a gradient"
+                        );
                     }
                 }
                 let (e, n) = grad_errors(&added, &grad);
@@ -312,7 +331,10 @@ fn gpu_l1_dssim_matches_the_reference_at_awkward_sizes() {
                 // The documented relation between the terms and the loss value.
                 let mean_pw = pw64.as_ref().map_or(1.0, |p| p.iter().sum::<f64>() / p.len() as f64);
                 let implied = WEIGHT * ((1.0 - LAMBDA) * t[0] + LAMBDA * (mean_pw - t[1]));
-                assert!((implied - value).abs() <= 4.0 * TERMS_TOL * WEIGHT, "{what}: value {value} vs from terms {implied}");
+                assert!(
+                    (implied - value).abs() <= 4.0 * TERMS_TOL * WEIGHT,
+                    "{what}: value {value} vs from terms {implied}"
+                );
                 (worst, worst_norm, worst_terms) = (worst.max(e), worst_norm.max(n), worst_terms.max(te));
             }
         }
@@ -332,7 +354,8 @@ fn gpu_l1_dssim_of_an_image_with_itself() {
     // The gradient vanishes up to f32 rounding of terms that cancel exactly in real arithmetic
     // (S/D against A/(C·D)): bound it far below one L1 step K·(1 − λ), K = 1/(3·W·H).
     let k = 1.0 / (3 * w * h) as f64;
-    let added: Vec<f64> = run.grad_after.iter().zip(&run.grad_before).map(|(a, b)| f64::from(*a) - f64::from(*b)).collect();
+    let added: Vec<f64> =
+        run.grad_after.iter().zip(&run.grad_before).map(|(a, b)| f64::from(*a) - f64::from(*b)).collect();
     let max = added.iter().fold(0.0f64, |m, g| m.max(g.abs()));
     eprintln!("l1_dssim(x, x): max |grad| = {:.2e} K", max / k);
     assert!(max <= 1e-3 * k, "gradient at the optimum {max:.3e} (K = {k:.3e})");
@@ -348,7 +371,10 @@ fn gpu_losses_are_deterministic() {
     let pw = weights_image(&mut rng, w, h);
     let a = gpu_l1_dssim(&ctx, 31, &pred, &target, Some(&pw), (w, h), GBUFFER_LAYOUT, WEIGHT);
     let b = gpu_l1_dssim(&ctx, 31, &pred, &target, Some(&pw), (w, h), GBUFFER_LAYOUT, WEIGHT);
-    assert!(a.grad_after.iter().zip(&b.grad_after).all(|(x, y)| x.to_bits() == y.to_bits()), "l1_dssim gradient bits differ");
+    assert!(
+        a.grad_after.iter().zip(&b.grad_after).all(|(x, y)| x.to_bits() == y.to_bits()),
+        "l1_dssim gradient bits differ"
+    );
     assert_eq!(a.terms.map(f32::to_bits), b.terms.map(f32::to_bits), "l1_dssim terms differ");
     let case = BceCase::new(32, w, h);
     let (g1, t1) = case.run(&ctx);
@@ -394,7 +420,8 @@ impl BceCase {
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         let (w, h) = (self.w as u32, self.h as u32);
         let view = |buffer, stride, offset| ImageView { buffer, stride, offset };
-        loss::bce(ctx, &mut enc, view(&pred, 5, 3), view(&mask, 1, 0), view(&grad, 2, 1), w, h, WEIGHT as f32, &terms).unwrap();
+        loss::bce(ctx, &mut enc, view(&pred, 5, 3), view(&mask, 1, 0), view(&grad, 2, 1), w, h, WEIGHT as f32, &terms)
+            .unwrap();
         ctx.queue.submit([enc.finish()]);
         let t: Vec<f32> = ctx.read(&terms, 4).unwrap();
         assert_eq!(&t[1..], &[-7.0; 3], "bce wrote past terms[0]");
@@ -415,7 +442,13 @@ fn gpu_bce_matches_the_reference() {
             assert_eq!(grad[2 * i].to_bits(), case.grad[2 * i].to_bits(), "{w}×{h}: channel 0 of pixel {i} changed");
             let added = f64::from(grad[2 * i + 1]) - f64::from(case.grad[2 * i + 1]);
             let e = (added - reference[i]).abs() / (reference[i].abs() + scale);
-            assert!(e <= BCE_GRAD_TOL, "{w}×{h} pixel {i} (a {}, m {}): {added} vs {}", case.alpha[i], case.mask[i], reference[i]);
+            assert!(
+                e <= BCE_GRAD_TOL,
+                "{w}×{h} pixel {i} (a {}, m {}): {added} vs {}",
+                case.alpha[i],
+                case.mask[i],
+                reference[i]
+            );
             worst_grad = worst_grad.max(e);
         }
         let mean = value / WEIGHT;
@@ -468,4 +501,3 @@ fn losses_reject_bad_views() {
     let err = loss::bce(&ctx, &mut enc, v(&big, 1, 0), v(&big, 1, 0), v(&big, 1, 0), 16, 16, 1.0, &terms).unwrap_err();
     assert!(matches!(err, Error::BadInput { .. }), "{err}");
 }
-

@@ -34,11 +34,7 @@ fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
     a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
 fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
+    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 }
 fn norm(a: [f64; 3]) -> f64 {
     dot(a, a).sqrt()
@@ -103,10 +99,7 @@ fn unit_spec(n: usize) -> m::VolumeSpec {
 
 /// Max |sdf(vertex)| in voxels.
 fn max_error_voxels(mesh: &m::Mesh, sdf: &dyn Fn([f64; 3]) -> f64, voxel: f64) -> f64 {
-    mesh.vertices
-        .iter()
-        .map(|&p| sdf(f64v(p)).abs() / voxel)
-        .fold(0.0, f64::max)
+    mesh.vertices.iter().map(|&p| sdf(f64v(p)).abs() / voxel).fold(0.0, f64::max)
 }
 
 fn tmp_dir(name: &str) -> PathBuf {
@@ -162,11 +155,7 @@ fn icosahedron_cameras(target: [f64; 3], dist: f64, size: usize, focal: f64) -> 
     dirs.iter()
         .map(|d| {
             let d = normalize(*d);
-            let eye = [
-                target[0] + dist * d[0],
-                target[1] + dist * d[1],
-                target[2] + dist * d[2],
-            ];
+            let eye = [target[0] + dist * d[0], target[1] + dist * d[1], target[2] + dist * d[2]];
             look_at(eye, target, size, focal)
         })
         .collect()
@@ -215,9 +204,7 @@ const BACKGROUND_RADIUS: f64 = 6.0;
 /// Ray-casts the shapes in front of a distant background: z-depth (0 = miss), colour, and the index of the shape hit.
 fn render(cam: &m::Camera, shapes: &[Shape]) -> (Vec<f32>, Vec<f32>, Vec<Option<usize>>) {
     let r = cam.world_to_camera;
-    let rt = |v: [f64; 3]| -> [f64; 3] {
-        std::array::from_fn(|c| r[0][c] * v[0] + r[1][c] * v[1] + r[2][c] * v[2])
-    };
+    let rt = |v: [f64; 3]| -> [f64; 3] { std::array::from_fn(|c| r[0][c] * v[0] + r[1][c] * v[1] + r[2][c] * v[2]) };
     let t = [r[0][3], r[1][3], r[2][3]];
     let eye = rt(t).map(|x| -x);
     let (w, h) = (cam.width, cam.height);
@@ -226,11 +213,8 @@ fn render(cam: &m::Camera, shapes: &[Shape]) -> (Vec<f32>, Vec<f32>, Vec<Option<
     let mut hit = vec![None; w * h];
     for py in 0..h {
         for px in 0..w {
-            let dc = [
-                (px as f64 + 0.5 - cam.k[0][2]) / cam.k[0][0],
-                (py as f64 + 0.5 - cam.k[1][2]) / cam.k[1][1],
-                1.0,
-            ];
+            let dc =
+                [(px as f64 + 0.5 - cam.k[0][2]) / cam.k[0][0], (py as f64 + 0.5 - cam.k[1][2]) / cam.k[1][1], 1.0];
             let dw = rt(dc); // camera z component 1, so the ray parameter is the z-depth
             let mut best: Option<(f64, usize)> = None;
             for (si, s) in shapes.iter().enumerate() {
@@ -244,21 +228,13 @@ fn render(cam: &m::Camera, shapes: &[Shape]) -> (Vec<f32>, Vec<f32>, Vec<Option<
             if let Some((tt, si)) = best {
                 depth[i] = tt as f32;
                 hit[i] = Some(si);
-                let rgb = if si == 0 {
-                    [0.9, 0.2, 0.1]
-                } else {
-                    [0.1, 0.8, 0.3]
-                };
+                let rgb = if si == 0 { [0.9, 0.2, 0.1] } else { [0.1, 0.8, 0.3] };
                 color[i * 3..i * 3 + 3].copy_from_slice(&rgb);
             } else {
                 // A distant background (the inside of a sphere of radius BACKGROUND_RADIUS), as in
                 // any real capture: without it, free space beside a silhouette is never observed
                 // and Open3D's rule leaves fins along sharp edges.
-                let (a, b, cc) = (
-                    dot(dw, dw),
-                    2.0 * dot(dw, eye),
-                    dot(eye, eye) - BACKGROUND_RADIUS.powi(2),
-                );
+                let (a, b, cc) = (dot(dw, dw), 2.0 * dot(dw, eye), dot(eye, eye) - BACKGROUND_RADIUS.powi(2));
                 let tt = (-b + (b * b - 4.0 * a * cc).sqrt()) / (2.0 * a);
                 depth[i] = tt as f32;
                 color[i * 3..i * 3 + 3].copy_from_slice(&[0.5, 0.5, 0.5]);
@@ -282,10 +258,7 @@ fn fuse(
         .iter()
         .map(|c| {
             let (d, col, hit) = render(c, shapes);
-            let mask: Vec<bool> = hit
-                .iter()
-                .map(|h| h.is_none_or(|s| !masked.contains(&s)))
-                .collect();
+            let mask: Vec<bool> = hit.iter().map(|h| h.is_none_or(|s| !masked.contains(&s))).collect();
             (d, col, mask)
         })
         .collect();
@@ -320,10 +293,7 @@ fn chunks_cover_every_cell_exactly_once_and_overlap_by_one_voxel() {
         assert_eq!(regions.len(), spec.chunk_count(c));
         for r in &regions {
             for a in 0..3 {
-                assert!(
-                    r.dims[a] >= 2 && r.dims[a] <= c,
-                    "chunk {r:?} with size {c}"
-                );
+                assert!(r.dims[a] >= 2 && r.dims[a] <= c, "chunk {r:?} with size {c}");
                 assert!(r.offset[a] + r.dims[a] <= spec.dims[a]);
             }
             for z in r.offset[2]..r.offset[2] + r.dims[2] - 1 {
@@ -334,10 +304,7 @@ fn chunks_cover_every_cell_exactly_once_and_overlap_by_one_voxel() {
                 }
             }
         }
-        assert!(
-            hits.iter().all(|&h| h == 1),
-            "chunk size {c}: some cell not covered exactly once"
-        );
+        assert!(hits.iter().all(|&h| h == 1), "chunk size {c}: some cell not covered exactly once");
     }
     assert!(spec.chunks(1).is_err());
 }
@@ -378,10 +345,7 @@ fn tables_are_consistent_with_themselves() {
                 used |= 1 << e;
             }
         }
-        assert_eq!(
-            used, t.edge[case],
-            "case {case}: triangles do not use exactly the crossing edges"
-        );
+        assert_eq!(used, t.edge[case], "case {case}: triangles do not use exactly the crossing edges");
         // Complement cases have the same crossing edges.
         assert_eq!(t.edge[case], t.edge[255 - case]);
         // An edge crosses iff its corners differ in sign.
@@ -421,10 +385,7 @@ fn tables_are_consistent_with_themselves() {
         max_tris = max_tris.max(t.triangles[case].len());
     }
     println!("most triangles in one case: {max_tris}");
-    assert!(
-        max_tris <= 5,
-        "classic marching cubes needs at most 5 triangles per cell, got {max_tris}"
-    );
+    assert!(max_tris <= 5, "classic marching cubes needs at most 5 triangles per cell, got {max_tris}");
 }
 
 #[test]
@@ -446,17 +407,11 @@ fn sphere_sdf_gives_a_closed_accurate_mesh_with_outward_normals() {
         min_dot = min_dot.min(dot(f64v(*n), normalize(sub(f64v(*p), c))));
     }
     println!("analytic sphere: min normal·radial {min_dot:.4}");
-    assert!(
-        min_dot > 0.95,
-        "normals must point outward (toward positive TSDF), min dot {min_dot}"
-    );
+    assert!(min_dot > 0.95, "normals must point outward (toward positive TSDF), min dot {min_dot}");
     // Colours are interpolated from the voxel colours (here a function of position).
     for (p, col) in mesh.vertices.iter().zip(&mesh.colors) {
         let want = ((p[0] as f64 + 1.0) / 2.0 * 255.0).round();
-        assert!(
-            (f64::from(col[0]) - want).abs() <= 1.0,
-            "colour {col:?} at {p:?}"
-        );
+        assert!((f64::from(col[0]) - want).abs() <= 1.0, "colour {col:?} at {p:?}");
         assert_eq!(col[2], 64);
     }
 }
@@ -481,10 +436,7 @@ fn chunked_extraction_equals_single_chunk_extraction() {
     let spec = unit_spec(48);
     let fields: [(&str, Sdf); 2] = [
         ("sphere", Box::new(sphere_sdf([0.02, 0.01, -0.03], 0.33))),
-        (
-            "box",
-            Box::new(box_sdf([0.0, 0.03, 0.01], [0.3, 0.2, 0.25])),
-        ),
+        ("box", Box::new(box_sdf([0.0, 0.03, 0.01], [0.3, 0.2, 0.25]))),
     ];
     for (name, sdf) in &fields {
         let whole = m::extract_mesh(&analytic_chunks(&spec, 48, sdf, &|_| true)).expect("mesh");
@@ -492,30 +444,17 @@ fn chunked_extraction_equals_single_chunk_extraction() {
             let chunks = analytic_chunks(&spec, cs, sdf, &|_| true);
             assert!(chunks.len() > 1);
             let chunked = m::extract_mesh(&chunks).expect("mesh");
-            assert_eq!(
-                chunked.vertices.len(),
-                whole.vertices.len(),
-                "{name}, chunk {cs}"
-            );
+            assert_eq!(chunked.vertices.len(), whole.vertices.len(), "{name}, chunk {cs}");
             assert_eq!(chunked.faces.len(), whole.faces.len(), "{name}, chunk {cs}");
-            assert!(
-                chunked == whole,
-                "{name}, chunk size {cs}: chunked mesh differs from the single-chunk mesh"
-            );
+            assert!(chunked == whole, "{name}, chunk size {cs}: chunked mesh differs from the single-chunk mesh");
             // Streaming the chunks in reverse order through the builder changes nothing either.
             let mut b = m::MeshBuilder::new();
             for c in chunks.iter().rev() {
                 b.add(m::extract_chunk(c).expect("chunk"));
             }
-            assert!(
-                b.finish().expect("mesh") == whole,
-                "{name}, chunk {cs}: order-dependent merge"
-            );
+            assert!(b.finish().expect("mesh") == whole, "{name}, chunk {cs}: order-dependent merge");
             let st = m::mesh_stats(&chunked).expect("stats");
-            assert!(
-                st.watertight && st.components == 1,
-                "{name}, chunk {cs}: {st}"
-            );
+            assert!(st.watertight && st.components == 1, "{name}, chunk {cs}: {st}");
         }
     }
 }
@@ -534,11 +473,7 @@ fn random_fields_give_watertight_meshes_in_every_case() {
             for y in 0..n {
                 for x in 0..n {
                     let border = [x, y, z].iter().any(|&i| i == 0 || i == n - 1);
-                    vals[x + n * (y + n * z)] = if border {
-                        1.0
-                    } else {
-                        (rng.uniform() * 2.0 - 1.0) as f32
-                    };
+                    vals[x + n * (y + n * z)] = if border { 1.0 } else { (rng.uniform() * 2.0 - 1.0) as f32 };
                 }
             }
         }
@@ -579,10 +514,7 @@ fn cells_touching_unobserved_voxels_emit_nothing() {
     let mesh = m::extract_mesh(&chunks).expect("mesh");
     let st = m::mesh_stats(&mesh).expect("stats");
     let max_z = mesh.vertices.iter().map(|p| p[2]).fold(f32::MIN, f32::max);
-    assert!(
-        f64::from(max_z) < 0.05,
-        "a vertex at z = {max_z} comes from an unobserved voxel"
-    );
+    assert!(f64::from(max_z) < 0.05, "a vertex at z = {max_z} comes from an unobserved voxel");
     assert!(!st.watertight && st.boundary_edges > 0, "{st}");
     // A field with surface but no observed voxel gives no mesh.
     let unseen = analytic_chunks(&spec, 16, &sdf, &|_| false);
@@ -606,10 +538,7 @@ fn extraction_of_256_cubed_is_fast() {
     let dt = t0.elapsed();
     // The same again, split into the cell scan and the merge.
     let t1 = Instant::now();
-    let surfaces: Vec<_> = chunks
-        .iter()
-        .map(|c| m::extract_chunk(c).expect("chunk"))
-        .collect();
+    let surfaces: Vec<_> = chunks.iter().map(|c| m::extract_chunk(c).expect("chunk")).collect();
     let scan = t1.elapsed();
     let mut builder = m::MeshBuilder::new();
     surfaces.into_iter().for_each(|s| builder.add(s));
@@ -628,10 +557,7 @@ fn extraction_of_256_cubed_is_fast() {
     let single = analytic_chunks(&spec, n, &sdf, &|_| true);
     let t0 = Instant::now();
     let mesh1 = m::extract_mesh(&single).expect("mesh");
-    println!(
-        "marching cubes on {n}³ as one chunk: {:.1} ms",
-        t0.elapsed().as_secs_f64() * 1e3
-    );
+    println!("marching cubes on {n}³ as one chunk: {:.1} ms", t0.elapsed().as_secs_f64() * 1e3);
     assert!(mesh1 == mesh);
     assert!(st.watertight);
 }
@@ -641,14 +567,9 @@ fn extraction_of_256_cubed_is_fast() {
 // ---------------------------------------------------------------------------------------------
 
 fn identity_camera(w: usize, h: usize, f: f64) -> m::Camera {
-    let w2c: [[f64; 4]; 4] =
-        std::array::from_fn(|r| std::array::from_fn(|c| f64::from(u8::from(r == c))));
+    let w2c: [[f64; 4]; 4] = std::array::from_fn(|r| std::array::from_fn(|c| f64::from(u8::from(r == c))));
     m::Camera {
-        k: [
-            [f, 0.0, w as f64 / 2.0],
-            [0.0, f, h as f64 / 2.0],
-            [0.0, 0.0, 1.0],
-        ],
+        k: [[f, 0.0, w as f64 / 2.0], [0.0, f, h as f64 / 2.0], [0.0, 0.0, 1.0]],
         world_to_camera: w2c,
         width: w,
         height: h,
@@ -664,29 +585,11 @@ fn integration_of_a_plane_follows_open3d_rule() {
     let mut chunk = m::TsdfChunk::new(spec, region);
     let d1 = vec![1.0f32; 64 * 64];
     let col = vec![0.5f32; 64 * 64 * 3];
-    let n1 = m::integrate(
-        &mut chunk,
-        &m::DepthView {
-            camera: &cam,
-            depth: &d1,
-            color: Some(&col),
-            mask: None,
-        },
-        10.0,
-    )
-    .expect("integrate");
+    let n1 = m::integrate(&mut chunk, &m::DepthView { camera: &cam, depth: &d1, color: Some(&col), mask: None }, 10.0)
+        .expect("integrate");
     let d2 = vec![1.05f32; 64 * 64];
-    let n2 = m::integrate(
-        &mut chunk,
-        &m::DepthView {
-            camera: &cam,
-            depth: &d2,
-            color: None,
-            mask: None,
-        },
-        10.0,
-    )
-    .expect("integrate");
+    let n2 = m::integrate(&mut chunk, &m::DepthView { camera: &cam, depth: &d2, color: None, mask: None }, 10.0)
+        .expect("integrate");
     assert!(n1 > 0 && n2 > n1);
     let t = spec.truncation as f32;
     for z in 0..16 {
@@ -701,11 +604,7 @@ fn integration_of_a_plane_follows_open3d_rule() {
             (None, None) => (0.0, 1.0),
         };
         assert_eq!(chunk.weight[i], want_w, "z {zc}");
-        assert!(
-            (chunk.tsdf[i] - want_t).abs() < 1e-5,
-            "z {zc}: tsdf {} want {want_t}",
-            chunk.tsdf[i]
-        );
+        assert!((chunk.tsdf[i] - want_t).abs() < 1e-5, "z {zc}: tsdf {} want {want_t}", chunk.tsdf[i]);
         if a.is_some() {
             assert!((chunk.color[i][1] - 0.5).abs() < 1e-6);
         }
@@ -713,43 +612,16 @@ fn integration_of_a_plane_follows_open3d_rule() {
     // Masked-out pixels and depth beyond the cut-off are ignored.
     let mut fresh = m::TsdfChunk::new(spec, region);
     let mask = vec![false; 64 * 64];
-    let n = m::integrate(
-        &mut fresh,
-        &m::DepthView {
-            camera: &cam,
-            depth: &d1,
-            color: None,
-            mask: Some(&mask),
-        },
-        10.0,
-    )
-    .expect("integrate");
+    let n = m::integrate(&mut fresh, &m::DepthView { camera: &cam, depth: &d1, color: None, mask: Some(&mask) }, 10.0)
+        .expect("integrate");
     assert_eq!(n, 0);
-    let n = m::integrate(
-        &mut fresh,
-        &m::DepthView {
-            camera: &cam,
-            depth: &d1,
-            color: None,
-            mask: None,
-        },
-        0.99,
-    )
-    .expect("integrate");
+    let n = m::integrate(&mut fresh, &m::DepthView { camera: &cam, depth: &d1, color: None, mask: None }, 0.99)
+        .expect("integrate");
     assert_eq!(n, 0);
     // Wrong buffer sizes are errors.
     let short = vec![1.0f32; 10];
     assert!(matches!(
-        m::integrate(
-            &mut fresh,
-            &m::DepthView {
-                camera: &cam,
-                depth: &short,
-                color: None,
-                mask: None
-            },
-            10.0
-        ),
+        m::integrate(&mut fresh, &m::DepthView { camera: &cam, depth: &short, color: None, mask: None }, 10.0),
         Err(gs2m_core::Error::BadInput { .. })
     ));
 }
@@ -768,17 +640,8 @@ fn integration_reads_the_nearest_pixel_with_centres_at_half() {
     let mut cam2 = cam;
     cam2.k[0][2] = 2.0;
     let mut chunk = m::TsdfChunk::new(spec, region);
-    m::integrate(
-        &mut chunk,
-        &m::DepthView {
-            camera: &cam2,
-            depth: &depth,
-            color: None,
-            mask: None,
-        },
-        10.0,
-    )
-    .expect("integrate");
+    m::integrate(&mut chunk, &m::DepthView { camera: &cam2, depth: &depth, color: None, mask: None }, 10.0)
+        .expect("integrate");
     // x index 0: centre 0.0125 → u = 3.25 → pixel 3: observed. x index 1: centre 0.0375 → u = 5.75 → pixel 5: none.
     assert!(chunk.weight[chunk.index(0, 0, 3)] > 0.0);
     assert_eq!(chunk.weight[chunk.index(1, 0, 3)], 0.0);
@@ -793,8 +656,7 @@ fn fused_sphere_is_within_half_a_voxel_and_watertight() {
     // surface outward by an amount that grows with the truncation (measured: 0.45 voxel at 2.5,
     // 0.56 at the default 4); below 2.5 voxels some voxels just inside are seen by no view.
     let v = 1.4 / 80.0;
-    let spec =
-        m::VolumeSpec::from_bounds([-0.7; 3], [0.7; 3], Some(v), Some(2.5 * v)).expect("spec");
+    let spec = m::VolumeSpec::from_bounds([-0.7; 3], [0.7; 3], Some(v), Some(2.5 * v)).expect("spec");
     let cams = icosahedron_cameras([0.0; 3], 2.0, 256, 300.0);
     let chunks = fuse(&spec, 48, &cams, &shapes, &[], f32::INFINITY);
     assert_eq!(chunks.len(), 8);
@@ -809,16 +671,8 @@ fn fused_sphere_is_within_half_a_voxel_and_watertight() {
     assert!(st.watertight, "{st}");
     assert_eq!(st.euler_characteristic(), 2);
     // Colour comes from the images (sphere red).
-    let red = clean
-        .colors
-        .iter()
-        .filter(|c| c[0] > 200 && c[1] < 80)
-        .count();
-    assert!(
-        red * 10 > clean.colors.len() * 9,
-        "{red} of {} vertices red",
-        clean.colors.len()
-    );
+    let red = clean.colors.iter().filter(|c| c[0] > 200 && c[1] < 80).count();
+    assert!(red * 10 > clean.colors.len() * 9, "{red} of {} vertices red", clean.colors.len());
 }
 
 #[test]
@@ -832,8 +686,7 @@ fn fused_box_is_within_half_a_voxel_and_watertight() {
     // negative; the bulge grows with the truncation (measured: 0.35 voxel at 1.5, 0.51 at 2,
     // 0.76 at the default 4). Half a voxel needs 1.5; the default must still be within a voxel.
     for (tv, bound) in [(1.5, 0.5), (4.0, 1.0)] {
-        let spec =
-            m::VolumeSpec::from_bounds([-0.6; 3], [0.6; 3], Some(v), Some(tv * v)).expect("spec");
+        let spec = m::VolumeSpec::from_bounds([-0.6; 3], [0.6; 3], Some(v), Some(tv * v)).expect("spec");
         let chunks = fuse(&spec, 40, &cams, &shapes, &[], f32::INFINITY);
         let mesh = m::extract_mesh(&chunks).expect("mesh");
         let clean = m::clean(&mesh, m::Keep::Largest).expect("clean");
@@ -843,10 +696,7 @@ fn fused_box_is_within_half_a_voxel_and_watertight() {
             "fused box, truncation {tv} voxels: raw {}; cleaned {st}; max vertex error {err:.3} voxels",
             m::mesh_stats(&mesh).expect("stats")
         );
-        assert!(
-            err < bound,
-            "truncation {tv}: max vertex error {err} voxels"
-        );
+        assert!(err < bound, "truncation {tv}: max vertex error {err} voxels");
         assert!(st.watertight, "{st}");
         assert_eq!(st.euler_characteristic(), 2);
     }
@@ -854,64 +704,34 @@ fn fused_box_is_within_half_a_voxel_and_watertight() {
 
 #[test]
 fn masked_fusion_ignores_masked_out_depth() {
-    let sphere = Shape::Sphere {
-        c: [-0.3, 0.0, 0.0],
-        r: 0.25,
-    };
-    let cube = Shape::Box {
-        c: [0.35, 0.0, 0.0],
-        h: [0.18, 0.18, 0.18],
-    };
+    let sphere = Shape::Sphere { c: [-0.3, 0.0, 0.0], r: 0.25 };
+    let cube = Shape::Box { c: [0.35, 0.0, 0.0], h: [0.18, 0.18, 0.18] };
     let shapes = [sphere, cube];
-    let spec = m::VolumeSpec::from_bounds(
-        [-0.7; 3],
-        [0.7; 3],
-        Some(1.4 / 70.0),
-        Some(2.5 * 1.4 / 70.0),
-    )
-    .expect("spec");
+    let spec = m::VolumeSpec::from_bounds([-0.7; 3], [0.7; 3], Some(1.4 / 70.0), Some(2.5 * 1.4 / 70.0)).expect("spec");
     let cams = icosahedron_cameras([0.0; 3], 2.2, 224, 260.0);
     let sphere_sdf = sphere_sdf([-0.3, 0.0, 0.0], 0.25);
     let box_sdf = box_sdf([0.35, 0.0, 0.0], [0.18, 0.18, 0.18]);
     let v = spec.voxel_size;
 
     let both = m::extract_mesh(&fuse(&spec, 40, &cams, &shapes, &[], f32::INFINITY)).expect("mesh");
-    let near_box = both
-        .vertices
-        .iter()
-        .filter(|p| box_sdf(f64v(**p)).abs() < v)
-        .count();
+    let near_box = both.vertices.iter().filter(|p| box_sdf(f64v(**p)).abs() < v).count();
     let st = m::mesh_stats(&m::clean(&both, m::Keep::AtLeast(100)).expect("clean")).expect("stats");
     println!("unmasked: {st}");
     assert!(near_box > 100, "unmasked fusion should contain the box");
     assert_eq!(st.components, 2);
 
-    let masked =
-        m::extract_mesh(&fuse(&spec, 40, &cams, &shapes, &[1], f32::INFINITY)).expect("mesh");
+    let masked = m::extract_mesh(&fuse(&spec, 40, &cams, &shapes, &[1], f32::INFINITY)).expect("mesh");
     let st = m::mesh_stats(&masked).expect("stats");
     println!("box masked out: {st}");
-    let worst = masked
-        .vertices
-        .iter()
-        .map(|p| sphere_sdf(f64v(*p)).abs() / v)
-        .fold(0.0, f64::max);
+    let worst = masked.vertices.iter().map(|p| sphere_sdf(f64v(*p)).abs() / v).fold(0.0, f64::max);
     println!("box masked out: max vertex distance to the sphere {worst:.3} voxels");
-    assert!(
-        worst < 1.0,
-        "a vertex lies {worst} voxels off the sphere: masked depth leaked in"
-    );
-    assert!(
-        masked.vertices.iter().all(|p| p[0] < 0.0),
-        "a vertex lies on the masked-out box side"
-    );
+    assert!(worst < 1.0, "a vertex lies {worst} voxels off the sphere: masked depth leaked in");
+    assert!(masked.vertices.iter().all(|p| p[0] < 0.0), "a vertex lies on the masked-out box side");
 }
 
 #[test]
 fn unobserved_volume_is_a_clear_error() {
-    let shapes = [Shape::Sphere {
-        c: [0.0; 3],
-        r: 0.4,
-    }];
+    let shapes = [Shape::Sphere { c: [0.0; 3], r: 0.4 }];
     let spec = m::VolumeSpec::from_bounds([-0.6; 3], [0.6; 3], Some(0.04), None).expect("spec");
     let cams = icosahedron_cameras([0.0; 3], 2.0, 64, 80.0);
     // The depth cut-off (1.0) is below every depth (about 1.6): nothing is observed.
@@ -920,10 +740,7 @@ fn unobserved_volume_is_a_clear_error() {
     let msg = err.to_string();
     println!("{msg}");
     assert!(err.is_empty_volume(), "{err}");
-    assert!(
-        msg.contains("z-depth") && msg.contains("world-to-camera"),
-        "{msg}"
-    );
+    assert!(msg.contains("z-depth") && msg.contains("world-to-camera"), "{msg}");
     // Cameras given as camera-to-world (a common mistake) look away from the volume.
     let flipped: Vec<m::Camera> = cams
         .iter()
@@ -984,10 +801,7 @@ fn clean_keeps_the_chosen_components_and_drops_unused_vertices() {
     let sl = m::mesh_stats(&largest).expect("stats");
     assert_eq!(sl.components, 1);
     assert!(sl.watertight, "{sl}");
-    assert!(
-        largest.vertices.iter().all(|p| p[0] < 0.05),
-        "kept the small sphere"
-    );
+    assert!(largest.vertices.iter().all(|p| p[0] < 0.05), "kept the small sphere");
     let all = m::clean(&mesh, m::Keep::AtLeast(1)).expect("clean");
     let sa = m::mesh_stats(&all).expect("stats");
     assert_eq!(sa.components, 2);
@@ -1004,51 +818,25 @@ fn clean_keeps_the_chosen_components_and_drops_unused_vertices() {
 
 #[test]
 fn stats_detect_boundaries_and_bad_orientation() {
-    let v = vec![
-        [0.0f32, 0.0, 0.0],
-        [1.0, 0.0, 0.0],
-        [0.0, 1.0, 0.0],
-        [1.0, 1.0, 0.0],
-    ];
-    let one = m::Mesh {
-        vertices: v.clone(),
-        faces: vec![[0, 1, 2]],
-        ..m::Mesh::default()
-    };
+    let v = vec![[0.0f32, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 1.0, 0.0]];
+    let one = m::Mesh { vertices: v.clone(), faces: vec![[0, 1, 2]], ..m::Mesh::default() };
     let s = m::mesh_stats(&one).expect("stats");
     assert!(!s.watertight);
     assert_eq!((s.boundary_edges, s.edges, s.components), (3, 3, 1));
     // Two faces sharing edge 1-2 in the same direction: inconsistent orientation.
-    let bad = m::Mesh {
-        vertices: v.clone(),
-        faces: vec![[0, 1, 2], [1, 2, 3]],
-        ..m::Mesh::default()
-    };
+    let bad = m::Mesh { vertices: v.clone(), faces: vec![[0, 1, 2], [1, 2, 3]], ..m::Mesh::default() };
     assert_eq!(m::mesh_stats(&bad).expect("stats").non_manifold_edges, 1);
-    let good = m::Mesh {
-        vertices: v.clone(),
-        faces: vec![[0, 1, 2], [2, 1, 3]],
-        ..m::Mesh::default()
-    };
+    let good = m::Mesh { vertices: v.clone(), faces: vec![[0, 1, 2], [2, 1, 3]], ..m::Mesh::default() };
     assert_eq!(m::mesh_stats(&good).expect("stats").non_manifold_edges, 0);
     // A tetrahedron is watertight with Euler characteristic 2.
     let tet = m::Mesh {
-        vertices: vec![
-            [0.0, 0.0, 0.0],
-            [1.0, 0.0, 0.0],
-            [0.0, 1.0, 0.0],
-            [0.0, 0.0, 1.0],
-        ],
+        vertices: vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
         faces: vec![[0, 2, 1], [0, 1, 3], [1, 2, 3], [0, 3, 2]],
         ..m::Mesh::default()
     };
     let s = m::mesh_stats(&tet).expect("stats");
     assert!(s.watertight && s.euler_characteristic() == 2, "{s}");
-    let broken = m::Mesh {
-        vertices: v,
-        faces: vec![[0, 1, 7]],
-        ..m::Mesh::default()
-    };
+    let broken = m::Mesh { vertices: v, faces: vec![[0, 1, 7]], ..m::Mesh::default() };
     assert!(m::mesh_stats(&broken).is_err());
 }
 
@@ -1058,13 +846,7 @@ fn stats_detect_boundaries_and_bad_orientation() {
 
 fn small_mesh() -> m::Mesh {
     let spec = unit_spec(20);
-    m::extract_mesh(&analytic_chunks(
-        &spec,
-        20,
-        &sphere_sdf([0.0; 3], 0.3),
-        &|_| true,
-    ))
-    .expect("mesh")
+    m::extract_mesh(&analytic_chunks(&spec, 20, &sphere_sdf([0.0; 3], 0.3), &|_| true)).expect("mesh")
 }
 
 #[test]
@@ -1073,21 +855,13 @@ fn ply_round_trip_is_exact_and_atomic() {
     let d = tmp_dir("roundtrip");
     let path = d.join("mesh.ply");
     m::write_ply(&path, &mesh).expect("write");
-    assert_eq!(
-        dir_entries(&d),
-        vec!["mesh.ply".to_string()],
-        "temporary files left behind"
-    );
+    assert_eq!(dir_entries(&d), vec!["mesh.ply".to_string()], "temporary files left behind");
     let back = m::read_ply(&path).expect("read");
     assert!(back == mesh, "round trip changed the mesh");
     let header = std::fs::read(&path).expect("read bytes");
     let text = String::from_utf8_lossy(&header[..400]);
     assert!(text.starts_with("ply\nformat binary_little_endian 1.0\n"));
-    for p in [
-        "property float nx",
-        "property uchar red",
-        "property list uchar int vertex_indices",
-    ] {
+    for p in ["property float nx", "property uchar red", "property list uchar int vertex_indices"] {
         assert!(text.contains(p), "header lacks '{p}'");
     }
     // Overwriting replaces the file whole.
@@ -1097,11 +871,7 @@ fn ply_round_trip_is_exact_and_atomic() {
     assert_eq!(m::read_ply(&path).expect("read").faces.len(), 10);
     assert_eq!(dir_entries(&d), vec!["mesh.ply".to_string()]);
     // Without normals or colours.
-    let bare = m::Mesh {
-        vertices: mesh.vertices.clone(),
-        faces: mesh.faces.clone(),
-        ..m::Mesh::default()
-    };
+    let bare = m::Mesh { vertices: mesh.vertices.clone(), faces: mesh.faces.clone(), ..m::Mesh::default() };
     m::write_ply(&path, &bare).expect("write bare");
     assert!(m::read_ply(&path).expect("read") == bare);
 }
@@ -1121,18 +891,12 @@ fn failed_ply_writes_leave_nothing_behind() {
     let target = d.join("occupied");
     std::fs::create_dir(&target).expect("mkdir");
     std::fs::write(target.join("x"), b"x").expect("write");
-    assert!(matches!(
-        m::write_ply(&target, &mesh),
-        Err(gs2m_core::Error::Io { .. })
-    ));
+    assert!(matches!(m::write_ply(&target, &mesh), Err(gs2m_core::Error::Io { .. })));
     assert_eq!(dir_entries(&d), vec!["occupied".to_string()]);
     // A face past the vertices is refused before anything is written.
     let mut bad = mesh;
     bad.faces.push([0, 1, u32::MAX]);
-    assert!(matches!(
-        m::write_ply(&d.join("bad.ply"), &bad),
-        Err(gs2m_core::Error::BadInput { .. })
-    ));
+    assert!(matches!(m::write_ply(&d.join("bad.ply"), &bad), Err(gs2m_core::Error::BadInput { .. })));
     assert_eq!(dir_entries(&d), vec!["occupied".to_string()]);
 }
 
@@ -1140,7 +904,8 @@ fn failed_ply_writes_leave_nothing_behind() {
 fn ply_reader_accepts_ascii_doubles_polygons_and_extra_elements() {
     let d = tmp_dir("ascii");
     let path = d.join("quad.ply");
-    let text = "ply\r\nformat ascii 1.0\r\ncomment hi\r\nelement vertex 4\r\nproperty double x\r\nproperty double y\r\n\
+    let text =
+        "ply\r\nformat ascii 1.0\r\ncomment hi\r\nelement vertex 4\r\nproperty double x\r\nproperty double y\r\n\
                 property double z\r\nproperty float red\r\nproperty float green\r\nproperty float blue\r\n\
                 element face 1\r\nproperty list uchar uint vertex_indices\r\nelement edge 1\r\nproperty int a\r\n\
                 property int b\r\nend_header\r\n\
@@ -1152,11 +917,7 @@ fn ply_reader_accepts_ascii_doubles_polygons_and_extra_elements() {
     assert_eq!(mesh.faces, vec![[0, 1, 2], [0, 2, 3]]);
     assert_eq!(mesh.colors[1], [0, 255, 0]);
     assert!(mesh.normals.is_empty());
-    std::fs::write(
-        &path,
-        "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nend_header\n1\n",
-    )
-    .expect("write");
+    std::fs::write(&path, "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nend_header\n1\n").expect("write");
     assert!(matches!(
         m::read_ply(&path),
         Err(gs2m_core::Error::BadInput { what, .. }) if what.contains("PLY")
@@ -1191,9 +952,6 @@ fn ground_truth_meshes_load() {
         let st = m::mesh_stats(&mesh).expect("stats");
         println!("{name}: {st}");
         assert!(st.vertices > 0 && st.faces > 0);
-        assert!(mesh
-            .vertices
-            .iter()
-            .all(|p| p.iter().all(|x| x.is_finite())));
+        assert!(mesh.vertices.iter().all(|p| p.iter().all(|x| x.is_finite())));
     }
 }

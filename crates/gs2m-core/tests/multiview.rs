@@ -20,7 +20,12 @@ const TERM_RTOL: f64 = 2e-3;
 const GRAD_RTOL: f64 = 5e-3;
 
 fn f32_camera(c: &r::Camera) -> Camera {
-    Camera { viewmat: c.viewmat.map(|row| row.map(|v| v as f32)), k: c.k.map(|row| row.map(|v| v as f32)), width: c.width as u32, height: c.height as u32 }
+    Camera {
+        viewmat: c.viewmat.map(|row| row.map(|v| v as f32)),
+        k: c.k.map(|row| row.map(|v| v as f32)),
+        width: c.width as u32,
+        height: c.height as u32,
+    }
 }
 
 fn camera(eye: [f64; 3], target: [f64; 3], w: usize, h: usize) -> r::Camera {
@@ -78,7 +83,13 @@ struct View {
 fn cast(cam: r::Camera, prims: &[Prim]) -> View {
     let (w, h) = (cam.width, cam.height);
     let rot = cam.rotation();
-    let mut v = View { depth: vec![0.0; w * h], normal: vec![0.0; 3 * w * h], distance: vec![0.0; w * h], gray: vec![0.0; w * h], cam: cam.clone() };
+    let mut v = View {
+        depth: vec![0.0; w * h],
+        normal: vec![0.0; 3 * w * h],
+        distance: vec![0.0; w * h],
+        gray: vec![0.0; w * h],
+        cam: cam.clone(),
+    };
     for p in 0..w * h {
         let ray = DVec3::from_array(r::pixel_ray(&cam, p % w, p / w));
         let (o, dir) = (cam.centre(), rot.transpose() * ray);
@@ -146,7 +157,22 @@ fn gpu(ctx: &GpuContext, rv: &View, nv: &View, w: &MultiViewWeights) -> Gpu {
     let view = |b, stride| ImageView { buffer: b, stride: stride as u32, offset: 0 };
     let mut enc = ctx.device.create_command_encoder(&Default::default());
     let (rc, nc) = (f32_camera(&rv.cam), f32_camera(&nv.cam));
-    multiview_loss(ctx, &mut enc, view(&rg, 10 + F), &rgray, &rc, view(&ng, 10 + F), &ngray, &nc, F as u32, w, view(&vr, vs), view(&vn, vs), &terms).unwrap();
+    multiview_loss(
+        ctx,
+        &mut enc,
+        view(&rg, 10 + F),
+        &rgray,
+        &rc,
+        view(&ng, 10 + F),
+        &ngray,
+        &nc,
+        F as u32,
+        w,
+        view(&vr, vs),
+        view(&vn, vs),
+        &terms,
+    )
+    .unwrap();
     ctx.queue.submit([enc.finish()]);
     let t: Vec<f32> = ctx.read(&terms, 4).unwrap();
     let (ar, an): (Vec<f32>, Vec<f32>) = (ctx.read(&vr, br.len()).unwrap(), ctx.read(&vn, bn.len()).unwrap());
@@ -164,7 +190,10 @@ fn gpu(ctx: &GpuContext, rv: &View, nv: &View, w: &MultiViewWeights) -> Gpu {
 fn assert_terms(what: &str, g: &[f32; 4], want: &[f64; 4], atol: f64) {
     for k in 0..4 {
         let (a, b) = (f64::from(g[k]), want[k]);
-        assert!((a - b).abs() <= TERM_RTOL * b.abs() + atol, "{what} term {k}: GPU {a} vs reference {b} (all: {g:?} vs {want:?})");
+        assert!(
+            (a - b).abs() <= TERM_RTOL * b.abs() + atol,
+            "{what} term {k}: GPU {a} vs reference {b} (all: {g:?} vs {want:?})"
+        );
     }
 }
 
@@ -210,8 +239,18 @@ fn the_true_plane_has_no_geometric_error_and_a_perturbed_one_has() {
     // f32 depths of ~5 reproject within ~1e-4 px; θ sits on the acos clamp, acos(1 − 1e-6) ≈ 1.4e-3.
     // (The reference's 4e-5 px: bilinear interpolation of a plane's depth, which is not affine in
     // the pixel coordinates.)
-    assert!(want.terms[0] < 1e-4 && g.terms[0] < 2e-3, "pixel error of the true plane: {} / {}", g.terms[0], want.terms[0]);
-    assert!(g.terms[1] < 3.2e-3 && want.terms[1] < 3.0e-3, "angle term of the true plane: {} / {}", g.terms[1], want.terms[1]);
+    assert!(
+        want.terms[0] < 1e-4 && g.terms[0] < 2e-3,
+        "pixel error of the true plane: {} / {}",
+        g.terms[0],
+        want.terms[0]
+    );
+    assert!(
+        g.terms[1] < 3.2e-3 && want.terms[1] < 3.0e-3,
+        "angle term of the true plane: {} / {}",
+        g.terms[1],
+        want.terms[1]
+    );
     assert_terms("true plane", &g.terms, &want.terms, 2e-3);
     let true_ncc = median_ncc(&want);
     assert!(true_ncc < 1e-3, "the true plane's homography must register the textures: median NCC {true_ncc}");
@@ -223,7 +262,11 @@ fn the_true_plane_has_no_geometric_error_and_a_perturbed_one_has() {
     let g = gpu(&ctx, &bent, &nv, &w);
     let want = rm::multiview(&bent.mv(), &nv.mv(), &MvWeights::from(&w));
     // The tilted plane's homography does not register them.
-    assert!(want.terms[0] > 0.05 && want.terms[1] > 0.1 && median_ncc(&want) > 100.0 * true_ncc, "the perturbation must show: {:?}", want.terms);
+    assert!(
+        want.terms[0] > 0.05 && want.terms[1] > 0.1 && median_ncc(&want) > 100.0 * true_ncc,
+        "the perturbation must show: {:?}",
+        want.terms
+    );
     assert_terms("perturbed plane", &g.terms, &want.terms, 1e-4);
 }
 
@@ -263,10 +306,19 @@ fn the_occlusion_filter_drops_points_the_neighbour_cannot_see() {
     assert_eq!(agree, total, "the reference's validity must be the analytic visibility off the silhouettes");
     let g = gpu(&ctx, &rv, &nv, &w);
     // Validity flips only where f32 and f64 fall on either side of a threshold: a pixel or two.
-    assert!((f64::from(g.terms[3]) - want.terms[3]).abs() <= 3.0 / (77.0 * 53.0), "valid fraction {} vs {}", g.terms[3], want.terms[3]);
+    assert!(
+        (f64::from(g.terms[3]) - want.terms[3]).abs() <= 3.0 / (77.0 * 53.0),
+        "valid fraction {} vs {}",
+        g.terms[3],
+        want.terms[3]
+    );
     let off = MultiViewWeights { occlusion: 1e3, ..w.clone() };
     let unfiltered = rm::multiview(&rv.mv(), &nv.mv(), &MvWeights::from(&off));
-    assert!(unfiltered.terms[3] > want.terms[3] + 0.05, "without the filter the hidden points count: {:?}", unfiltered.terms);
+    assert!(
+        unfiltered.terms[3] > want.terms[3] + 0.05,
+        "without the filter the hidden points count: {:?}",
+        unfiltered.terms
+    );
 }
 
 /// A sphere seen from two cameras, with smooth perturbations that keep every pixel away from the
@@ -330,16 +382,26 @@ fn multiview_gradients_match_finite_differences() {
                     1..=3 => m.normal[3 * p + ch - 1] += delta,
                     _ => m.distance[p] += delta,
                 }
-                if on_ref { total(&m, &nv) } else { total(&rv, &m) }
+                if on_ref {
+                    total(&m, &nv)
+                } else {
+                    total(&rv, &m)
+                }
             };
             let fd = (eval(h) - eval(-h)) / (2.0 * h);
             checked += usize::from(fd != 0.0);
             // 5e-6 absolute: the f32 rounding of the pre-filled base values the gradient is added to.
-            assert!((gpu_g - fd).abs() <= GRAD_RTOL * fd.abs() + 5e-6, "geo {geo} ncc {ncc}: {} pixel {p} channel {ch}: GPU {gpu_g} vs finite differences {fd}", if on_ref { "reference" } else { "neighbour" });
+            assert!(
+                (gpu_g - fd).abs() <= GRAD_RTOL * fd.abs() + 5e-6,
+                "geo {geo} ncc {ncc}: {} pixel {p} channel {ch}: GPU {gpu_g} vs finite differences {fd}",
+                if on_ref { "reference" } else { "neighbour" }
+            );
         }
         assert!(checked > 20, "too few entries with a gradient ({checked})");
         // And along one random direction through every input of both renders at once.
-        let dir = |v: &View, rng: &mut SplitMix64| -> Vec<[f64; 5]> { (0..v.depth.len()).map(|_| [0; 5].map(|_| rng.uniform(-1.0, 1.0))).collect() };
+        let dir = |v: &View, rng: &mut SplitMix64| -> Vec<[f64; 5]> {
+            (0..v.depth.len()).map(|_| [0; 5].map(|_| rng.uniform(-1.0, 1.0))).collect()
+        };
         let (dr, dn) = (dir(&rv, &mut rng), dir(&nv, &mut rng));
         let moved = |v: &View, d: &[[f64; 5]], s: f64, nb: bool| {
             let mut m = v.clone();
@@ -353,10 +415,17 @@ fn multiview_gradients_match_finite_differences() {
             m
         };
         let h = 1e-7;
-        let fd = (total(&moved(&rv, &dr, h, false), &moved(&nv, &dn, h, true)) - total(&moved(&rv, &dr, -h, false), &moved(&nv, &dn, -h, true))) / (2.0 * h);
-        let dot = |g: &[[f64; 5]], d: &[[f64; 5]]| -> f64 { g.iter().zip(d).map(|(a, b)| (0..5).map(|k| a[k] * b[k]).sum::<f64>()).sum() };
+        let fd = (total(&moved(&rv, &dr, h, false), &moved(&nv, &dn, h, true))
+            - total(&moved(&rv, &dr, -h, false), &moved(&nv, &dn, -h, true)))
+            / (2.0 * h);
+        let dot = |g: &[[f64; 5]], d: &[[f64; 5]]| -> f64 {
+            g.iter().zip(d).map(|(a, b)| (0..5).map(|k| a[k] * b[k]).sum::<f64>()).sum()
+        };
         let analytic = dot(&g.g_ref, &dr) + dot(&g.g_nb, &dn);
-        assert!((analytic - fd).abs() <= GRAD_RTOL * fd.abs().max(1e-3), "geo {geo} ncc {ncc}: directional derivative {analytic} vs {fd}");
+        assert!(
+            (analytic - fd).abs() <= GRAD_RTOL * fd.abs().max(1e-3),
+            "geo {geo} ncc {ncc}: directional derivative {analytic} vs {fd}"
+        );
     }
 }
 
@@ -407,7 +476,9 @@ fn neighbours_keep_close_views_with_similar_directions_nearest_first() {
     assert_eq!(lists[0], vec![1, 11], "camera 0: only its circle neighbours (the close one looks away)");
     assert!(lists.iter().enumerate().all(|(i, l)| !l.contains(&i) && l.len() <= 8));
     // The same rig scaled ×10: relative thresholds give the same lists.
-    let scaled: Vec<Camera> = cams.iter().map(|c| Camera { viewmat: c.viewmat.map(|r| [r[0], r[1], r[2], 10.0 * r[3]]), ..c.clone() }).collect();
+    let scaled: Vec<Camera> = cams
+        .iter()
+        .map(|c| Camera { viewmat: c.viewmat.map(|r| [r[0], r[1], r[2], 10.0 * r[3]]), ..c.clone() })
+        .collect();
     assert_eq!(neighbours(&scaled, 25.0), lists);
 }
-

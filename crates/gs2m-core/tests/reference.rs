@@ -10,11 +10,7 @@ use r::{Camera, GBufferGrads, Gaussians, Mode, Projected, RenderOptions};
 
 /// The world point that projects to pixel coordinates (mx, my) at camera depth z.
 fn world_at(cam: &Camera, mx: f64, my: f64, z: f64) -> [f64; 3] {
-    let p = DVec3::new(
-        (mx - cam.cx()) / cam.fx() * z,
-        (my - cam.cy()) / cam.fy() * z,
-        z,
-    );
+    let p = DVec3::new((mx - cam.cx()) / cam.fx() * z, (my - cam.cy()) / cam.fy() * z, z);
     (cam.rotation().transpose() * (p - cam.translation())).to_array()
 }
 
@@ -29,17 +25,7 @@ fn gaussians(
 ) -> Gaussians {
     let n = means.len();
     let colors = (0..n * 3).map(|j| 0.1 + 0.05 * j as f64).collect();
-    Gaussians {
-        means,
-        quats,
-        scales,
-        opacities,
-        colors,
-        num_coeffs: 1,
-        sh_degree: None,
-        features,
-        num_features,
-    }
+    Gaussians { means, quats, scales, opacities, colors, num_coeffs: 1, sh_degree: None, features, num_features }
 }
 
 fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
@@ -51,14 +37,7 @@ fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
 fn isotropic_gaussian_has_alpha_o_at_its_centre_pixel() {
     let cam = r::look_at_camera([0.3, -0.2, -5.0], [0.0, 0.1, 0.0], 40, 30, 50.0);
     let (mx, my, z, s, o) = (17.5, 12.5, 5.0, 0.3, 0.7);
-    let g = gaussians(
-        vec![world_at(&cam, mx, my, z)],
-        vec![[1.0, 0.0, 0.0, 0.0]],
-        vec![[s; 3]],
-        vec![o],
-        vec![],
-        0,
-    );
+    let g = gaussians(vec![world_at(&cam, mx, my, z)], vec![[1.0, 0.0, 0.0, 0.0]], vec![[s; 3]], vec![o], vec![], 0);
     let opts = RenderOptions::default();
     let p = r::project(&g, &cam, &opts);
     assert!((p[0].mean2d[0] - mx).abs() < 1e-12 && (p[0].mean2d[1] - my).abs() < 1e-12);
@@ -72,10 +51,7 @@ fn isotropic_gaussian_has_alpha_o_at_its_centre_pixel() {
     let det = a * c - b * b;
     let conic = [c / det, -b / det, a / det];
     for (k, (got, want)) in p[0].conic.iter().zip(conic).enumerate() {
-        assert!(
-            (got - want).abs() < 1e-12 * want.abs().max(1.0),
-            "conic {k}"
-        );
+        assert!((got - want).abs() < 1e-12 * want.abs().max(1.0), "conic {k}");
     }
     let mid = 0.5 * (a + c);
     let radius = (3.0 * (mid + (mid * mid - det).max(0.1).sqrt()).sqrt()).ceil();
@@ -91,16 +67,11 @@ fn isotropic_gaussian_has_alpha_o_at_its_centre_pixel() {
 
     let gb = r::rasterize(&p, &cam, &opts);
     let centre = 12 * 40 + 17;
-    assert!(
-        (gb.alpha[centre] - o).abs() < 1e-14,
-        "alpha {} at the centre, o = {o}",
-        gb.alpha[centre]
-    );
+    assert!((gb.alpha[centre] - o).abs() < 1e-14, "alpha {} at the centre, o = {o}", gb.alpha[centre]);
     // Elsewhere α = o·exp(−½ dᵀΣ2⁻¹d) wherever it is drawn.
     for (px, py) in [(18, 12), (15, 14), (20, 9)] {
         let (dx, dy) = (px as f64 + 0.5 - mx, py as f64 + 0.5 - my);
-        let want =
-            o * (-0.5 * (conic[0] * dx * dx + conic[2] * dy * dy) - conic[1] * dx * dy).exp();
+        let want = o * (-0.5 * (conic[0] * dx * dx + conic[2] * dy * dy) - conic[1] * dx * dy).exp();
         assert!((gb.alpha[py * 40 + px] - want).abs() < 1e-12);
     }
 }
@@ -113,19 +84,9 @@ fn flat_gaussian_facing_the_camera_has_plane_depth_and_normal_minus_z() {
     let q = DQuat::from_mat3(&rq);
     let quat = [q.w, q.x, q.y, q.z].map(|x| 1.7 * x); // not unit on purpose
     let z = 4.0;
-    let g = gaussians(
-        vec![world_at(&cam, 10.3, 17.8, z)],
-        vec![quat],
-        vec![[0.4, 0.3, 0.004]],
-        vec![0.8],
-        vec![],
-        0,
-    );
+    let g = gaussians(vec![world_at(&cam, 10.3, 17.8, z)], vec![quat], vec![[0.4, 0.3, 0.004]], vec![0.8], vec![], 0);
     for mode in [Mode::Exact, Mode::Smooth] {
-        let opts = RenderOptions {
-            mode,
-            ..RenderOptions::default()
-        };
+        let opts = RenderOptions { mode, ..RenderOptions::default() };
         let gb = r::render(&g, &cam, &opts);
         let mut covered = 0;
         for pix in 0..37 * 29 {
@@ -143,18 +104,11 @@ fn flat_gaussian_facing_the_camera_has_plane_depth_and_normal_minus_z() {
             } else {
                 gb.depth[pix]
             };
-            assert!(
-                (gb.depth[pix] - want).abs() < 1e-12 * z,
-                "{mode:?}: depth {} at pixel {pix}",
-                gb.depth[pix]
-            );
+            assert!((gb.depth[pix] - want).abs() < 1e-12 * z, "{mode:?}: depth {} at pixel {pix}", gb.depth[pix]);
             // alpha = 1 − T carries an absolute rounding error of ~1e-16, hence the floor.
             let tol = 1e-12 * a + 1e-15;
             assert!(gb.normal[pix * 3].abs() < tol && gb.normal[pix * 3 + 1].abs() < tol);
-            assert!(
-                (gb.normal[pix * 3 + 2] + a).abs() < tol,
-                "{mode:?}: normal.z at {pix}"
-            );
+            assert!((gb.normal[pix * 3 + 2] + a).abs() < tol, "{mode:?}: normal.z at {pix}");
             assert!((gb.distance[pix] - a * z).abs() < tol * z);
         }
         assert!(covered > 100, "{mode:?}: covered only {covered} pixels");
@@ -164,33 +118,20 @@ fn flat_gaussian_facing_the_camera_has_plane_depth_and_normal_minus_z() {
 #[test]
 fn gaussians_outside_near_far_or_transparent_are_culled_with_zero_gradients() {
     let cam = r::look_at_camera([0.0, 0.0, -5.0], [0.0, 0.0, 0.0], 23, 17, 25.0);
-    let opts = RenderOptions {
-        far: 100.0,
-        ..RenderOptions::default()
-    };
+    let opts = RenderOptions { far: 100.0, ..RenderOptions::default() };
     let depths = [0.005, -1.0, 150.0, 3.0, 0.012];
     let opacities = [0.9, 0.9, 0.9, 0.003, 0.9];
     let g = gaussians(
-        depths
-            .iter()
-            .map(|&z| world_at(&cam, 11.0, 8.0, z))
-            .collect(),
+        depths.iter().map(|&z| world_at(&cam, 11.0, 8.0, z)).collect(),
         vec![[0.9, 0.1, -0.2, 0.3]; 5],
-        depths
-            .iter()
-            .map(|&z| [0.1 * z.abs(), 0.08 * z.abs(), 0.01 * z.abs()])
-            .collect(),
+        depths.iter().map(|&z| [0.1 * z.abs(), 0.08 * z.abs(), 0.01 * z.abs()]).collect(),
         opacities.to_vec(),
         vec![0.5; 10],
         2,
     );
     let p = r::project(&g, &cam, &opts);
     let radii: Vec<u32> = p.iter().map(|q| q.radius).collect();
-    assert_eq!(
-        &radii[..4],
-        &[0, 0, 0, 0],
-        "behind near, behind the camera, past far, o < 1/255"
-    );
+    assert_eq!(&radii[..4], &[0, 0, 0, 0], "behind near, behind the camera, past far, o < 1/255");
     assert!(radii[4] > 0, "just in front of the near plane is visible");
     let culled_only = gaussians(
         g.means[..4].to_vec(),
@@ -201,11 +142,7 @@ fn gaussians_outside_near_far_or_transparent_are_culled_with_zero_gradients() {
         2,
     );
     for mode in [Mode::Exact, Mode::Smooth] {
-        let opts = RenderOptions {
-            mode,
-            background: [0.1, 0.2, 0.3],
-            ..opts.clone()
-        };
+        let opts = RenderOptions { mode, background: [0.1, 0.2, 0.3], ..opts.clone() };
         let gb = r::render(&culled_only, &cam, &opts);
         assert!(gb.alpha.iter().all(|&a| a == 0.0) && gb.observe.iter().all(|&o| o == 0));
         let full = r::render(&g, &cam, &opts);
@@ -224,15 +161,7 @@ fn gaussians_outside_near_far_or_transparent_are_culled_with_zero_gradients() {
 }
 
 fn splat(depth: f64, radius: u32, rect: [u32; 4]) -> Projected {
-    Projected {
-        mean2d: [0.0; 2],
-        conic: [1.0, 0.0, 1.0],
-        depth,
-        radius,
-        rect,
-        opacity: 0.5,
-        channels: vec![0.0; 7],
-    }
+    Projected { mean2d: [0.0; 2], conic: [1.0, 0.0, 1.0], depth, radius, rect, opacity: 0.5, channels: vec![0.0; 7] }
 }
 
 #[test]
@@ -246,14 +175,7 @@ fn tile_lists_order_by_depth_then_index() {
         splat(0.1, 0, [0, 0, 3, 2]), // culled: listed nowhere
         splat(0.5, 5, [2, 1, 3, 2]),
     ];
-    let want: Vec<Vec<u32>> = vec![
-        vec![3, 0, 2],
-        vec![1, 0, 2],
-        vec![1, 2],
-        vec![3, 2],
-        vec![1, 2],
-        vec![5, 1, 2],
-    ];
+    let want: Vec<Vec<u32>> = vec![vec![3, 0, 2], vec![1, 0, 2], vec![1, 2], vec![3, 2], vec![1, 2], vec![5, 1, 2]];
     assert_eq!(r::tile_lists(&p, &cam), want);
 }
 
@@ -261,16 +183,8 @@ fn tile_lists_order_by_depth_then_index() {
 fn observe_counts_pixels_blended_with_t_above_half() {
     let cam = r::look_at_camera([0.0, 0.0, -5.0], [0.0, 0.0, 0.0], 37, 29, 30.0);
     let g = gaussians(
-        vec![
-            world_at(&cam, 15.0, 13.0, 3.0),
-            world_at(&cam, 21.0, 15.0, 4.0),
-            world_at(&cam, 33.0, 4.0, 5.0),
-        ],
-        vec![
-            [1.0, 0.2, 0.1, -0.3],
-            [0.5, -0.5, 0.3, 0.1],
-            [1.0, 0.0, 0.0, 0.0],
-        ],
+        vec![world_at(&cam, 15.0, 13.0, 3.0), world_at(&cam, 21.0, 15.0, 4.0), world_at(&cam, 33.0, 4.0, 5.0)],
+        vec![[1.0, 0.2, 0.1, -0.3], [0.5, -0.5, 0.3, 0.1], [1.0, 0.0, 0.0, 0.0]],
         vec![[0.4, 0.25, 0.02], [0.6, 0.5, 0.05], [0.3, 0.3, 0.02]],
         vec![0.8, 0.6, 0.9],
         vec![],
@@ -292,9 +206,7 @@ fn observe_counts_pixels_blended_with_t_above_half() {
                 }
                 let (dx, dy) = (px as f64 + 0.5 - q.mean2d[0], py as f64 + 0.5 - q.mean2d[1]);
                 let a = (q.opacity
-                    * (-0.5 * (q.conic[0] * dx * dx + q.conic[2] * dy * dy)
-                        - q.conic[1] * dx * dy)
-                        .exp())
+                    * (-0.5 * (q.conic[0] * dx * dx + q.conic[2] * dy * dy) - q.conic[1] * dx * dy).exp())
                 .min(0.99);
                 if a < 1.0 / 255.0 {
                     continue;
@@ -318,15 +230,9 @@ fn transmittance_stop_blends_only_the_first_three_opaque_gaussians() {
     let n = 6;
     let depths: Vec<f64> = (0..n).map(|j| 2.0 + j as f64).collect();
     let g = gaussians(
-        depths
-            .iter()
-            .map(|&z| world_at(&cam, 4.0, 4.0, z))
-            .collect(),
+        depths.iter().map(|&z| world_at(&cam, 4.0, 4.0, z)).collect(),
         vec![[1.0, 0.0, 0.0, 0.0]; n],
-        depths
-            .iter()
-            .map(|&z| [10.0 * z, 10.0 * z, 0.1 * z])
-            .collect(),
+        depths.iter().map(|&z| [10.0 * z, 10.0 * z, 0.1 * z]).collect(),
         vec![0.95; n],
         (0..n).map(|j| 1.0 + j as f64).collect(),
         1,
@@ -339,16 +245,11 @@ fn transmittance_stop_blends_only_the_first_three_opaque_gaussians() {
         let (mut t, mut f) = (1.0, 0.0);
         for q in &p[..3] {
             let (dx, dy) = (px as f64 + 0.5 - q.mean2d[0], py as f64 + 0.5 - q.mean2d[1]);
-            let a = 0.95
-                * (-0.5 * (q.conic[0] * dx * dx + q.conic[2] * dy * dy) - q.conic[1] * dx * dy)
-                    .exp();
+            let a = 0.95 * (-0.5 * (q.conic[0] * dx * dx + q.conic[2] * dy * dy) - q.conic[1] * dx * dy).exp();
             f += q.channels[7] * a * t;
             t *= 1.0 - a;
         }
-        assert!(
-            (gb.alpha[pix] - (1.0 - t)).abs() < 1e-14 && (gb.features[pix] - f).abs() < 1e-12,
-            "pixel {pix}"
-        );
+        assert!((gb.alpha[pix] - (1.0 - t)).abs() < 1e-14 && (gb.features[pix] - f).abs() < 1e-12, "pixel {pix}");
     }
     assert_eq!(gb.observe, vec![64, 0, 0, 0, 0, 0]);
     let v = r::random_grads(5, &gb);
@@ -358,14 +259,7 @@ fn transmittance_stop_blends_only_the_first_three_opaque_gaussians() {
         assert_eq!(blended, i < 3, "Gaussian {i}");
     }
     // Smooth mode has no stop: all six are blended.
-    let smooth = r::rasterize(
-        &p,
-        &cam,
-        &RenderOptions {
-            mode: Mode::Smooth,
-            ..opts
-        },
-    );
+    let smooth = r::rasterize(&p, &cam, &RenderOptions { mode: Mode::Smooth, ..opts });
     assert!(smooth.alpha[0] > gb.alpha[0] && 1.0 - smooth.alpha[0] < 1e-6);
 }
 
@@ -401,19 +295,10 @@ fn exact_and_smooth_agree_when_no_cutoff_triggers() {
         g.scales[i] = [3.0 + 0.2 * i as f64, 2.5, 2.0].map(|s| s * (2.0 + i as f64) / 14.0 * 4.0);
         g.opacities[i] = 0.2 + 0.05 * i as f64;
     }
-    let exact = RenderOptions {
-        background: [0.3, 0.2, 0.1],
-        ..RenderOptions::default()
-    };
-    let smooth = RenderOptions {
-        mode: Mode::Smooth,
-        ..exact.clone()
-    };
+    let exact = RenderOptions { background: [0.3, 0.2, 0.1], ..RenderOptions::default() };
+    let smooth = RenderOptions { mode: Mode::Smooth, ..exact.clone() };
     let (ge, gs) = (r::render(&g, &cam, &exact), r::render(&g, &cam, &smooth));
-    assert!(ge
-        .alpha
-        .iter()
-        .all(|&a| a > 4.0 * (1.0 / 255.0) && a < 0.99));
+    assert!(ge.alpha.iter().all(|&a| a > 4.0 * (1.0 / 255.0) && a < 0.99));
     for (name, a, b) in [
         ("color", &ge.color, &gs.color),
         ("alpha", &ge.alpha, &gs.alpha),
@@ -426,10 +311,7 @@ fn exact_and_smooth_agree_when_no_cutoff_triggers() {
         assert!(d < 1e-13, "{name} differs by {d:e}");
     }
     let v = r::random_grads(32, &ge);
-    let (be, bs) = (
-        r::render_backward(&g, &cam, &exact, &v),
-        r::render_backward(&g, &cam, &smooth, &v),
-    );
+    let (be, bs) = (r::render_backward(&g, &cam, &exact, &v), r::render_backward(&g, &cam, &smooth, &v));
     let flat = |x: &r::GaussianGrads| -> Vec<f64> {
         let mut out: Vec<f64> = x
             .means
@@ -440,34 +322,17 @@ fn exact_and_smooth_agree_when_no_cutoff_triggers() {
             .cloned()
             .collect();
         out.extend(x.opacities.iter().chain(&x.colors).chain(&x.features));
-        out.extend(
-            x.means2d
-                .iter()
-                .flatten()
-                .chain(x.means2d_abs.iter().flatten()),
-        );
+        out.extend(x.means2d.iter().flatten().chain(x.means2d_abs.iter().flatten()));
         out
     };
     let (fe, fs) = (flat(&be), flat(&bs));
     let scale = fe.iter().fold(0.0f64, |m, x| m.max(x.abs()));
     assert!(max_abs_diff(&fe, &fs) < 1e-12 * scale, "gradients differ");
 
-    let rs = r::random_scene(
-        33,
-        12,
-        0,
-        None,
-        &r::look_at_camera([0.4, -0.3, -5.0], [0.0; 3], 37, 29, 40.0),
-    );
+    let rs = r::random_scene(33, 12, 0, None, &r::look_at_camera([0.4, -0.3, -5.0], [0.0; 3], 37, 29, 40.0));
     let cam2 = r::look_at_camera([0.4, -0.3, -5.0], [0.0; 3], 37, 29, 40.0);
-    let d = max_abs_diff(
-        &r::render(&rs, &cam2, &exact).alpha,
-        &r::render(&rs, &cam2, &smooth).alpha,
-    );
-    assert!(
-        d > 1e-4,
-        "modes should differ once cut-offs trigger (max diff {d:e})"
-    );
+    let d = max_abs_diff(&r::render(&rs, &cam2, &exact).alpha, &r::render(&rs, &cam2, &smooth).alpha);
+    assert!(d > 1e-4, "modes should differ once cut-offs trigger (max diff {d:e})");
 }
 
 #[test]
@@ -486,10 +351,7 @@ fn means2d_abs_sums_per_pixel_magnitudes() {
     }
     assert!(strict > 0, "random cotangents should cancel somewhere");
     // One pixel with a cotangent: no cancellation, |sum| = sum of |·|.
-    let mut v = GBufferGrads {
-        alpha: vec![0.0; 37 * 29],
-        ..GBufferGrads::default()
-    };
+    let mut v = GBufferGrads { alpha: vec![0.0; 37 * 29], ..GBufferGrads::default() };
     v.alpha[14 * 37 + 18] = 1.0;
     let gr = r::render_backward(&g, &cam, &opts, &v);
     for i in 0..g.len() {
@@ -517,9 +379,7 @@ fn sh_coefficients_past_the_degree_are_ignored() {
     assert_eq!(a.color, b.color);
     let gr = r::render_backward(&g3, &cam, &opts, &r::random_grads(52, &b));
     for i in 0..g3.len() {
-        assert!(gr.colors[i * 48 + 12..(i + 1) * 48]
-            .iter()
-            .all(|&x| x == 0.0));
+        assert!(gr.colors[i * 48 + 12..(i + 1) * 48].iter().all(|&x| x == 0.0));
     }
 }
 
@@ -545,8 +405,7 @@ fn legendre_real_sh(l: i32, m: i32, dir: [f64; 3]) -> f64 {
         b
     };
     let fact = |n: i32| (1..=n).fold(1.0, |p, k| p * k as f64);
-    let k =
-        ((2 * l + 1) as f64 / (4.0 * std::f64::consts::PI) * fact(l - am) / fact(l + am)).sqrt();
+    let k = ((2 * l + 1) as f64 / (4.0 * std::f64::consts::PI) * fact(l - am) / fact(l + am)).sqrt();
     match m.signum() {
         0 => k * plm,
         1 => std::f64::consts::SQRT_2 * k * (am as f64 * phi).cos() * plm,
@@ -558,9 +417,7 @@ fn legendre_real_sh(l: i32, m: i32, dir: [f64; 3]) -> f64 {
 fn sh_basis_matches_associated_legendre_definition() {
     let mut rng = r::SplitMix64::new(61);
     for _ in 0..20 {
-        let d = DVec3::new(rng.normal(), rng.normal(), rng.normal())
-            .normalize()
-            .to_array();
+        let d = DVec3::new(rng.normal(), rng.normal(), rng.normal()).normalize().to_array();
         for deg in 0..=3u32 {
             let basis = r::sh::sh_basis(deg, d);
             assert_eq!(basis.len(), r::sh::num_sh_coeffs(deg));
@@ -568,10 +425,7 @@ fn sh_basis_matches_associated_legendre_definition() {
                 for m in -l..=l {
                     let want = legendre_real_sh(l, m, d);
                     let got = basis[(l * l + l + m) as usize];
-                    assert!(
-                        (got - want).abs() < 1e-12,
-                        "Y({l},{m}) at {d:?}: {got} vs {want}"
-                    );
+                    assert!((got - want).abs() < 1e-12, "Y({l},{m}) at {d:?}: {got} vs {want}");
                 }
             }
         }
@@ -597,22 +451,14 @@ fn sh_backward_matches_finite_differences() {
             cp[j] += h;
             cm[j] -= h;
             let fd = (loss(&cp, dir) - loss(&cm, dir)) / (2.0 * h);
-            assert!(
-                (fd - dc[j]).abs() < 1e-8 * (1.0 + fd.abs()),
-                "deg {deg} coeff {j}: {} vs {fd}",
-                dc[j]
-            );
+            assert!((fd - dc[j]).abs() < 1e-8 * (1.0 + fd.abs()), "deg {deg} coeff {j}: {} vs {fd}", dc[j]);
         }
         for a in 0..3 {
             let (mut dp, mut dm) = (dir, dir);
             dp[a] += h;
             dm[a] -= h;
             let fd = (loss(&coeffs, dp) - loss(&coeffs, dm)) / (2.0 * h);
-            assert!(
-                (fd - dd[a]).abs() < 1e-8 * (1.0 + fd.abs()),
-                "deg {deg} dir {a}: {} vs {fd}",
-                dd[a]
-            );
+            assert!((fd - dd[a]).abs() < 1e-8 * (1.0 + fd.abs()), "deg {deg} dir {a}: {} vs {fd}", dd[a]);
         }
     }
 }
@@ -621,17 +467,11 @@ fn sh_backward_matches_finite_differences() {
 fn rng_is_seeded_and_normal_has_unit_variance() {
     let (mut a, mut b) = (r::SplitMix64::new(7), r::SplitMix64::new(7));
     assert_eq!(a.next_u64(), b.next_u64());
-    assert_ne!(
-        r::SplitMix64::new(8).next_u64(),
-        r::SplitMix64::new(7).next_u64()
-    );
+    assert_ne!(r::SplitMix64::new(8).next_u64(), r::SplitMix64::new(7).next_u64());
     let xs: Vec<f64> = (0..20000).map(|_| a.normal()).collect();
     let mean = xs.iter().sum::<f64>() / xs.len() as f64;
     let var = xs.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / xs.len() as f64;
-    assert!(
-        mean.abs() < 0.03 && (var - 1.0).abs() < 0.05,
-        "mean {mean} var {var}"
-    );
+    assert!(mean.abs() < 0.03 && (var - 1.0).abs() < 0.05, "mean {mean} var {var}");
     let u: Vec<f64> = (0..1000).map(|_| a.uniform(-2.0, 3.0)).collect();
     assert!(u.iter().all(|&x| (-2.0..3.0).contains(&x)));
 }
@@ -642,10 +482,7 @@ fn random_scene_keeps_its_promises() {
     let g = r::random_scene(81, 24, 3, Some(3), &cam);
     g.check();
     let p = r::project(&g, &cam, &RenderOptions::default());
-    assert!(
-        p[11].radius == 0 && p[3].radius > 0 && p[3].depth < 0.05,
-        "near-plane Gaussians"
-    );
+    assert!(p[11].radius == 0 && p[3].radius > 0 && p[3].depth < 0.05, "near-plane Gaussians");
     for i in 0..g.len() {
         let o = g.opacities[i];
         assert!((0.1..=0.95).contains(&o));

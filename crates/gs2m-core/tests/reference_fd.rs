@@ -113,25 +113,14 @@ struct Report {
 }
 
 /// Central differences of L = Σ v ⊙ render(g) against `render_backward`, every input component.
-fn check_fd(
-    name: &str,
-    g: &Gaussians,
-    cam: &Camera,
-    opts: &RenderOptions,
-    v: &GBufferGrads,
-) -> Report {
+fn check_fd(name: &str, g: &Gaussians, cam: &Camera, opts: &RenderOptions, v: &GBufferGrads) -> Report {
     let an = r::render_backward(g, cam, opts, v);
     let ps = params(g);
     let ans: Vec<f64> = ps.iter().map(|&p| analytic(&an, g, p)).collect();
     let max_an = ans.iter().fold(0.0f64, |m, x| m.max(x.abs()));
     assert!(max_an > 0.0, "{name}: all gradients are zero");
     let l_abs = sum_maps(&r::render(g, cam, opts), v, f64::abs);
-    let mut rep = Report {
-        worst: 0.0,
-        worst_param: None,
-        worst_values: (0.0, 0.0),
-        checked: 0,
-    };
+    let mut rep = Report { worst: 0.0, worst_param: None, worst_values: (0.0, 0.0), checked: 0 };
     let mut gp = g.clone();
     for (&p, &a) in ps.iter().zip(&ans) {
         let h = step(g, p);
@@ -142,8 +131,7 @@ fn check_fd(
         };
         // Five-point central difference: truncation O(h⁴), so h can be large enough for the
         // rounding error (∝ 1/h) to stay small too.
-        let fd =
-            (8.0 * (at(x0 + h) - at(x0 - h)) - (at(x0 + 2.0 * h) - at(x0 - 2.0 * h))) / (12.0 * h);
+        let fd = (8.0 * (at(x0 + h) - at(x0 - h)) - (at(x0 + 2.0 * h) - at(x0 - 2.0 * h))) / (12.0 * h);
         *slot(&mut gp, p) = x0;
         let atol = ROUNDING_FLOOR * f64::EPSILON * l_abs / h;
         let err = (a - fd).abs() / (a.abs().max(fd.abs()) + atol);
@@ -174,11 +162,7 @@ fn camera(w: usize, h: usize) -> Camera {
 }
 
 fn smooth(background: [f64; 3]) -> RenderOptions {
-    RenderOptions {
-        background,
-        mode: Mode::Smooth,
-        ..RenderOptions::default()
-    }
+    RenderOptions { background, mode: Mode::Smooth, ..RenderOptions::default() }
 }
 
 /// Depth cotangents are kept where den exceeds this.
@@ -206,10 +190,7 @@ fn masked_grads(seed: u64, gb: &GBuffer, cam: &Camera) -> GBufferGrads {
             }
         }
     }
-    assert!(
-        kept * 5 > gb.width * gb.height,
-        "depth cotangent kept on only {kept} pixels"
-    );
+    assert!(kept * 5 > gb.width * gb.height, "depth cotangent kept on only {kept} pixels");
     v
 }
 
@@ -219,31 +200,17 @@ fn assert_coverage(g: &Gaussians, cam: &Camera, opts: &RenderOptions) {
     let p = r::project(g, cam, opts);
     let (w, h) = (cam.width as f64, cam.height as f64);
     let near = p.iter().any(|q| q.radius > 0 && q.depth < 0.1);
-    assert!(
-        near,
-        "scene has no visible Gaussian near the near plane: pick another seed"
-    );
+    assert!(near, "scene has no visible Gaussian near the near plane: pick another seed");
     if g.len() >= 8 {
         let past = p.iter().any(|q| {
             let [x, y] = q.mean2d;
             q.radius > 0 && (x < -0.3 * w || x > 1.3 * w || y < -0.3 * h || y > 1.3 * h)
         });
-        assert!(
-            past,
-            "scene has no visible Gaussian past the frustum clamp: pick another seed"
-        );
+        assert!(past, "scene has no visible Gaussian past the frustum clamp: pick another seed");
     }
 }
 
-fn run_full(
-    name: &str,
-    seed: u64,
-    n: usize,
-    f: usize,
-    deg: Option<u32>,
-    (w, h): (usize, usize),
-    bg: [f64; 3],
-) {
+fn run_full(name: &str, seed: u64, n: usize, f: usize, deg: Option<u32>, (w, h): (usize, usize), bg: [f64; 3]) {
     let cam = camera(w, h);
     let opts = smooth(bg);
     let g = r::random_scene(seed, n, f, deg, &cam);
@@ -342,10 +309,7 @@ fn fd_smooth_features_map_only() {
 #[test]
 fn fd_exact_rasterize_channels() {
     let cam = camera(37, 29);
-    let opts = RenderOptions {
-        background: BG,
-        ..RenderOptions::default()
-    };
+    let opts = RenderOptions { background: BG, ..RenderOptions::default() };
     let g = r::random_scene(21, 12, 3, Some(2), &cam);
     let p = r::project(&g, &cam, &opts);
     let gb = r::rasterize(&p, &cam, &opts);
@@ -375,16 +339,6 @@ fn fd_exact_rasterize_channels() {
             }
         }
     }
-    println!(
-        "exact channels: {checked} components, worst rel err {:.3e} at {:?}",
-        worst.0,
-        (worst.1, worst.2)
-    );
-    assert!(
-        worst.0 < 1e-7,
-        "worst rel err {:.3e} at Gaussian {} channel {}",
-        worst.0,
-        worst.1,
-        worst.2
-    );
+    println!("exact channels: {checked} components, worst rel err {:.3e} at {:?}", worst.0, (worst.1, worst.2));
+    assert!(worst.0 < 1e-7, "worst rel err {:.3e} at Gaussian {} channel {}", worst.0, worst.1, worst.2);
 }

@@ -11,7 +11,9 @@ mod common;
 use gs2m_core::gpu::{kernel, shaders, GpuContext};
 use gs2m_core::reference as r;
 use gs2m_core::render::params::{GEOM_CHANNELS, SPLAT_STRIDE, V_SPLAT_STRIDE};
-use gs2m_core::render::{self, Camera, GBuffer, GBufferGrads, GaussianBuffers, RenderOptions, RenderState, SplatGrads, Splats};
+use gs2m_core::render::{
+    self, Camera, GBuffer, GBufferGrads, GaussianBuffers, RenderOptions, RenderState, SplatGrads, Splats,
+};
 
 /// Image sizes that are not multiples of the 16-pixel tile.
 const SIZES: [(usize, usize); 2] = [(77, 53), (130, 97)];
@@ -38,7 +40,14 @@ fn round(v: &mut [f64]) {
 }
 
 impl Case {
-    fn new(seed: u64, (w, h): (usize, usize), n: usize, features: usize, sh: Option<u32>, background: Option<[f64; 3]>) -> Self {
+    fn new(
+        seed: u64,
+        (w, h): (usize, usize),
+        n: usize,
+        features: usize,
+        sh: Option<u32>,
+        background: Option<[f64; 3]>,
+    ) -> Self {
         let mut cam = r::look_at_camera([0.3, -0.4, -4.0], [0.0, 0.0, 0.0], w, h, 0.9 * w as f64);
         cam.viewmat.iter_mut().for_each(|row| round(row));
         cam.k.iter_mut().for_each(|row| round(row));
@@ -117,7 +126,8 @@ impl Case {
                     let hi = |v: f64, t: f64| (((v + rf) / 16.0).floor() + 1.0).clamp(0.0, t) as u32;
                     [lo(m[0], tx), lo(m[1], ty), hi(m[0], tx), hi(m[1], ty)]
                 };
-                let mut ch: Vec<f64> = channels[i * GEOM_CHANNELS..(i + 1) * GEOM_CHANNELS].iter().map(|&v| v as f64).collect();
+                let mut ch: Vec<f64> =
+                    channels[i * GEOM_CHANNELS..(i + 1) * GEOM_CHANNELS].iter().map(|&v| v as f64).collect();
                 ch.extend(self.scene.features[i * f..(i + 1) * f].iter());
                 r::Projected {
                     mean2d: m,
@@ -221,7 +231,12 @@ fn project_matches_reference() {
             let visible = reference.iter().filter(|p| p.radius > 0).count();
             assert!(visible > 30, "too few visible Gaussians ({visible}) for a meaningful test");
             for (i, (g, q)) in gpu.iter().zip(&reference).enumerate() {
-                assert!((g.radius as i64 - q.radius as i64).abs() <= 1, "Gaussian {i}: radius {} vs {}", g.radius, q.radius);
+                assert!(
+                    (g.radius as i64 - q.radius as i64).abs() <= 1,
+                    "Gaussian {i}: radius {} vs {}",
+                    g.radius,
+                    q.radius
+                );
                 if q.radius == 0 || g.radius == 0 {
                     continue;
                 }
@@ -271,7 +286,13 @@ fn compare_gbuffer(what: &str, gpu: &GBuffer, reference: &r::GBuffer) {
     let pick = |v: &[f64]| covered.iter().map(|&i| v[i]).collect::<Vec<_>>();
     assert_close(&format!("{what} depth"), &pick(&d(&gpu.depth)), &pick(&reference.depth), 1e-3, 1e-1);
     let observe: Vec<f64> = reference.observe.iter().map(|&v| v as f64).collect();
-    assert_close(&format!("{what} visible"), &d(&gpu.visible.iter().map(|&v| v as f32).collect::<Vec<_>>()), &observe, 0.05, 2.0);
+    assert_close(
+        &format!("{what} visible"),
+        &d(&gpu.visible.iter().map(|&v| v as f32).collect::<Vec<_>>()),
+        &observe,
+        0.05,
+        2.0,
+    );
 }
 
 #[test]
@@ -289,7 +310,11 @@ fn rasterize_matches_reference() {
     }
 }
 
-fn grads_of(ctx: &GpuContext, case: &Case, v: &r::GBufferGrads) -> (GaussianBuffers, RenderState, SplatGrads, Vec<f32>) {
+fn grads_of(
+    ctx: &GpuContext,
+    case: &Case,
+    v: &r::GBufferGrads,
+) -> (GaussianBuffers, RenderState, SplatGrads, Vec<f32>) {
     let (g, state) = case.render(ctx);
     let grads = GBufferGrads {
         color: f32s(v.color.iter().copied()),
@@ -333,14 +358,45 @@ fn rasterize_backward_matches_reference() {
             let col = |stride: usize, range: std::ops::Range<usize>| -> Vec<f64> {
                 v_splats.chunks_exact(stride).flat_map(|c| c[range.clone()].iter().map(|&x| x as f64)).collect()
             };
-            let exp = |f: &dyn Fn(&r::ProjectedGrads) -> Vec<f64>| -> Vec<f64> { expected.iter().flat_map(f).collect() };
-            assert_norm_close(&format!("{what} v_mean2d"), &col(V_SPLAT_STRIDE, 0..2), &exp(&|g| g.mean2d.to_vec()), 2e-3);
-            assert_norm_close(&format!("{what} v_conic"), &col(V_SPLAT_STRIDE, 2..5), &exp(&|g| g.conic.to_vec()), 2e-3);
-            assert_norm_close(&format!("{what} v_opacity"), &col(V_SPLAT_STRIDE, 5..6), &exp(&|g| vec![g.opacity]), 2e-3);
-            assert_norm_close(&format!("{what} v_mean2d_abs"), &col(V_SPLAT_STRIDE, 6..8), &exp(&|g| g.mean2d_abs.to_vec()), 2e-3);
-            assert_norm_close(&format!("{what} v_channels"), &col(V_SPLAT_STRIDE, 8..15), &exp(&|g| g.channels[..7].to_vec()), 2e-3);
+            let exp =
+                |f: &dyn Fn(&r::ProjectedGrads) -> Vec<f64>| -> Vec<f64> { expected.iter().flat_map(f).collect() };
+            assert_norm_close(
+                &format!("{what} v_mean2d"),
+                &col(V_SPLAT_STRIDE, 0..2),
+                &exp(&|g| g.mean2d.to_vec()),
+                2e-3,
+            );
+            assert_norm_close(
+                &format!("{what} v_conic"),
+                &col(V_SPLAT_STRIDE, 2..5),
+                &exp(&|g| g.conic.to_vec()),
+                2e-3,
+            );
+            assert_norm_close(
+                &format!("{what} v_opacity"),
+                &col(V_SPLAT_STRIDE, 5..6),
+                &exp(&|g| vec![g.opacity]),
+                2e-3,
+            );
+            assert_norm_close(
+                &format!("{what} v_mean2d_abs"),
+                &col(V_SPLAT_STRIDE, 6..8),
+                &exp(&|g| g.mean2d_abs.to_vec()),
+                2e-3,
+            );
+            assert_norm_close(
+                &format!("{what} v_channels"),
+                &col(V_SPLAT_STRIDE, 8..15),
+                &exp(&|g| g.channels[..7].to_vec()),
+                2e-3,
+            );
             if features > 0 {
-                assert_norm_close(&format!("{what} v_features"), &d(&host.features), &exp(&|g| g.channels[7..].to_vec()), 2e-3);
+                assert_norm_close(
+                    &format!("{what} v_features"),
+                    &d(&host.features),
+                    &exp(&|g| g.channels[7..].to_vec()),
+                    2e-3,
+                );
             }
         }
     }
@@ -356,13 +412,33 @@ fn render_backward_matches_reference_for_every_input() {
         let (_, _, g, _) = grads_of(&ctx, &case, &v);
         let e = r::render_backward(&case.scene, &case.cam, &case.opts, &v);
         let what = format!("{size:?} sh {sh:?}");
-        assert_norm_close(&format!("{what} means"), &d(&g.means), &e.means.iter().flatten().copied().collect::<Vec<_>>(), 3e-3);
-        assert_norm_close(&format!("{what} quats"), &d(&g.quats), &e.quats.iter().flatten().copied().collect::<Vec<_>>(), 3e-3);
-        assert_norm_close(&format!("{what} scales"), &d(&g.scales), &e.scales.iter().flatten().copied().collect::<Vec<_>>(), 3e-3);
+        assert_norm_close(
+            &format!("{what} means"),
+            &d(&g.means),
+            &e.means.iter().flatten().copied().collect::<Vec<_>>(),
+            3e-3,
+        );
+        assert_norm_close(
+            &format!("{what} quats"),
+            &d(&g.quats),
+            &e.quats.iter().flatten().copied().collect::<Vec<_>>(),
+            3e-3,
+        );
+        assert_norm_close(
+            &format!("{what} scales"),
+            &d(&g.scales),
+            &e.scales.iter().flatten().copied().collect::<Vec<_>>(),
+            3e-3,
+        );
         assert_norm_close(&format!("{what} opacities"), &d(&g.opacities), &e.opacities, 3e-3);
         assert_norm_close(&format!("{what} colors"), &d(&g.colors), &e.colors, 3e-3);
         assert_norm_close(&format!("{what} features"), &d(&g.features), &e.features, 3e-3);
-        assert_norm_close(&format!("{what} means2d"), &d(&g.means2d), &e.means2d.iter().flatten().copied().collect::<Vec<_>>(), 3e-3);
+        assert_norm_close(
+            &format!("{what} means2d"),
+            &d(&g.means2d),
+            &e.means2d.iter().flatten().copied().collect::<Vec<_>>(),
+            3e-3,
+        );
     }
 }
 
@@ -378,7 +454,13 @@ fn render_and_backward_are_bit_deterministic() {
     let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
     assert_eq!(bits(&b1.color), bits(&b2.color));
     assert_eq!(bits(&b1.depth), bits(&b2.depth));
-    for (a, b) in [(&g1.means, &g2.means), (&g1.quats, &g2.quats), (&g1.scales, &g2.scales), (&g1.colors, &g2.colors), (&g1.opacities, &g2.opacities)] {
+    for (a, b) in [
+        (&g1.means, &g2.means),
+        (&g1.quats, &g2.quats),
+        (&g1.scales, &g2.scales),
+        (&g1.colors, &g2.colors),
+        (&g1.opacities, &g2.opacities),
+    ] {
         assert_eq!(bits(a), bits(b));
     }
 }

@@ -21,7 +21,12 @@ fn cameras(eye: [f64; 3], target: [f64; 3], w: usize, h: usize) -> (r::Camera, C
     let mut c = r::look_at_camera(eye, target, w, h, 0.95 * w as f64);
     c.viewmat = c.viewmat.map(|row| row.map(|v| v as f32 as f64));
     c.k = c.k.map(|row| row.map(|v| v as f32 as f64));
-    let g = Camera { viewmat: c.viewmat.map(|row| row.map(|v| v as f32)), k: c.k.map(|row| row.map(|v| v as f32)), width: w as u32, height: h as u32 };
+    let g = Camera {
+        viewmat: c.viewmat.map(|row| row.map(|v| v as f32)),
+        k: c.k.map(|row| row.map(|v| v as f32)),
+        width: w as u32,
+        height: h as u32,
+    };
     (c, g)
 }
 
@@ -51,7 +56,9 @@ fn plane_view(cam: &r::Camera, surface: Surface, rough: &mut dyn FnMut() -> f64)
         let xw = rot.transpose() * (s * ray - t);
         let v = (xw - c).normalize();
         let g = match surface {
-            Surface::Lambertian => 0.5 + 0.2 * (9.0 * xw.x + 1.0).sin() * (7.0 * xw.y).cos() + 0.15 * (23.0 * xw.x - 17.0 * xw.y).sin(),
+            Surface::Lambertian => {
+                0.5 + 0.2 * (9.0 * xw.x + 1.0).sin() * (7.0 * xw.y).cos() + 0.15 * (23.0 * xw.x - 17.0 * xw.y).sin()
+            }
             Surface::Mirror => {
                 let rf = v - 2.0 * v.z * DVec3::Z;
                 0.5 + 0.4 * (30.0 * rf.x).sin() * (30.0 * rf.y).cos()
@@ -125,7 +132,20 @@ fn gpu_ro(ctx: &GpuContext, s: &Pair, lambda_ref: f32, radius: u32, v_init: &[f3
 }
 
 fn ref_ro(s: &Pair, lambda_ref: f64, radius: usize) -> rl::RoOut {
-    rl::roughness_loss(&f64s(&s.gb), (STRIDE, 0), &f64s(&s.gray), &s.rc, &f64s(&s.nb_gb), (STRIDE, 0), &f64s(&s.nb_gray), &s.nc, F, lambda_ref, 8.0, radius)
+    rl::roughness_loss(
+        &f64s(&s.gb),
+        (STRIDE, 0),
+        &f64s(&s.gray),
+        &s.rc,
+        &f64s(&s.nb_gb),
+        (STRIDE, 0),
+        &f64s(&s.nb_gray),
+        &s.nc,
+        F,
+        lambda_ref,
+        8.0,
+        radius,
+    )
 }
 
 #[test]
@@ -170,18 +190,28 @@ fn lambertian_pushes_roughness_up_mirror_pushes_it_down() {
             match surface {
                 Surface::Lambertian => {
                     assert!(terms[3] < 0.15, "consistent texture: low NCC error, got {}", terms[3]);
-                    assert!(up as f32 > share * terms[1] && terms[0] < 0.0, "pushes roughness up ({up} up, {down} down)");
+                    assert!(
+                        up as f32 > share * terms[1] && terms[0] < 0.0,
+                        "pushes roughness up ({up} up, {down} down)"
+                    );
                 }
                 Surface::Mirror => {
                     assert!(terms[3] > 0.65, "view-dependent reflection: high NCC error, got {}", terms[3]);
-                    assert!(down as f32 > share * terms[1] && terms[0] > 0.0, "pushes roughness down ({up} up, {down} down)");
+                    assert!(
+                        down as f32 > share * terms[1] && terms[0] > 0.0,
+                        "pushes roughness down ({up} up, {down} down)"
+                    );
                 }
             }
             // The other slots are untouched.
             assert!((0..vs * n).filter(|i| i % vs != 10).all(|i| grad[i] == 0.0));
             means.push(terms[3]);
         }
-        eprintln!("{0}×{0}: separation of mean L_NCC mirror − Lambertian = {1:.3}", 2 * radius + 1, means[1] - means[0]);
+        eprintln!(
+            "{0}×{0}: separation of mean L_NCC mirror − Lambertian = {1:.3}",
+            2 * radius + 1,
+            means[1] - means[0]
+        );
     }
 }
 
@@ -244,7 +274,8 @@ fn smoothness_matches_reference_and_finite_differences() {
     ctx.queue.submit([enc.finish()]);
     let t1: Vec<f32> = ctx.read(&t1, 2).unwrap();
     let t2: Vec<f32> = ctx.read(&t2, 2).unwrap();
-    let got: Vec<f64> = ctx.read::<f32>(&vg, vs * n).unwrap().iter().zip(&v_init).map(|(a, b)| f64::from(*a) - f64::from(*b)).collect();
+    let got: Vec<f64> =
+        ctx.read::<f32>(&vg, vs * n).unwrap().iter().zip(&v_init).map(|(a, b)| f64::from(*a) - f64::from(*b)).collect();
     let (gbd, imd) = (f64s(&gbv), f64s(&img));
     let (tv, gn) = rl::normal_tv(&gbd, (stride, 1), &imd, &rc, F);
     let (tb, gr, ga) = rl::brdf_tv(&gbd, (stride, 1), &imd, &rc, F);

@@ -35,7 +35,12 @@ fn cameras(eye: [f64; 3], w: usize, h: usize) -> (r::Camera, Camera) {
     let mut c = r::look_at_camera(eye, [0.0, 0.0, 0.0], w, h, 0.9 * w as f64);
     c.viewmat = c.viewmat.map(|row| row.map(|v| v as f32 as f64));
     c.k = c.k.map(|row| row.map(|v| v as f32 as f64));
-    let g = Camera { viewmat: c.viewmat.map(|row| row.map(|v| v as f32)), k: c.k.map(|row| row.map(|v| v as f32)), width: w as u32, height: h as u32 };
+    let g = Camera {
+        viewmat: c.viewmat.map(|row| row.map(|v| v as f32)),
+        k: c.k.map(|row| row.map(|v| v as f32)),
+        width: w as u32,
+        height: h as u32,
+    };
     (c, g)
 }
 
@@ -52,15 +57,7 @@ fn random_gbuffer(rng: &mut SplitMix64, pixels: usize, f: usize, stride: usize, 
         let bg = rng.next_f64() < 0.1;
         let alpha = if bg { 0.0 } else { rng.uniform(0.3, 1.0) };
         let n = DVec3::new(rng.uniform(-0.7, 0.7), rng.uniform(-0.7, 0.7), -rng.uniform(0.3, 1.0)).normalize() * alpha;
-        let vals = [
-            rng.next_f64(),
-            rng.next_f64(),
-            rng.next_f64(),
-            n.x,
-            n.y,
-            n.z,
-            rng.uniform(0.5, 2.0) * alpha,
-        ];
+        let vals = [rng.next_f64(), rng.next_f64(), rng.next_f64(), n.x, n.y, n.z, rng.uniform(0.5, 2.0) * alpha];
         for (c, v) in vals.iter().enumerate() {
             g[b + c] = *v as f32;
         }
@@ -122,9 +119,15 @@ fn lut_matches_reference_and_quadrature() {
         twin = twin.max((ga - ta).abs()).max((gb - tb).abs());
         let (qa, qb) = rs::dfg_quadrature((i as f64 + 0.5) / 256.0, (j as f64 + 0.5) / 256.0, 1024);
         let e = (ga - qa).abs().max((gb - qb).abs());
-        if j < 8 { quad_grazing = quad_grazing.max(e) } else { quad = quad.max(e) }
+        if j < 8 {
+            quad_grazing = quad_grazing.max(e)
+        } else {
+            quad = quad.max(e)
+        }
     }
-    eprintln!("LUT: vs f64 Hammersley twin {twin:.2e}, vs midpoint quadrature {quad:.2e} (grazing NoV {quad_grazing:.2e})");
+    eprintln!(
+        "LUT: vs f64 Hammersley twin {twin:.2e}, vs midpoint quadrature {quad:.2e} (grazing NoV {quad_grazing:.2e})"
+    );
     // Same samples in f32 vs f64: only rounding (1024-term sums of O(1) values).
     assert!(twin < 2e-5, "GPU LUT vs its f64 twin: {twin}");
     // Hammersley QMC error with 1024 samples (measured 6.2e-3, 2.9e-3 with 4096; the 1024² midpoint
@@ -145,7 +148,8 @@ fn constant_environment_stays_constant() {
     let maps = f64s(&ctx.read::<f32>(&mips.maps, 3 * mips.total_texels as usize).unwrap());
     let d0 = 3 * mips.diffuse_offset as usize;
     let spec = (0..d0).map(|i| (maps[i] - [0.3, 0.6, 0.9][i % 3]).abs()).fold(0.0, f64::max);
-    let diff = (d0..maps.len()).map(|i| (maps[i] - [0.3, 0.6, 0.9][i % 3]).abs() / [0.3, 0.6, 0.9][i % 3]).fold(0.0, f64::max);
+    let diff =
+        (d0..maps.len()).map(|i| (maps[i] - [0.3, 0.6, 0.9][i % 3]).abs() / [0.3, 0.6, 0.9][i % 3]).fold(0.0, f64::max);
     eprintln!("constant env: specular max err {spec:.2e}, irradiance max rel err {diff:.2e}");
     // Normalised filter: exact up to f32 rounding of Σw·c / Σw.
     assert!(spec < 2e-6, "specular levels of a constant env: {spec}");
@@ -221,7 +225,10 @@ fn mips_match_reference_and_transpose() {
     let err = max_abs_diff(&got, &want) / max_abs(&want);
     let lhs: f64 = reference.maps.iter().zip(&g).map(|(m, g)| m * f64::from(*g)).sum();
     let rhs: f64 = want.iter().zip(&texels).map(|(a, b)| a * f64::from(*b)).sum();
-    eprintln!("build_mips_backward vs f64 transpose: {err:.2e}; adjoint identity {:.2e}", (lhs - rhs).abs() / lhs.abs());
+    eprintln!(
+        "build_mips_backward vs f64 transpose: {err:.2e}; adjoint identity {:.2e}",
+        (lhs - rhs).abs() / lhs.abs()
+    );
     assert!((lhs - rhs).abs() < 1e-9 * lhs.abs().max(1.0), "reference transpose is not the adjoint");
     assert!(err < 1e-5, "build_mips_backward vs reference: {err}");
 }
@@ -283,7 +290,9 @@ fn gpu_shade(ctx: &GpuContext, s: &Scene, lut: &wgpu::Buffer, v_init: &[f32]) ->
 fn loss(s: &Scene, gb: &[f64], texels: &[f64], lut: &[f64]) -> f64 {
     let mips = rs::build_mips(32, texels);
     let out = rs::shade(gb, s.stride, s.offset, s.f, &s.cam, &mips, lut, [0.1, 0.2, 0.3]);
-    (0..s.cam.width * s.cam.height).map(|p| (0..3).map(|c| out[9 * p + c] * f64::from(s.v_pbr[3 * p + c])).sum::<f64>()).sum()
+    (0..s.cam.width * s.cam.height)
+        .map(|p| (0..3).map(|c| out[9 * p + c] * f64::from(s.v_pbr[3 * p + c])).sum::<f64>())
+        .sum()
 }
 
 #[test]
@@ -312,7 +321,11 @@ fn shade_matches_reference_and_finite_differences() {
         // are untouched bit for bit; only the albedo slots 7..10 move.
         for p in 0..n {
             for c in (0..vs).filter(|c| !(7..10).contains(c)) {
-                assert_eq!(g.v_gbuffer[vs * p + c].to_bits(), v_init[vs * p + c].to_bits(), "slot {c} of pixel {p} changed: it is detached");
+                assert_eq!(
+                    g.v_gbuffer[vs * p + c].to_bits(),
+                    v_init[vs * p + c].to_bits(),
+                    "slot {c} of pixel {p} changed: it is detached"
+                );
             }
         }
         let err_a = max_abs_diff(&got_vg, &vg);
@@ -367,7 +380,9 @@ fn shade_matches_reference_and_finite_differences() {
 
 fn loss_px(s: &Scene, gb: &[f64], mips: &rs::Mips, lut: &[f64]) -> f64 {
     let out = rs::shade(gb, s.stride, s.offset, s.f, &s.cam, mips, lut, [0.1, 0.2, 0.3]);
-    (0..s.cam.width * s.cam.height).map(|p| (0..3).map(|c| out[9 * p + c] * f64::from(s.v_pbr[3 * p + c])).sum::<f64>()).sum()
+    (0..s.cam.width * s.cam.height)
+        .map(|p| (0..3).map(|c| out[9 * p + c] * f64::from(s.v_pbr[3 * p + c])).sum::<f64>())
+        .sum()
 }
 
 #[test]
@@ -418,4 +433,3 @@ fn equirect_of_constant_faces() {
     assert!((img[3 * (31 * 64 + 5)] - 3.0).abs() < 1e-5, "last row looks down (−Y = face 3)");
     assert!((img[3 * (16 * 64 + 32)] - 5.0).abs() < 1e-5, "φ = 0 at the equator looks along −Z (face 5)");
 }
-

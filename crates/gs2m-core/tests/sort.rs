@@ -4,7 +4,6 @@
 
 mod common;
 
-
 use gs2m_core::gpu::scan::exclusive_scan;
 use gs2m_core::gpu::sort::{pass_count, sort_pairs};
 use gs2m_core::gpu::GpuContext;
@@ -184,4 +183,3 @@ fn sort_pairs_rejects_bad_bits_and_small_buffers() {
     let err = sort_pairs(&ctx, &mut enc, &k, &k, 64, 8).unwrap_err();
     assert!(matches!(err, Error::BadInput { .. }), "{err}");
 }
-

@@ -18,7 +18,12 @@ fn camera(i: usize, n: usize) -> Camera {
     let a = std::f64::consts::TAU * i as f64 / n as f64;
     let eye = [3.0 * a.cos(), -0.8 + 0.3 * (a * 2.0).sin(), 3.0 * a.sin()];
     let c = r::look_at_camera(eye, [0.0, 0.0, 0.0], SIZE, SIZE, 1.1 * SIZE as f64);
-    Camera { viewmat: c.viewmat.map(|row| row.map(|v| v as f32)), k: c.k.map(|row| row.map(|v| v as f32)), width: SIZE as u32, height: SIZE as u32 }
+    Camera {
+        viewmat: c.viewmat.map(|row| row.map(|v| v as f32)),
+        k: c.k.map(|row| row.map(|v| v as f32)),
+        width: SIZE as u32,
+        height: SIZE as u32,
+    }
 }
 
 /// A ground-truth scene: coloured blobs around the origin, rendered with a mask (its alpha).
@@ -34,12 +39,23 @@ fn dataset(views: usize) -> Dataset {
         s.4.extend([rng.uniform(0.1, 0.9), rng.uniform(0.1, 0.9), rng.uniform(0.1, 0.9)].map(|v| v as f32));
     }
     let ctx = common::gpu();
-    let splats = Splats { means: &s.0, quats: &s.1, scales: &s.2, opacities: &s.3, colors: &s.4, num_coeffs: 1, sh_degree: None, features: &[], num_features: 0 };
+    let splats = Splats {
+        means: &s.0,
+        quats: &s.1,
+        scales: &s.2,
+        opacities: &s.3,
+        colors: &s.4,
+        num_coeffs: 1,
+        sh_degree: None,
+        features: &[],
+        num_features: 0,
+    };
     let g = GaussianBuffers::upload(&ctx, &splats).unwrap();
     let views = (0..views)
         .map(|i| {
             let cam = camera(i, views);
-            let out = render::GBuffer::read(&ctx, &render::render(&ctx, &g, &cam, &RenderOptions::default()).unwrap()).unwrap();
+            let out = render::GBuffer::read(&ctx, &render::render(&ctx, &g, &cam, &RenderOptions::default()).unwrap())
+                .unwrap();
             View { camera: cam, name: format!("v{i}"), image: out.color, mask: Some(out.alpha) }
         })
         .collect();
@@ -85,7 +101,10 @@ fn training_fits_a_synthetic_scene() {
         last = t.step().unwrap();
     }
     let after = psnr(&t, &data);
-    eprintln!("PSNR {before:.2} -> {after:.2} dB, loss {:.4} -> {:.4}, {} Gaussians", first.loss, last.loss, last.num_gaussians);
+    eprintln!(
+        "PSNR {before:.2} -> {after:.2} dB, loss {:.4} -> {:.4}, {} Gaussians",
+        first.loss, last.loss, last.num_gaussians
+    );
     assert!(after > before + 8.0, "PSNR rose only from {before:.2} to {after:.2} dB");
     assert!(last.loss < 0.5 * first.loss, "loss {} -> {}", first.loss, last.loss);
     assert!(last.num_gaussians != 400, "densification never changed the scene");
@@ -142,9 +161,21 @@ fn densify_decisions_follow_the_criteria_and_the_budget() {
     let mut stats = vec![];
     for _ in 0..n {
         let s = rng.uniform(-8.0, -2.0) as f32;
-        host.push([&[0.0; 3], &[1.0, 0.0, 0.0, 0.0], &[s, s + 0.3, s - 1.0], &[rng.uniform(-7.0, 2.0) as f32], &[0.0; 3], &[0.0; 45]]);
+        host.push([
+            &[0.0; 3],
+            &[1.0, 0.0, 0.0, 0.0],
+            &[s, s + 0.3, s - 1.0],
+            &[rng.uniform(-7.0, 2.0) as f32],
+            &[0.0; 3],
+            &[0.0; 45],
+        ]);
         let views = rng.below(5) as f32;
-        stats.extend([views * rng.uniform(0.0, 5e-4) as f32, views * rng.uniform(0.0, 2e-3) as f32, views, rng.uniform(0.0, 30.0) as f32]);
+        stats.extend([
+            views * rng.uniform(0.0, 5e-4) as f32,
+            views * rng.uniform(0.0, 2e-3) as f32,
+            views,
+            rng.uniform(0.0, 30.0) as f32,
+        ]);
     }
     let mut cfg = TrainConfig::default();
     let extent = 2.0;
@@ -157,7 +188,10 @@ fn densify_decisions_follow_the_criteria_and_the_budget() {
         let opacity = 1.0 / (1.0 + (-host.row(3, i)[0]).exp());
         assert_eq!(d.clone[i], g >= cfg.densify_grad && !big, "clone {i}");
         assert_eq!(d.split[i], ga >= cfg.densify_grad_abs && big, "split {i}");
-        let prune = d.split[i] || opacity < cfg.prune_opacity || stats[4 * i + 3] > cfg.prune_radius || smax > cfg.prune_scale * extent;
+        let prune = d.split[i]
+            || opacity < cfg.prune_opacity
+            || stats[4 * i + 3] > cfg.prune_radius
+            || smax > cfg.prune_scale * extent;
         assert_eq!(d.prune[i], prune, "prune {i}");
     }
     assert!(d.clone.iter().any(|&c| c) && d.split.iter().any(|&s| s), "the scene must exercise both");

@@ -91,7 +91,12 @@ fn hit(o: [f64; 3], d: [f64; 3], sphere: Option<([f64; 3], f64)>, bx: Option<([f
 }
 
 /// Z-depth of a shape (a distant background sphere of radius 6 elsewhere when `background`).
-fn render(cam: &m::Camera, sphere: Option<([f64; 3], f64)>, bx: Option<([f64; 3], [f64; 3])>, background: bool) -> (Vec<f32>, Vec<f32>) {
+fn render(
+    cam: &m::Camera,
+    sphere: Option<([f64; 3], f64)>,
+    bx: Option<([f64; 3], [f64; 3])>,
+    background: bool,
+) -> (Vec<f32>, Vec<f32>) {
     let r = cam.world_to_camera;
     let rt = |v: [f64; 3]| -> [f64; 3] { std::array::from_fn(|c| r[0][c] * v[0] + r[1][c] * v[1] + r[2][c] * v[2]) };
     let eye = rt([r[0][3], r[1][3], r[2][3]]).map(|x| -x);
@@ -116,11 +121,20 @@ fn render(cam: &m::Camera, sphere: Option<([f64; 3], f64)>, bx: Option<([f64; 3]
     (depth, color)
 }
 
-fn views<'a>(cams: &'a [m::Camera], data: &'a [(Vec<f32>, Vec<f32>)], masks: Option<&'a [Vec<bool>]>) -> Vec<m::DepthView<'a>> {
+fn views<'a>(
+    cams: &'a [m::Camera],
+    data: &'a [(Vec<f32>, Vec<f32>)],
+    masks: Option<&'a [Vec<bool>]>,
+) -> Vec<m::DepthView<'a>> {
     cams.iter()
         .zip(data)
         .enumerate()
-        .map(|(i, (c, (d, col)))| m::DepthView { camera: c, depth: d, color: Some(col), mask: masks.map(|ms| ms[i].as_slice()) })
+        .map(|(i, (c, (d, col)))| m::DepthView {
+            camera: c,
+            depth: d,
+            color: Some(col),
+            mask: masks.map(|ms| ms[i].as_slice()),
+        })
         .collect()
 }
 
@@ -184,9 +198,12 @@ fn gpu_integration_matches_the_cpu_reference() {
     all[5].mask = None;
     let spec = m::VolumeSpec::new([-0.45, -0.4, -0.35], 0.9 / 41.0, [41, 37, 30], 3.0 * 0.9 / 41.0).expect("spec");
     // Chunk sizes below, at and across the workgroup size (64 invocations): 4³, 13³, 17³.
-    for (chunk, max_depth, free_space, group_pixels) in
-        [(13, f32::INFINITY, false, u64::MAX), (17, 2.0, false, 6000), (4, 2.0, true, u64::MAX), (13, f32::INFINITY, true, 11000)]
-    {
+    for (chunk, max_depth, free_space, group_pixels) in [
+        (13, f32::INFINITY, false, u64::MAX),
+        (17, 2.0, false, 6000),
+        (4, 2.0, true, u64::MAX),
+        (13, f32::INFINITY, true, 11000),
+    ] {
         let rule = m::Integration { max_depth, free_space };
         let regions: Vec<_> = spec.chunks(chunk).expect("chunks").collect();
         let mut gpu = m::GpuFusion::with_group_pixels(&ctx, &all, rule, group_pixels).expect("upload");
@@ -303,7 +320,8 @@ fn free_space_option_closes_object_only_depth() {
     let data: Vec<_> = cams.iter().map(|cam| render(cam, None, Some((c, h)), false)).collect();
     let v = 0.02;
     let all = views(&cams, &data, None);
-    let base = m::FusionOptions { voxel_size: Some(v), truncation: Some(4.0 * v), keep: m::Keep::All, ..Default::default() };
+    let base =
+        m::FusionOptions { voxel_size: Some(v), truncation: Some(4.0 * v), keep: m::Keep::All, ..Default::default() };
     let (_, off, _) = m::extract_from_depth(&ctx, &all, &base).expect("fuse");
     let opts = m::FusionOptions { free_space: true, keep: m::Keep::Largest, ..base };
     let (mesh, on, _) = m::extract_from_depth(&ctx, &all, &opts).expect("fuse");

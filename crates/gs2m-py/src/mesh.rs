@@ -11,7 +11,10 @@ use pyo3::types::PyDict;
 
 use crate::errors::IntoPy;
 
-fn contiguous<'a, T: numpy::Element, D: numpy::ndarray::Dimension>(name: &str, a: &'a numpy::PyReadonlyArray<'_, T, D>) -> PyResult<&'a [T]> {
+fn contiguous<'a, T: numpy::Element, D: numpy::ndarray::Dimension>(
+    name: &str,
+    a: &'a numpy::PyReadonlyArray<'_, T, D>,
+) -> PyResult<&'a [T]> {
     a.as_slice().map_err(|_| PyValueError::new_err(format!("{name}: must be a C-contiguous array")))
 }
 
@@ -20,12 +23,18 @@ fn mesh_dict<'py>(py: Python<'py>, mesh: Mesh) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     let flat = |v: Vec<[f32; 3]>| v.into_iter().flatten().collect::<Vec<f32>>();
     d.set_item("vertices", PyArray1::from_vec(py, flat(mesh.vertices)).reshape([nv, 3])?)?;
-    d.set_item("faces", PyArray1::from_vec(py, mesh.faces.into_iter().flatten().collect::<Vec<u32>>()).reshape([nf, 3])?)?;
+    d.set_item(
+        "faces",
+        PyArray1::from_vec(py, mesh.faces.into_iter().flatten().collect::<Vec<u32>>()).reshape([nf, 3])?,
+    )?;
     if !mesh.normals.is_empty() {
         d.set_item("normals", PyArray1::from_vec(py, flat(mesh.normals)).reshape([nv, 3])?)?;
     }
     if !mesh.colors.is_empty() {
-        d.set_item("colors", PyArray1::from_vec(py, mesh.colors.into_iter().flatten().collect::<Vec<u8>>()).reshape([nv, 3])?)?;
+        d.set_item(
+            "colors",
+            PyArray1::from_vec(py, mesh.colors.into_iter().flatten().collect::<Vec<u8>>()).reshape([nv, 3])?,
+        )?;
     }
     Ok(d)
 }
@@ -129,7 +138,12 @@ pub fn fuse_depth<'py>(
 /// Marching cubes of a dense field `sdf[x, y, z]` (C order) whose sample `(i, j, k)` sits at
 /// `origin + (i, j, k) · voxel_size` (inside where `sdf < 0`); returns vertices and faces.
 #[pyfunction]
-pub fn marching_cubes<'py>(py: Python<'py>, sdf: PyReadonlyArray3<'py, f32>, origin: [f64; 3], voxel_size: f64) -> PyResult<Bound<'py, PyDict>> {
+pub fn marching_cubes<'py>(
+    py: Python<'py>,
+    sdf: PyReadonlyArray3<'py, f32>,
+    origin: [f64; 3],
+    voxel_size: f64,
+) -> PyResult<Bound<'py, PyDict>> {
     let [nx, ny, nz] = [sdf.shape()[0], sdf.shape()[1], sdf.shape()[2]];
     let values = contiguous("sdf", &sdf)?;
     let mesh = py

@@ -83,16 +83,25 @@ pub fn render<'py>(
     far: f32,
     adapter: Option<&str>,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let inp = inputs(&means, &quats, &scales, &opacities, &colors, num_coeffs, sh_degree, &features, &viewmat, &k, width, height, background, near, far)?;
+    let inp = inputs(
+        &means, &quats, &scales, &opacities, &colors, num_coeffs, sh_degree, &features, &viewmat, &k, width, height,
+        background, near, far,
+    )?;
     let choice = AdapterChoice::resolve(adapter);
     let out = py
-        .detach(|| GpuContext::shared(&choice).and_then(|ctx| core::render_host(&ctx, &inp.splats, &inp.camera, &inp.opts)))
+        .detach(|| {
+            GpuContext::shared(&choice).and_then(|ctx| core::render_host(&ctx, &inp.splats, &inp.camera, &inp.opts))
+        })
         .py_err()?;
     gbuffer_dict(py, out, features.is_some().then_some(inp.splats.num_features))
 }
 
 /// The G-buffer maps as a dict of numpy arrays (`features` only when `num_features` is given).
-pub fn gbuffer_dict<'py>(py: Python<'py>, out: core::GBuffer, num_features: Option<usize>) -> PyResult<Bound<'py, PyDict>> {
+pub fn gbuffer_dict<'py>(
+    py: Python<'py>,
+    out: core::GBuffer,
+    num_features: Option<usize>,
+) -> PyResult<Bound<'py, PyDict>> {
     let (h, w) = (out.height, out.width);
     let d = PyDict::new(py);
     d.set_item("color", array(py, out.color, &[h, w, 3])?)?;
@@ -113,7 +122,9 @@ fn grad_map(grads: &Bound<'_, PyDict>, key: &str) -> PyResult<Vec<f32>> {
         None => Ok(Vec::new()),
         Some(v) if v.is_none() => Ok(Vec::new()),
         Some(v) => {
-            let a: Arr<'_> = v.extract().map_err(|_| PyValueError::new_err(format!("grad_outputs['{key}']: expected a float32 array")))?;
+            let a: Arr<'_> = v
+                .extract()
+                .map_err(|_| PyValueError::new_err(format!("grad_outputs['{key}']: expected a float32 array")))?;
             Ok(slice(key, &a)?.to_vec())
         }
     }
@@ -143,11 +154,16 @@ pub fn render_backward<'py>(
     adapter: Option<&str>,
     grad_outputs: Bound<'py, PyDict>,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let inp = inputs(&means, &quats, &scales, &opacities, &colors, num_coeffs, sh_degree, &features, &viewmat, &k, width, height, background, near, far)?;
+    let inp = inputs(
+        &means, &quats, &scales, &opacities, &colors, num_coeffs, sh_degree, &features, &viewmat, &k, width, height,
+        background, near, far,
+    )?;
     for key in grad_outputs.keys() {
         let key: String = key.extract()?;
         if !["color", "alpha", "depth", "normal", "distance", "features"].contains(&key.as_str()) {
-            return Err(PyValueError::new_err(format!("grad_outputs: unknown key '{key}' (expected color, alpha, depth, normal, distance, features)")));
+            return Err(PyValueError::new_err(format!(
+                "grad_outputs: unknown key '{key}' (expected color, alpha, depth, normal, distance, features)"
+            )));
         }
     }
     let grads = GBufferGrads {
@@ -160,7 +176,10 @@ pub fn render_backward<'py>(
     };
     let choice = AdapterChoice::resolve(adapter);
     let g = py
-        .detach(|| GpuContext::shared(&choice).and_then(|ctx| core::render_backward_host(&ctx, &inp.splats, &inp.camera, &inp.opts, &grads)))
+        .detach(|| {
+            GpuContext::shared(&choice)
+                .and_then(|ctx| core::render_backward_host(&ctx, &inp.splats, &inp.camera, &inp.opts, &grads))
+        })
         .py_err()?;
     let n = inp.splats.len();
     let d = PyDict::new(py);

@@ -34,11 +34,42 @@ fn config(d: &Bound<'_, PyDict>) -> PyResult<TrainConfig> {
             };
         }
         set!(
-            iterations, seed, max_gaussians, init_points, lr_means, lr_means_final, lr_means_steps, lr_sh_dc, lr_sh_rest,
-            lr_opacity, lr_scales, lr_quats, adam_eps, lambda_dssim, lambda_alpha, sh_degree, sh_up_every, densify_from,
-            densify_until, densify_every, densify_grad, densify_grad_abs, percent_dense, prune_opacity, prune_big_from,
-            prune_radius, prune_scale, opacity_reset_every, opacity_reset_value, trim_every, trim_min_views, geometry,
-            geometry_from_iter, lambda_plane, lambda_dn, lambda_mv
+            iterations,
+            seed,
+            max_gaussians,
+            init_points,
+            lr_means,
+            lr_means_final,
+            lr_means_steps,
+            lr_sh_dc,
+            lr_sh_rest,
+            lr_opacity,
+            lr_scales,
+            lr_quats,
+            adam_eps,
+            lambda_dssim,
+            lambda_alpha,
+            sh_degree,
+            sh_up_every,
+            densify_from,
+            densify_until,
+            densify_every,
+            densify_grad,
+            densify_grad_abs,
+            percent_dense,
+            prune_opacity,
+            prune_big_from,
+            prune_radius,
+            prune_scale,
+            opacity_reset_every,
+            opacity_reset_value,
+            trim_every,
+            trim_min_views,
+            geometry,
+            geometry_from_iter,
+            lambda_plane,
+            lambda_dn,
+            lambda_mv
         );
     }
     Ok(c)
@@ -46,7 +77,11 @@ fn config(d: &Bound<'_, PyDict>) -> PyResult<TrainConfig> {
 
 /// Builds the core dataset from per-view tuples (K, viewmat, width, height, name, image, mask).
 #[allow(clippy::type_complexity)]
-fn dataset(views: Vec<(Arr<'_>, Arr<'_>, u32, u32, String, Arr<'_>, Option<Arr<'_>>)>, points: Option<Arr<'_>>, colors: Option<Arr<'_>>) -> PyResult<Dataset> {
+fn dataset(
+    views: Vec<(Arr<'_>, Arr<'_>, u32, u32, String, Arr<'_>, Option<Arr<'_>>)>,
+    points: Option<Arr<'_>>,
+    colors: Option<Arr<'_>>,
+) -> PyResult<Dataset> {
     let mut data = Dataset::default();
     for (k, viewmat, w, h, name, image, mask) in views {
         let pixels = (w * h) as usize;
@@ -120,7 +155,15 @@ impl PyTrainer {
 
     /// Renders the current scene; the same maps as `gs2m.render`.
     #[pyo3(signature = (k, viewmat, width, height, background=None))]
-    fn render<'py>(&self, py: Python<'py>, k: Arr<'py>, viewmat: Arr<'py>, width: u32, height: u32, background: Option<[f32; 3]>) -> PyResult<Bound<'py, PyDict>> {
+    fn render<'py>(
+        &self,
+        py: Python<'py>,
+        k: Arr<'py>,
+        viewmat: Arr<'py>,
+        width: u32,
+        height: u32,
+        background: Option<[f32; 3]>,
+    ) -> PyResult<Bound<'py, PyDict>> {
         let cam = camera(&k, &viewmat, width, height)?;
         let inner = &self.inner;
         let out = py.detach(|| cam.validate().and_then(|_| inner.render(&cam, background))).py_err()?;

@@ -7,9 +7,8 @@ use super::context::GpuContext;
 use crate::error::{Error, Result};
 
 /// Storage buffers are also copy sources and destinations (read-back, uploads, clears).
-const STORAGE: wgpu::BufferUsages = wgpu::BufferUsages::STORAGE
-    .union(wgpu::BufferUsages::COPY_SRC)
-    .union(wgpu::BufferUsages::COPY_DST);
+const STORAGE: wgpu::BufferUsages =
+    wgpu::BufferUsages::STORAGE.union(wgpu::BufferUsages::COPY_SRC).union(wgpu::BufferUsages::COPY_DST);
 
 /// Bindings may not be empty: the smallest buffer holds one 16-byte element.
 const MIN_BYTES: u64 = 16;
@@ -28,7 +27,9 @@ impl GpuContext {
         let value = make();
         match pollster::block_on(scope.pop()) {
             None => Ok(value),
-            Some(_) => Err(Error::OutOfMemory { what: what.into(), bytes, limit: 0, adapter: self.report.name.clone() }),
+            Some(_) => {
+                Err(Error::OutOfMemory { what: what.into(), bytes, limit: 0, adapter: self.report.name.clone() })
+            }
         }
     }
 
@@ -42,7 +43,11 @@ impl GpuContext {
         }
         self.check_size(label, bytes.len() as u64)?;
         self.scoped(label, bytes.len() as u64, || {
-            self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some(label), contents: bytes, usage: STORAGE })
+            self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some(label),
+                contents: bytes,
+                usage: STORAGE,
+            })
         })
     }
 
@@ -51,7 +56,12 @@ impl GpuContext {
         let bytes = ((count * std::mem::size_of::<T>()) as u64).max(MIN_BYTES).next_multiple_of(4);
         self.check_size(label, bytes)?;
         self.scoped(label, bytes, || {
-            self.device.create_buffer(&wgpu::BufferDescriptor { label: Some(label), size: bytes, usage: STORAGE, mapped_at_creation: false })
+            self.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(label),
+                size: bytes,
+                usage: STORAGE,
+                mapped_at_creation: false,
+            })
         })
     }
 

@@ -190,7 +190,10 @@ impl GpuContext {
         };
         let features = if profiled { wgpu::Features::TIMESTAMP_QUERY } else { wgpu::Features::empty() };
         if !adapter.features().contains(features) {
-            return Err(Error::RequestDevice { adapter: adapter.get_info().name, why: "profiling needs the timestamp-query feature".into() });
+            return Err(Error::RequestDevice {
+                adapter: adapter.get_info().name,
+                why: "profiling needs the timestamp-query feature".into(),
+            });
         }
         let desc = wgpu::DeviceDescriptor {
             label: Some("gs2m"),
@@ -198,10 +201,8 @@ impl GpuContext {
             required_limits: limits.clone(),
             ..Default::default()
         };
-        let (device, queue) = pollster::block_on(adapter.request_device(&desc)).map_err(|e| Error::RequestDevice {
-            adapter: adapter.get_info().name,
-            why: e.to_string(),
-        })?;
+        let (device, queue) = pollster::block_on(adapter.request_device(&desc))
+            .map_err(|e| Error::RequestDevice { adapter: adapter.get_info().name, why: e.to_string() })?;
         let errors = Arc::new(Mutex::new(Vec::new()));
         let sink = errors.clone();
         device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
@@ -236,9 +237,7 @@ impl GpuContext {
 
     /// Waits for all submitted work, then turns any captured device error into an [`Error`].
     pub fn finish(&self, what: &str) -> Result<()> {
-        self.device
-            .poll(wgpu::PollType::wait_indefinitely())
-            .map_err(|e| Error::DeviceLost(e.to_string()))?;
+        self.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| Error::DeviceLost(e.to_string()))?;
         self.check(what)
     }
 

@@ -60,7 +60,12 @@ pub fn validate(name: &str, source: &str) -> Result<(naga::Module, naga::valid::
 }
 
 /// The bindings `entry` uses, in binding order, and its workgroup size.
-pub fn reflect(name: &str, module: &naga::Module, info: &naga::valid::ModuleInfo, entry: &str) -> Result<(Vec<Binding>, [u32; 3])> {
+pub fn reflect(
+    name: &str,
+    module: &naga::Module,
+    info: &naga::valid::ModuleInfo,
+    entry: &str,
+) -> Result<(Vec<Binding>, [u32; 3])> {
     let index = module
         .entry_points
         .iter()
@@ -72,7 +77,9 @@ pub fn reflect(name: &str, module: &naga::Module, info: &naga::valid::ModuleInfo
         let (Some(res), false) = (&var.binding, usage[handle].is_empty()) else { continue };
         let kind = match var.space {
             naga::AddressSpace::Uniform => BindingKind::Uniform,
-            naga::AddressSpace::Storage { access } if access.contains(naga::StorageAccess::STORE) => BindingKind::StorageReadWrite,
+            naga::AddressSpace::Storage { access } if access.contains(naga::StorageAccess::STORE) => {
+                BindingKind::StorageReadWrite
+            }
             naga::AddressSpace::Storage { .. } => BindingKind::StorageRead,
             _ => continue,
         };
@@ -96,7 +103,10 @@ impl Kernel {
         if storage > ctx.limits.max_storage_buffers_per_shader_stage {
             return Err(Error::Shader {
                 kernel: name.into(),
-                why: format!("uses {storage} storage buffers, the device allows {}", ctx.limits.max_storage_buffers_per_shader_stage),
+                why: format!(
+                    "uses {storage} storage buffers, the device allows {}",
+                    ctx.limits.max_storage_buffers_per_shader_stage
+                ),
             });
         }
         let entries: Vec<_> = bindings
@@ -117,7 +127,8 @@ impl Kernel {
             .collect();
         let device = &ctx.device;
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
-        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some(name), entries: &entries });
+        let layout =
+            device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some(name), entries: &entries });
         let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
             label: Some(name),
             bind_group_layouts: &[Some(&layout)],
@@ -163,12 +174,18 @@ impl Kernel {
         groups: [u32; 3],
     ) -> Result<()> {
         if let Some((extra, _)) = buffers.iter().find(|(n, _)| !self.bindings.iter().any(|b| b.name == *n)) {
-            return Err(Error::Shader { kernel: self.name.clone(), why: format!("was given '{extra}', which it does not bind") });
+            return Err(Error::Shader {
+                kernel: self.name.clone(),
+                why: format!("was given '{extra}', which it does not bind"),
+            });
         }
         let mut entries = Vec::with_capacity(self.bindings.len());
         for b in &self.bindings {
             let Some((_, buf)) = buffers.iter().find(|(n, _)| *n == b.name) else {
-                return Err(Error::Shader { kernel: self.name.clone(), why: format!("binding '{}' was not given", b.name) });
+                return Err(Error::Shader {
+                    kernel: self.name.clone(),
+                    why: format!("binding '{}' was not given", b.name),
+                });
             };
             entries.push(wgpu::BindGroupEntry { binding: b.index, resource: buf.as_entire_binding() });
         }

@@ -60,7 +60,8 @@ impl ScanPlan {
         let mut levels = Vec::new();
         let mut len = n;
         loop {
-            let outputs = len.checked_add(1).ok_or_else(|| Error::bad_input("exclusive_scan", "n must be below 2^32 - 1"))?;
+            let outputs =
+                len.checked_add(1).ok_or_else(|| Error::bad_input("exclusive_scan", "n must be below 2^32 - 1"))?;
             let num_blocks = outputs.div_ceil(SCAN_BLOCK);
             let params = ctx.uniform("scan params", &ScanParams { n: len, num_blocks, _pad: [0; 2] });
             if num_blocks == 1 {
@@ -81,7 +82,13 @@ impl ScanPlan {
     }
 
     /// Records the scan of `input` (the plan's `n` elements) into `output` (`n + 1` elements).
-    pub(crate) fn record(&self, ctx: &GpuContext, pass: &mut wgpu::ComputePass<'_>, input: &wgpu::Buffer, output: &wgpu::Buffer) -> Result<()> {
+    pub(crate) fn record(
+        &self,
+        ctx: &GpuContext,
+        pass: &mut wgpu::ComputePass<'_>,
+        input: &wgpu::Buffer,
+        output: &wgpu::Buffer,
+    ) -> Result<()> {
         self.record_level(ctx, pass, 0, input, output)
     }
 
@@ -94,7 +101,10 @@ impl ScanPlan {
         output: &wgpu::Buffer,
     ) -> Result<()> {
         let Some(lvl) = self.levels.get(level) else {
-            return Err(Error::Shader { kernel: "exclusive_scan".into(), why: format!("scan plan has no level {level}") });
+            return Err(Error::Shader {
+                kernel: "exclusive_scan".into(),
+                why: format!("scan plan has no level {level}"),
+            });
         };
         let params = ("scan_params", &lvl.params);
         match &lvl.sums {
@@ -124,16 +134,28 @@ impl ScanPlan {
 /// `input` must hold at least `n` u32 and `output` at least `n + 1` u32, as two different storage
 /// buffers. Scratch buffers (about `8 · n / 1024` bytes) are allocated inside and released when
 /// the recorded work is done. `n = 0` writes `output[0] = 0`. Nothing runs until the caller submits.
-pub fn exclusive_scan(ctx: &GpuContext, encoder: &mut wgpu::CommandEncoder, input: &wgpu::Buffer, output: &wgpu::Buffer, n: u32) -> Result<()> {
+pub fn exclusive_scan(
+    ctx: &GpuContext,
+    encoder: &mut wgpu::CommandEncoder,
+    input: &wgpu::Buffer,
+    output: &wgpu::Buffer,
+    n: u32,
+) -> Result<()> {
     if input == output {
         return Err(Error::bad_input("exclusive_scan", "input and output must be different buffers"));
     }
     let words = |buf: &wgpu::Buffer| buf.size() / 4;
     if words(input) < u64::from(n) {
-        return Err(Error::bad_input("exclusive_scan input", format!("holds {} u32, the scan of n = {n} reads {n}", words(input))));
+        return Err(Error::bad_input(
+            "exclusive_scan input",
+            format!("holds {} u32, the scan of n = {n} reads {n}", words(input)),
+        ));
     }
     if words(output) < u64::from(n) + 1 {
-        return Err(Error::bad_input("exclusive_scan output", format!("holds {} u32, n = {n} needs n + 1 = {}", words(output), u64::from(n) + 1)));
+        return Err(Error::bad_input(
+            "exclusive_scan output",
+            format!("holds {} u32, n = {n} needs n + 1 = {}", words(output), u64::from(n) + 1),
+        ));
     }
     let plan = ScanPlan::new(ctx, n)?;
     let mut pass = ctx.begin_pass(encoder, "exclusive_scan");

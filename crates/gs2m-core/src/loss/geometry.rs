@@ -82,7 +82,10 @@ pub(crate) fn check_view(what: &str, view: &ImageView, channels: u32, pixels: u3
     if view.stride == 0 || u64::from(view.offset) + u64::from(channels) > u64::from(view.stride) {
         return Err(Error::bad_input(
             what,
-            format!("offset {} + {channels} channels must fit in the stride {} floats per pixel", view.offset, view.stride),
+            format!(
+                "offset {} + {channels} channels must fit in the stride {} floats per pixel",
+                view.offset, view.stride
+            ),
         ));
     }
     let floats = u64::from(pixels) * u64::from(view.stride);
@@ -156,7 +159,10 @@ pub fn plane_loss(
     check_floats("plane_loss grad_log_scales", grad_log_scales, 3 * nn)?;
     check_floats("plane_loss terms", terms, 1)?;
     if grad_log_scales == log_scales || grad_log_scales == splats {
-        return Err(Error::bad_input("plane_loss grad_log_scales", "shares its buffer with an input; the gradient needs a buffer of its own"));
+        return Err(Error::bad_input(
+            "plane_loss grad_log_scales",
+            "shares its buffer with an input; the gradient needs a buffer of its own",
+        ));
     }
     if !weight.is_finite() {
         return Err(Error::bad_input("plane_loss weight", format!("{weight} must be finite")));
@@ -170,7 +176,13 @@ pub fn plane_loss(
     record(ctx, enc, &spec("plane_partials"), &b, gauss)?;
     let b = [("gp", &gp), ("partials_in", &partials), ("geo_terms", terms), ("geo_stats", &stats)];
     record(ctx, enc, &spec("geo_reduce"), &b, Work::Groups([1, 1, 1]))?;
-    let b = [("gp", &gp), ("log_scales", log_scales), ("plane_splats", splats), ("stats_in", &stats), ("grad_log_scales", grad_log_scales)];
+    let b = [
+        ("gp", &gp),
+        ("log_scales", log_scales),
+        ("plane_splats", splats),
+        ("stats_in", &stats),
+        ("grad_log_scales", grad_log_scales),
+    ];
     record(ctx, enc, &spec("plane_grad"), &b, gauss)
 }
 
@@ -214,7 +226,10 @@ pub fn depth_normal_loss(
     check_view("depth_normal_loss v_gbuffer", &v_gbuffer, 9 + num_features, pixels)?;
     check_floats("depth_normal_loss terms", terms, 1)?;
     if v_gbuffer.buffer == gbuffer.buffer || v_gbuffer.buffer == image.buffer {
-        return Err(Error::bad_input("depth_normal_loss v_gbuffer", "shares its buffer with an input; the gradient needs a buffer of its own"));
+        return Err(Error::bad_input(
+            "depth_normal_loss v_gbuffer",
+            "shares its buffer with an input; the gradient needs a buffer of its own",
+        ));
     }
     if !weight.is_finite() {
         return Err(Error::bad_input("depth_normal_loss weight", format!("{weight} must be finite")));
@@ -247,8 +262,20 @@ pub fn depth_normal_loss(
     let stats = ctx.buffer_zeroed::<f32>("dn sum", 2)?;
     let threads = Work::Threads(pixels);
     let one = Work::Groups([1, 1, 1]);
-    record(ctx, enc, &spec("dn_image_grad"), &[("gp", &gp), ("dn_image", image.buffer), ("dn_gmap", &gmap), ("partials_out", &range_partials)], threads)?;
-    record(ctx, enc, &spec("dn_image_range"), &[("gp", &gp), ("partials_in", &range_partials), ("geo_stats", &range)], one)?;
+    record(
+        ctx,
+        enc,
+        &spec("dn_image_grad"),
+        &[("gp", &gp), ("dn_image", image.buffer), ("dn_gmap", &gmap), ("partials_out", &range_partials)],
+        threads,
+    )?;
+    record(
+        ctx,
+        enc,
+        &spec("dn_image_range"),
+        &[("gp", &gp), ("partials_in", &range_partials), ("geo_stats", &range)],
+        one,
+    )?;
     let b = [
         ("gp", &gp),
         ("dn_gbuffer", gbuffer.buffer),
@@ -259,6 +286,18 @@ pub fn depth_normal_loss(
         ("partials_out", &partials),
     ];
     record(ctx, enc, &spec("dn_forward"), &b, threads)?;
-    record(ctx, enc, &spec("dn_depth_grad"), &[("gp", &gp), ("dn_diff_in", &diff), ("dn_vgrad", v_gbuffer.buffer)], threads)?;
-    record(ctx, enc, &spec("geo_reduce"), &[("gp", &gp), ("partials_in", &partials), ("geo_terms", terms), ("geo_stats", &stats)], one)
+    record(
+        ctx,
+        enc,
+        &spec("dn_depth_grad"),
+        &[("gp", &gp), ("dn_diff_in", &diff), ("dn_vgrad", v_gbuffer.buffer)],
+        threads,
+    )?;
+    record(
+        ctx,
+        enc,
+        &spec("geo_reduce"),
+        &[("gp", &gp), ("partials_in", &partials), ("geo_terms", terms), ("geo_stats", &stats)],
+        one,
+    )
 }

@@ -76,7 +76,10 @@ fn check_view(what: &str, view: &ImageView, channels: u32, pixels: u32) -> Resul
     if view.stride == 0 || u64::from(view.offset) + u64::from(channels) > u64::from(view.stride) {
         return Err(Error::bad_input(
             what,
-            format!("offset {} + {channels} channels must fit in the stride {} floats per pixel", view.offset, view.stride),
+            format!(
+                "offset {} + {channels} channels must fit in the stride {} floats per pixel",
+                view.offset, view.stride
+            ),
         ));
     }
     let floats = u64::from(pixels) * u64::from(view.stride);
@@ -111,7 +114,10 @@ fn setup(
 ) -> Result<Setup> {
     let pixels = u64::from(width) * u64::from(height);
     if pixels == 0 || pixels > u64::from(u32::MAX) {
-        return Err(Error::bad_input(format!("{name} size"), format!("{width}×{height}: needs at least one pixel and fewer than 2^32")));
+        return Err(Error::bad_input(
+            format!("{name} size"),
+            format!("{width}×{height}: needs at least one pixel and fewer than 2^32"),
+        ));
     }
     let pixels = pixels as u32;
     check_view(&format!("{name} pred"), pred, channels, pixels)?;
@@ -163,7 +169,13 @@ fn spec(entry: &'static str) -> KernelSpec {
 }
 
 /// Records the final fixed-order sum of the per-workgroup partials into `terms`.
-fn reduce(ctx: &GpuContext, enc: &mut wgpu::CommandEncoder, lp: &wgpu::Buffer, partials: &wgpu::Buffer, terms: &wgpu::Buffer) -> Result<()> {
+fn reduce(
+    ctx: &GpuContext,
+    enc: &mut wgpu::CommandEncoder,
+    lp: &wgpu::Buffer,
+    partials: &wgpu::Buffer,
+    terms: &wgpu::Buffer,
+) -> Result<()> {
     let bindings = [("lp", lp), ("partials_in", partials), ("loss_terms", terms)];
     record(ctx, enc, &spec("loss_reduce"), &bindings, Work::Groups([1, 1, 1]))
 }
@@ -195,7 +207,8 @@ pub fn l1_dssim(
     weight: f32,
     terms: &wgpu::Buffer,
 ) -> Result<()> {
-    let s = setup("l1_dssim", [&pred, &target, &grad], 3, pixel_weight, (width, height), lambda_dssim, weight, (terms, 2))?;
+    let s =
+        setup("l1_dssim", [&pred, &target, &grad], 3, pixel_weight, (width, height), lambda_dssim, weight, (terms, 2))?;
     let n = s.pixels as usize;
     let lp = ctx.uniform("l1_dssim params", &s.params);
     let blur = ctx.buffer_zeroed::<f32>("ssim blurred planes", 15 * n)?;
@@ -204,7 +217,13 @@ pub fn l1_dssim(
     let none = ctx.buffer_zeroed::<f32>("no pixel weights", 1)?;
     let weights = pixel_weight.unwrap_or(&none);
     let (p, t, threads) = (pred.buffer, target.buffer, Work::Threads(s.pixels));
-    record(ctx, enc, &spec("ssim_blur_h"), &[("lp", &lp), ("loss_pred", p), ("loss_target", t), ("blur_out", &blur)], threads)?;
+    record(
+        ctx,
+        enc,
+        &spec("ssim_blur_h"),
+        &[("lp", &lp), ("loss_pred", p), ("loss_target", t), ("blur_out", &blur)],
+        threads,
+    )?;
     let map = [
         ("lp", &lp),
         ("blur_in", &blur),
@@ -216,7 +235,14 @@ pub fn l1_dssim(
     ];
     record(ctx, enc, &spec("ssim_map"), &map, threads)?;
     record(ctx, enc, &spec("ssim_back_h"), &[("lp", &lp), ("dmap_in", &dmap), ("blur_out", &blur)], threads)?;
-    let back = [("lp", &lp), ("blur_in", &blur), ("loss_pred", p), ("loss_target", t), ("loss_weight", weights), ("loss_grad", grad.buffer)];
+    let back = [
+        ("lp", &lp),
+        ("blur_in", &blur),
+        ("loss_pred", p),
+        ("loss_target", t),
+        ("loss_weight", weights),
+        ("loss_grad", grad.buffer),
+    ];
     record(ctx, enc, &spec("ssim_grad"), &back, threads)?;
     reduce(ctx, enc, &lp, &partials, terms)
 }
@@ -241,7 +267,13 @@ pub fn bce(
     let s = setup("bce", [&pred, &mask, &grad], 1, None, (width, height), 0.0, weight, (terms, 1))?;
     let lp = ctx.uniform("bce params", &s.params);
     let partials = ctx.buffer_zeroed::<[f32; 2]>("loss partial sums", s.params.num_partials as usize)?;
-    let bindings = [("lp", &lp), ("loss_pred", pred.buffer), ("loss_target", mask.buffer), ("loss_grad", grad.buffer), ("partials_out", &partials)];
+    let bindings = [
+        ("lp", &lp),
+        ("loss_pred", pred.buffer),
+        ("loss_target", mask.buffer),
+        ("loss_grad", grad.buffer),
+        ("partials_out", &partials),
+    ];
     record(ctx, enc, &spec("bce"), &bindings, Work::Threads(s.pixels))?;
     reduce(ctx, enc, &lp, &partials, terms)
 }

@@ -65,7 +65,17 @@ pub struct MultiViewWeights {
 
 impl Default for MultiViewWeights {
     fn default() -> Self {
-        Self { geo: 2e-3, ncc: 0.15, occlusion: 5e-4, angle_factor: 2.0, max_pixel_error: 1.0, max_angle_deg: 30.0, decay: 3.0, patch_half: 3, ncc_max: 0.9 }
+        Self {
+            geo: 2e-3,
+            ncc: 0.15,
+            occlusion: 5e-4,
+            angle_factor: 2.0,
+            max_pixel_error: 1.0,
+            max_angle_deg: 30.0,
+            decay: 3.0,
+            patch_half: 3,
+            ncc_max: 0.9,
+        }
     }
 }
 
@@ -123,7 +133,10 @@ pub struct MvParams {
 
 /// The kernel variants of this module (for validation tests).
 pub fn kernel_specs() -> Vec<KernelSpec> {
-    ["mv_geometry", "mv_ncc", "mv_reduce", "mv_ref_grad", "mv_ranges", "mv_nb_grad", "to_gray"].into_iter().map(spec).collect()
+    ["mv_geometry", "mv_ncc", "mv_reduce", "mv_ref_grad", "mv_ranges", "mv_nb_grad", "to_gray"]
+        .into_iter()
+        .map(spec)
+        .collect()
 }
 
 fn spec(entry: &'static str) -> KernelSpec {
@@ -154,14 +167,24 @@ fn pixel_count(what: &str, c: &Camera) -> Result<u32> {
     c.validate()?;
     let n = u64::from(c.width) * u64::from(c.height);
     if c.width < 2 || c.height < 2 || n * 6 > u64::from(u32::MAX) {
-        return Err(Error::bad_input(what, format!("{}×{}: needs at least 2×2 pixels and fewer than 2^32 / 6", c.width, c.height)));
+        return Err(Error::bad_input(
+            what,
+            format!("{}×{}: needs at least 2×2 pixels and fewer than 2^32 / 6", c.width, c.height),
+        ));
     }
     Ok(n as u32)
 }
 
 /// Records the grayscale conversion Y = 0.299 R + 0.587 G + 0.114 B of an RGB view (3 channels
 /// at `image.offset`) into `gray` `[H, W]`. Nothing runs until the caller submits `enc`.
-pub fn to_gray(ctx: &GpuContext, enc: &mut wgpu::CommandEncoder, image: ImageView, width: u32, height: u32, gray: &wgpu::Buffer) -> Result<()> {
+pub fn to_gray(
+    ctx: &GpuContext,
+    enc: &mut wgpu::CommandEncoder,
+    image: ImageView,
+    width: u32,
+    height: u32,
+    gray: &wgpu::Buffer,
+) -> Result<()> {
     let pixels = u64::from(width) * u64::from(height);
     if pixels == 0 || pixels > u64::from(u32::MAX) {
         return Err(Error::bad_input("to_gray size", format!("{width}×{height}")));
@@ -174,7 +197,13 @@ pub fn to_gray(ctx: &GpuContext, enc: &mut wgpu::CommandEncoder, image: ImageVie
     let mut p = MvParams::zeroed();
     (p.ref_size, p.gray_stride, p.gray_offset) = ([width, height], image.stride, image.offset);
     let mp = ctx.uniform("to_gray params", &p);
-    record(ctx, enc, &spec("to_gray"), &[("mp", &mp), ("gray_rgb", image.buffer), ("gray_out", gray)], Work::Threads(pixels as u32))
+    record(
+        ctx,
+        enc,
+        &spec("to_gray"),
+        &[("mp", &mp), ("gray_rgb", image.buffer), ("gray_out", gray)],
+        Work::Threads(pixels as u32),
+    )
 }
 
 /// Records L_mv = geo·(L_pix + L_ang) + ncc·L_ncc between a reference render and a neighbour render
@@ -223,11 +252,17 @@ pub fn multiview_loss(
     check_floats("multiview_loss terms", terms, 4)?;
     let inputs = [ref_gbuffer.buffer, nb_gbuffer.buffer, ref_gray, nb_gray, terms];
     if v_ref.buffer == v_nb.buffer || inputs.iter().any(|b| *b == v_ref.buffer || *b == v_nb.buffer) {
-        return Err(Error::bad_input("multiview_loss v_ref/v_nb", "need buffers of their own, apart from each other and from every input"));
+        return Err(Error::bad_input(
+            "multiview_loss v_ref/v_nb",
+            "need buffers of their own, apart from each other and from every input",
+        ));
     }
     let finite = [w.geo, w.ncc, w.occlusion, w.angle_factor, w.max_pixel_error, w.max_angle_deg, w.decay, w.ncc_max];
     if finite.iter().any(|v| !v.is_finite()) || w.patch_half > MAX_PATCH_HALF {
-        return Err(Error::bad_input("multiview_loss weights", format!("must be finite with patch_half ≤ {MAX_PATCH_HALF}, got {w:?}")));
+        return Err(Error::bad_input(
+            "multiview_loss weights",
+            format!("must be finite with patch_half ≤ {MAX_PATCH_HALF}, got {w:?}"),
+        ));
     }
     let groups = n.div_ceil(MV_WORKGROUP);
     let p = MvParams {
@@ -272,10 +307,30 @@ pub fn multiview_loss(
     let ranges = ctx.buffer_zeroed::<u32>("mv neighbour ranges", 2 * nb as usize)?;
     let threads = Work::Threads(n);
     let (rg, ng) = (ref_gbuffer.buffer, nb_gbuffer.buffer);
-    record(ctx, enc, &spec("mv_geometry"), &[("mp", &mp), ("ref_gbuf", rg), ("nb_gbuf", ng), ("geo_out", &geo), ("partials_out", &geo_partials)], threads)?;
-    let b = [("mp", &mp), ("ref_gbuf", rg), ("ref_gray", ref_gray), ("nb_gray", nb_gray), ("geo_in", &geo), ("ncc_out", &ncc), ("partials_out", &ncc_partials)];
+    record(
+        ctx,
+        enc,
+        &spec("mv_geometry"),
+        &[("mp", &mp), ("ref_gbuf", rg), ("nb_gbuf", ng), ("geo_out", &geo), ("partials_out", &geo_partials)],
+        threads,
+    )?;
+    let b = [
+        ("mp", &mp),
+        ("ref_gbuf", rg),
+        ("ref_gray", ref_gray),
+        ("nb_gray", nb_gray),
+        ("geo_in", &geo),
+        ("ncc_out", &ncc),
+        ("partials_out", &ncc_partials),
+    ];
     record(ctx, enc, &spec("mv_ncc"), &b, threads)?;
-    let b = [("mp", &mp), ("partials_in", &geo_partials), ("ncc_partials_in", &ncc_partials), ("mv_terms", terms), ("mv_stats", &stats)];
+    let b = [
+        ("mp", &mp),
+        ("partials_in", &geo_partials),
+        ("ncc_partials_in", &ncc_partials),
+        ("mv_terms", terms),
+        ("mv_stats", &stats),
+    ];
     record(ctx, enc, &spec("mv_reduce"), &b, Work::Groups([1, 1, 1]))?;
     let b = [
         ("mp", &mp),
@@ -291,8 +346,20 @@ pub fn multiview_loss(
     record(ctx, enc, &spec("mv_ref_grad"), &b, threads)?;
     // Keys are 0..nb (nb = no contribution): 32 − lz(nb) bits hold them all.
     let sorted = sort::sort_pairs(ctx, enc, &keys, &vals, n, 32 - nb.leading_zeros())?;
-    record(ctx, enc, &spec("mv_ranges"), &[("mp", &mp), ("sorted_keys", &sorted.keys), ("nb_ranges", &ranges)], threads)?;
-    let b = [("mp", &mp), ("ranges_in", &ranges), ("sorted_vals", &sorted.values), ("nb_rec_in", &rec), ("v_nb", v_nb.buffer)];
+    record(
+        ctx,
+        enc,
+        &spec("mv_ranges"),
+        &[("mp", &mp), ("sorted_keys", &sorted.keys), ("nb_ranges", &ranges)],
+        threads,
+    )?;
+    let b = [
+        ("mp", &mp),
+        ("ranges_in", &ranges),
+        ("sorted_vals", &sorted.values),
+        ("nb_rec_in", &rec),
+        ("v_nb", v_nb.buffer),
+    ];
     record(ctx, enc, &spec("mv_nb_grad"), &b, Work::Threads(nb))
 }
 

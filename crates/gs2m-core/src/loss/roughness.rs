@@ -80,7 +80,8 @@ pub fn kernel_specs() -> Vec<KernelSpec> {
 
 /// The relative pose (R_rel = R_n R_rᵀ, t_rel = t_n − R_rel t_r), in f64 then rounded.
 fn relative_pose(r: &Camera, n: &Camera) -> ([[f32; 4]; 3], [f32; 4]) {
-    let rot = |c: &Camera| -> [[f64; 3]; 3] { std::array::from_fn(|i| std::array::from_fn(|j| f64::from(c.viewmat[i][j]))) };
+    let rot =
+        |c: &Camera| -> [[f64; 3]; 3] { std::array::from_fn(|i| std::array::from_fn(|j| f64::from(c.viewmat[i][j]))) };
     let tr = |c: &Camera| -> [f64; 3] { std::array::from_fn(|i| f64::from(c.viewmat[i][3])) };
     let (rr, rn, t_r, t_n) = (rot(r), rot(n), tr(r), tr(n));
     let mut rel = [[0.0f64; 3]; 3];
@@ -111,7 +112,23 @@ pub fn roughness_loss(
     v_gbuffer: ImageView,
     terms: &wgpu::Buffer,
 ) -> Result<()> {
-    roughness_loss_sized(ctx, enc, ref_gbuffer, ref_gray, ref_cam, nb_gbuffer, nb_gray, nb_cam, num_features, lambda_ref, k_ro, weight, v_gbuffer, terms, RO_PATCH_RADIUS)
+    roughness_loss_sized(
+        ctx,
+        enc,
+        ref_gbuffer,
+        ref_gray,
+        ref_cam,
+        nb_gbuffer,
+        nb_gray,
+        nb_cam,
+        num_features,
+        lambda_ref,
+        k_ro,
+        weight,
+        v_gbuffer,
+        terms,
+        RO_PATCH_RADIUS,
+    )
 }
 
 /// Records L_ro = mean over kept pixels of e·R (method §2.8) for the reference render
@@ -143,13 +160,22 @@ pub fn roughness_loss_sized(
     ref_cam.validate()?;
     nb_cam.validate()?;
     if !(4..=MAX_FEATURES as u32).contains(&num_features) {
-        return Err(Error::bad_input("roughness_loss num_features", format!("is {num_features}; roughness is feature 3, so F must be 4..={MAX_FEATURES}")));
+        return Err(Error::bad_input(
+            "roughness_loss num_features",
+            format!("is {num_features}; roughness is feature 3, so F must be 4..={MAX_FEATURES}"),
+        ));
     }
     if !(1..=RO_MAX_PATCH_RADIUS).contains(&patch_radius) {
-        return Err(Error::bad_input("roughness_loss patch_radius", format!("is {patch_radius}; use 1..={RO_MAX_PATCH_RADIUS}")));
+        return Err(Error::bad_input(
+            "roughness_loss patch_radius",
+            format!("is {patch_radius}; use 1..={RO_MAX_PATCH_RADIUS}"),
+        ));
     }
     if ![lambda_ref, k_ro, weight].iter().all(|v| v.is_finite()) {
-        return Err(Error::bad_input("roughness_loss", format!("lambda_ref {lambda_ref}, k_ro {k_ro} and weight {weight} must be finite")));
+        return Err(Error::bad_input(
+            "roughness_loss",
+            format!("lambda_ref {lambda_ref}, k_ro {k_ro} and weight {weight} must be finite"),
+        ));
     }
     let rp_pixels = ref_cam.width * ref_cam.height;
     let nb_pixels = nb_cam.width * nb_cam.height;
@@ -162,7 +188,11 @@ pub fn roughness_loss_sized(
     check_floats("roughness_loss terms", terms, u64::from(RO_TERMS))?;
     let inputs = [ref_gbuffer.buffer, ref_gray, nb_gbuffer.buffer, nb_gray];
     check_distinct("roughness_loss v_gbuffer", v_gbuffer.buffer, &inputs)?;
-    check_distinct("roughness_loss terms", terms, &[ref_gbuffer.buffer, ref_gray, nb_gbuffer.buffer, nb_gray, v_gbuffer.buffer])?;
+    check_distinct(
+        "roughness_loss terms",
+        terms,
+        &[ref_gbuffer.buffer, ref_gray, nb_gbuffer.buffer, nb_gray, v_gbuffer.buffer],
+    )?;
     let (rel, t_rel) = relative_pose(ref_cam, nb_cam);
     let num_partials = rp_pixels.div_ceil(RO_WG);
     let p = RoParams {
@@ -203,7 +233,13 @@ pub fn roughness_loss_sized(
         ("ro_partials", &partials),
     ];
     record(ctx, enc, &s("ro_error"), &b, Work::Threads(rp_pixels))?;
-    record(ctx, enc, &s("ro_reduce"), &[("rp", &rp), ("ro_partials_in", &partials), ("ro_terms", terms)], Work::Groups([1, 1, 1]))?;
+    record(
+        ctx,
+        enc,
+        &s("ro_reduce"),
+        &[("rp", &rp), ("ro_partials_in", &partials), ("ro_terms", terms)],
+        Work::Groups([1, 1, 1]),
+    )?;
     let b = [("rp", &rp), ("e_map_in", &e_map), ("ro_terms_in", terms), ("v_gbuffer", v_gbuffer.buffer)];
     record(ctx, enc, &s("ro_grad"), &b, Work::Threads(rp_pixels))
 }

@@ -64,7 +64,10 @@ fn run(
 ) -> Result<()> {
     camera.validate()?;
     if !(4..=MAX_FEATURES as u32).contains(&num_features) {
-        return Err(Error::bad_input(format!("{entry} num_features"), format!("is {num_features}; albedo and roughness need F in 4..={MAX_FEATURES}")));
+        return Err(Error::bad_input(
+            format!("{entry} num_features"),
+            format!("is {num_features}; albedo and roughness need F in 4..={MAX_FEATURES}"),
+        ));
     }
     if !weights.iter().all(|w| w.is_finite()) {
         return Err(Error::bad_input(entry, format!("weights {weights:?} must be finite")));
@@ -99,7 +102,13 @@ fn run(
     };
     let smp = ctx.uniform("smoothness params", &p);
     let partials = ctx.buffer_zeroed::<[f32; 2]>("smoothness partials", num_partials as usize)?;
-    let b = [("smp", &smp), ("sm_gbuffer", gbuffer.buffer), ("sm_image", image.buffer), ("v_gbuffer", v_gbuffer.buffer), ("sm_partials", &partials)];
+    let b = [
+        ("smp", &smp),
+        ("sm_gbuffer", gbuffer.buffer),
+        ("sm_image", image.buffer),
+        ("v_gbuffer", v_gbuffer.buffer),
+        ("sm_partials", &partials),
+    ];
     record(ctx, enc, &spec(entry, num_features), &b, Work::Threads(pixels))?;
     let b = [("smp", &smp), ("sm_partials_in", &partials), ("sm_terms", terms)];
     record(ctx, enc, &spec("sm_reduce", num_features), &b, Work::Groups([1, 1, 1]))

@@ -52,11 +52,7 @@ impl std::fmt::Display for MeshStats {
             self.vertices,
             self.faces,
             self.components,
-            if self.watertight {
-                "watertight"
-            } else {
-                "not watertight"
-            },
+            if self.watertight { "watertight" } else { "not watertight" },
             self.boundary_edges,
             self.non_manifold_edges
         )
@@ -69,9 +65,7 @@ struct UnionFind {
 
 impl UnionFind {
     fn new(n: usize) -> Self {
-        Self {
-            parent: (0..n as u32).collect(),
-        }
+        Self { parent: (0..n as u32).collect() }
     }
 
     fn find(&mut self, mut x: u32) -> u32 {
@@ -125,11 +119,7 @@ fn is_degenerate(mesh: &Mesh, f: &[u32; 3]) -> bool {
     let [a, b, c] = f.map(|i| mesh.vertices[i as usize].map(f64::from));
     let u = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
     let v = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
-    let n = [
-        u[1] * v[2] - u[2] * v[1],
-        u[2] * v[0] - u[0] * v[2],
-        u[0] * v[1] - u[1] * v[0],
-    ];
+    let n = [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]];
     n[0] == 0.0 && n[1] == 0.0 && n[2] == 0.0
 }
 
@@ -138,15 +128,8 @@ fn is_degenerate(mesh: &Mesh, f: &[u32; 3]) -> bool {
 /// the empty-volume error ([`Error::empty_volume`]) if no face is left.
 pub fn clean(mesh: &Mesh, keep: Keep) -> Result<Mesh> {
     mesh.validate()?;
-    let mut work = Mesh {
-        faces: mesh
-            .faces
-            .iter()
-            .filter(|f| !is_degenerate(mesh, f))
-            .copied()
-            .collect(),
-        ..Mesh::default()
-    };
+    let mut work =
+        Mesh { faces: mesh.faces.iter().filter(|f| !is_degenerate(mesh, f)).copied().collect(), ..Mesh::default() };
     work.vertices = mesh.vertices.clone();
     let (labels, count) = face_components(&work)?;
     let mut sizes = vec![0usize; count];
@@ -157,20 +140,12 @@ pub fn clean(mesh: &Mesh, keep: Keep) -> Result<Mesh> {
         Keep::All => vec![true; count],
         Keep::AtLeast(n) => sizes.iter().map(|&s| s >= n).collect(),
         Keep::Largest => {
-            let best = sizes
-                .iter()
-                .enumerate()
-                .max_by(|a, b| a.1.cmp(b.1).then(b.0.cmp(&a.0)));
+            let best = sizes.iter().enumerate().max_by(|a, b| a.1.cmp(b.1).then(b.0.cmp(&a.0)));
             (0..count).map(|i| best.map(|b| b.0) == Some(i)).collect()
         }
     };
-    let faces: Vec<[u32; 3]> = work
-        .faces
-        .iter()
-        .zip(&labels)
-        .filter(|(_, &l)| keep_label[l as usize])
-        .map(|(f, _)| *f)
-        .collect();
+    let faces: Vec<[u32; 3]> =
+        work.faces.iter().zip(&labels).filter(|(_, &l)| keep_label[l as usize]).map(|(f, _)| *f).collect();
     if faces.is_empty() {
         return Err(Error::empty_volume(format!(
             "clean-up kept no face ({} faces in {count} component(s) before, {:?}); \
@@ -199,10 +174,7 @@ pub fn clean(mesh: &Mesh, keep: Keep) -> Result<Mesh> {
             out.colors.push(mesh.colors[old]);
         }
     }
-    out.faces = faces
-        .iter()
-        .map(|f| f.map(|i| new_index[i as usize]))
-        .collect();
+    out.faces = faces.iter().map(|f| f.map(|i| new_index[i as usize])).collect();
     Ok(out)
 }
 

@@ -25,7 +25,9 @@ use rayon::prelude::*;
 use wgpu::util::DeviceExt;
 
 use super::plan::{BrickMask, FusionOptions, FusionPlan, BRICK, DEVICE_BYTES_PER_PIXEL};
-use super::{clean, extract_chunk, mesh_stats, ChunkRegion, DepthView, Integration, Keep, Mesh, MeshBuilder, MeshStats};
+use super::{
+    clean, extract_chunk, mesh_stats, ChunkRegion, DepthView, Integration, Keep, Mesh, MeshBuilder, MeshStats,
+};
 use super::{TsdfChunk, VolumeSpec};
 use crate::error::{Error, Result};
 use crate::gpu::{record, shaders, GpuContext, KernelSpec, Work};
@@ -105,7 +107,12 @@ impl<'c> GpuFusion<'c> {
 
     /// [`GpuFusion::new`] with at most `group_pixels` pixels per group of views (a view larger
     /// than that is an error): smaller groups save nothing, but test the continuation between them.
-    pub fn with_group_pixels(ctx: &'c GpuContext, views: &[DepthView<'_>], rule: Integration, group_pixels: u64) -> Result<Self> {
+    pub fn with_group_pixels(
+        ctx: &'c GpuContext,
+        views: &[DepthView<'_>],
+        rule: Integration,
+        group_pixels: u64,
+    ) -> Result<Self> {
         for v in views {
             super::tsdf_reference::check_view(v)?;
         }
@@ -115,7 +122,10 @@ impl<'c> GpuFusion<'c> {
         while start < views.len() {
             let mut end = start;
             let mut pixels = 0u64;
-            while end < views.len() && end - start < MAX_VIEWS && (end == start || pixels + views[end].depth.len() as u64 <= limit) {
+            while end < views.len()
+                && end - start < MAX_VIEWS
+                && (end == start || pixels + views[end].depth.len() as u64 <= limit)
+            {
                 pixels += views[end].depth.len() as u64;
                 end += 1;
             }
@@ -143,7 +153,13 @@ impl<'c> GpuFusion<'c> {
     /// per axis) in one batch and reads them back; voxels outside the marked bricks of `bricks`
     /// (all marked when `None`) are written as unobserved. The chunks' `color_weight` stays on the
     /// device (it is returned empty).
-    pub fn integrate(&mut self, spec: &VolumeSpec, regions: &[ChunkRegion], chunk_size: usize, bricks: Option<&BrickMask>) -> Result<Vec<TsdfChunk>> {
+    pub fn integrate(
+        &mut self,
+        spec: &VolumeSpec,
+        regions: &[ChunkRegion],
+        chunk_size: usize,
+        bricks: Option<&BrickMask>,
+    ) -> Result<Vec<TsdfChunk>> {
         let all;
         let bricks = match bricks {
             Some(b) => b,
@@ -154,7 +170,10 @@ impl<'c> GpuFusion<'c> {
             }
         };
         if bricks.dims != spec.dims.map(|d| d.div_ceil(BRICK)) {
-            return Err(super::invalid(format!("brick mask of {:?} bricks does not fit the volume {:?}", bricks.dims, spec.dims)));
+            return Err(super::invalid(format!(
+                "brick mask of {:?} bricks does not fit the volume {:?}",
+                bricks.dims, spec.dims
+            )));
         }
         let cached = self.bricks.as_ref().is_some_and(|(bits, _)| *bits == bricks.bits);
         if !cached {
@@ -168,12 +187,17 @@ impl<'c> GpuFusion<'c> {
             return Ok(Vec::new());
         }
         if let Some(r) = regions.iter().find(|r| r.dims.iter().any(|&d| d > chunk_size || d < 2)) {
-            return Err(super::invalid(format!("chunk {r:?} does not fit the chunk size {chunk_size} (or is thinner than 2)")));
+            return Err(super::invalid(format!(
+                "chunk {r:?} does not fit the chunk size {chunk_size} (or is thinner than 2)"
+            )));
         }
         let slot = chunk_size.pow(3);
         let threads = regions.len() * slot;
         if threads > u32::MAX as usize {
-            return Err(super::invalid(format!("{} chunks of {chunk_size}³ are too many for one batch", regions.len())));
+            return Err(super::invalid(format!(
+                "{} chunks of {chunk_size}³ are too many for one batch",
+                regions.len()
+            )));
         }
         let info: Vec<[u32; 4]> = regions
             .iter()
@@ -335,14 +359,23 @@ impl std::fmt::Display for FusionReport {
         write!(
             f,
             "{}\nintegrated {} chunks ({} with surface) in {:.3} s; extraction {:.3} s; before clean-up: {}",
-            self.memory, self.chunks_integrated, self.chunks_with_surface, self.fusion_seconds, self.extraction_seconds, self.raw
+            self.memory,
+            self.chunks_integrated,
+            self.chunks_with_surface,
+            self.fusion_seconds,
+            self.extraction_seconds,
+            self.raw
         )
     }
 }
 
 /// Fuses depth maps into a TSDF on the GPU and extracts the cleaned mesh: plan the volume
 /// ([`FusionPlan::new`]), then [`extract_with_plan`].
-pub fn extract_from_depth(ctx: &GpuContext, views: &[DepthView<'_>], opts: &FusionOptions) -> Result<(Mesh, MeshStats, FusionReport)> {
+pub fn extract_from_depth(
+    ctx: &GpuContext,
+    views: &[DepthView<'_>],
+    opts: &FusionOptions,
+) -> Result<(Mesh, MeshStats, FusionReport)> {
     let t = Instant::now();
     let plan = FusionPlan::new(views, opts)?;
     let planning = t.elapsed().as_secs_f64();
@@ -354,7 +387,12 @@ pub fn extract_from_depth(ctx: &GpuContext, views: &[DepthView<'_>], opts: &Fusi
 /// Runs a plan: integrates its chunks batch by batch, streams them through marching cubes, merges,
 /// cleans up (`keep`) and measures the mesh. Errors with the empty-volume error when no surface
 /// is found or clean-up keeps nothing.
-pub fn extract_with_plan(ctx: &GpuContext, plan: &FusionPlan, views: &[DepthView<'_>], keep: Keep) -> Result<(Mesh, MeshStats, FusionReport)> {
+pub fn extract_with_plan(
+    ctx: &GpuContext,
+    plan: &FusionPlan,
+    views: &[DepthView<'_>],
+    keep: Keep,
+) -> Result<(Mesh, MeshStats, FusionReport)> {
     let t0 = Instant::now();
     let mut fusion = GpuFusion::new(ctx, views, plan.rule)?;
     let per_batch = plan.chunks_per_batch.min(fusion.max_chunks_per_batch(plan.chunk_size)).max(1);

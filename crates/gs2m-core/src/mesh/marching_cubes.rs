@@ -36,32 +36,12 @@ use super::{invalid, Mesh, TsdfChunk, VolumeSpec};
 use crate::error::{Error, Result};
 
 /// Cube corner offsets `(x, y, z)`, Lorensen–Cline / Bourke numbering.
-pub const CORNERS: [[usize; 3]; 8] = [
-    [0, 0, 0],
-    [1, 0, 0],
-    [1, 1, 0],
-    [0, 1, 0],
-    [0, 0, 1],
-    [1, 0, 1],
-    [1, 1, 1],
-    [0, 1, 1],
-];
+pub const CORNERS: [[usize; 3]; 8] =
+    [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]];
 
 /// Cube edges as pairs of corner numbers, Lorensen–Cline / Bourke numbering.
-pub const EDGES: [[usize; 2]; 12] = [
-    [0, 1],
-    [1, 2],
-    [2, 3],
-    [3, 0],
-    [4, 5],
-    [5, 6],
-    [6, 7],
-    [7, 4],
-    [0, 4],
-    [1, 5],
-    [2, 6],
-    [3, 7],
-];
+pub const EDGES: [[usize; 2]; 12] =
+    [[0, 1], [1, 2], [2, 3], [3, 0], [4, 5], [5, 6], [6, 7], [7, 4], [0, 4], [1, 5], [2, 6], [3, 7]];
 
 /// Cube faces as corner cycles, counter-clockwise seen from outside the cube.
 const FACES: [[usize; 4]; 6] = [
@@ -114,10 +94,7 @@ pub fn tables() -> &'static Tables {
 }
 
 fn edge_between(a: usize, b: usize) -> usize {
-    EDGES
-        .iter()
-        .position(|&[p, q]| (p == a && q == b) || (p == b && q == a))
-        .unwrap_or(usize::MAX)
+    EDGES.iter().position(|&[p, q]| (p == a && q == b) || (p == b && q == a)).unwrap_or(usize::MAX)
 }
 
 /// The two faces (indices into `FACES`) that contain edge `e`.
@@ -180,15 +157,10 @@ fn generate_tables() -> Tables {
             }
             let n = lp.len();
             // Fan from a vertex none of whose diagonals lies in a cube face.
-            let s = (0..n)
-                .find(|&s| (2..n.saturating_sub(1)).all(|i| !share_face(lp[s], lp[(s + i) % n])))
-                .unwrap_or(0);
+            let s =
+                (0..n).find(|&s| (2..n.saturating_sub(1)).all(|i| !share_face(lp[s], lp[(s + i) % n]))).unwrap_or(0);
             for i in 1..n.saturating_sub(1) {
-                tris.push([
-                    lp[s] as u8,
-                    lp[(s + i) % n] as u8,
-                    lp[(s + i + 1) % n] as u8,
-                ]);
+                tris.push([lp[s] as u8, lp[(s + i) % n] as u8, lp[(s + i + 1) % n] as u8]);
             }
         }
         triangles.push(tris);
@@ -254,10 +226,8 @@ pub fn extract_chunk(chunk: &TsdfChunk) -> Result<ChunkSurface> {
     }
     let tables = tables();
     let [nx, ny, nz] = chunk.dims;
-    let slabs: Vec<(Vec<EdgeVertex>, Vec<CellTriangle>)> = (0..nz - 1)
-        .into_par_iter()
-        .map(|z| extract_slab(chunk, tables, z, nx, ny))
-        .collect();
+    let slabs: Vec<(Vec<EdgeVertex>, Vec<CellTriangle>)> =
+        (0..nz - 1).into_par_iter().map(|z| extract_slab(chunk, tables, z, nx, ny)).collect();
     for (v, t) in slabs {
         out.vertices.extend(v);
         out.triangles.extend(t);
@@ -301,12 +271,8 @@ fn extract_slab(
     // "TSDF < 0" of the four voxels, bit 4 is "all four observed". A cell is columns x and x+1.
     let mut codes = vec![0u8; nx];
     for y in 0..ny - 1 {
-        let rows = [
-            chunk.index(0, y, z),
-            chunk.index(0, y + 1, z),
-            chunk.index(0, y, z + 1),
-            chunk.index(0, y + 1, z + 1),
-        ];
+        let rows =
+            [chunk.index(0, y, z), chunk.index(0, y + 1, z), chunk.index(0, y, z + 1), chunk.index(0, y + 1, z + 1)];
         let mut any_surface = false;
         let mut first = None;
         for (x, code) in codes.iter_mut().enumerate() {
@@ -335,8 +301,7 @@ fn extract_slab(
             if a & b & 16 == 0 {
                 continue;
             }
-            let case =
-                usize::from(LOW_CORNERS[usize::from(a & 15)] | HIGH_CORNERS[usize::from(b & 15)]);
+            let case = usize::from(LOW_CORNERS[usize::from(a & 15)] | HIGH_CORNERS[usize::from(b & 15)]);
             let mask = tables.edge[case];
             if mask == 0 {
                 continue;
@@ -345,11 +310,7 @@ fn extract_slab(
             for (c, off) in CORNERS.iter().enumerate() {
                 idx[c] = chunk.index(x + off[0], y + off[1], z + off[2]);
             }
-            let g = [
-                chunk.offset[0] + x,
-                chunk.offset[1] + y,
-                chunk.offset[2] + z,
-            ];
+            let g = [chunk.offset[0] + x, chunk.offset[1] + y, chunk.offset[2] + z];
             let cell = g[0] as u64 + gx * (g[1] as u64 + gy * g[2] as u64);
             let mut ids = [0u64; 12];
             for e in 0..12 {
@@ -358,11 +319,7 @@ fn extract_slab(
                 }
                 let (lo, axis) = lower[e];
                 let hi = upper_of(e);
-                let lg = [
-                    g[0] + CORNERS[lo][0],
-                    g[1] + CORNERS[lo][1],
-                    g[2] + CORNERS[lo][2],
-                ];
+                let lg = [g[0] + CORNERS[lo][0], g[1] + CORNERS[lo][1], g[2] + CORNERS[lo][2]];
                 let id = 3 * spec.linear_index(lg) + axis as u64;
                 ids[e] = id;
                 let (v0, v1) = (chunk.tsdf[idx[lo]], chunk.tsdf[idx[hi]]);
@@ -379,11 +336,7 @@ fn extract_slab(
             for tri in &tables.triangles[case] {
                 tris.push(CellTriangle {
                     cell,
-                    edges: [
-                        ids[tri[0] as usize],
-                        ids[tri[1] as usize],
-                        ids[tri[2] as usize],
-                    ],
+                    edges: [ids[tri[0] as usize], ids[tri[1] as usize], ids[tri[2] as usize]],
                 });
             }
         }
@@ -438,35 +391,19 @@ impl MeshBuilder {
         let faces: Vec<[u32; 3]> = self
             .triangles
             .par_iter()
-            .map(|t| {
-                t.edges
-                    .map(|e| keys.binary_search(&e).map_or(u32::MAX, |i| i as u32))
-            })
+            .map(|t| t.edges.map(|e| keys.binary_search(&e).map_or(u32::MAX, |i| i as u32)))
             .collect();
         if faces.iter().any(|f| f.contains(&u32::MAX)) || keys.len() > u32::MAX as usize {
-            return Err(invalid(
-                "a triangle refers to an edge vertex no chunk produced (or more than 2³² vertices)",
-            ));
+            return Err(invalid("a triangle refers to an edge vertex no chunk produced (or more than 2³² vertices)"));
         }
         let vertices: Vec<[f32; 3]> = self.vertices.iter().map(|v| v.position).collect();
-        let colors = self
-            .vertices
-            .iter()
-            .map(|v| v.color.map(|c| (c.clamp(0.0, 1.0) * 255.0).round() as u8))
-            .collect();
+        let colors = self.vertices.iter().map(|v| v.color.map(|c| (c.clamp(0.0, 1.0) * 255.0).round() as u8)).collect();
         let normals = area_weighted_normals(&vertices, &faces);
-        Ok(Mesh {
-            vertices,
-            normals,
-            colors,
-            faces,
-        })
+        Ok(Mesh { vertices, normals, colors, faces })
     }
 
     fn diagnose(&self) -> String {
-        let (trunc, tv) = self.spec.map_or((f64::NAN, f64::NAN), |s| {
-            (s.truncation, s.truncation / s.voxel_size)
-        });
+        let (trunc, tv) = self.spec.map_or((f64::NAN, f64::NAN), |s| (s.truncation, s.truncation / s.voxel_size));
         if self.chunks == 0 {
             "no chunk was given to the mesh builder".to_string()
         } else if self.observed_voxels == 0 {
@@ -498,10 +435,7 @@ impl MeshBuilder {
 
 /// Runs [`extract_chunk`] on every chunk (in parallel) and merges the result.
 pub fn extract_mesh(chunks: &[TsdfChunk]) -> Result<Mesh> {
-    let surfaces: Vec<ChunkSurface> = chunks
-        .par_iter()
-        .map(extract_chunk)
-        .collect::<Result<_>>()?;
+    let surfaces: Vec<ChunkSurface> = chunks.par_iter().map(extract_chunk).collect::<Result<_>>()?;
     let mut builder = MeshBuilder::new();
     for s in surfaces {
         builder.add(s);
@@ -514,20 +448,10 @@ pub fn extract_mesh(chunks: &[TsdfChunk]) -> Result<Mesh> {
 pub fn area_weighted_normals(vertices: &[[f32; 3]], faces: &[[u32; 3]]) -> Vec<[f32; 3]> {
     let mut acc = vec![[0.0f64; 3]; vertices.len()];
     for f in faces {
-        let [a, b, c] = f.map(|i| {
-            vertices
-                .get(i as usize)
-                .copied()
-                .unwrap_or([0.0; 3])
-                .map(f64::from)
-        });
+        let [a, b, c] = f.map(|i| vertices.get(i as usize).copied().unwrap_or([0.0; 3]).map(f64::from));
         let u = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
         let v = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
-        let n = [
-            u[1] * v[2] - u[2] * v[1],
-            u[2] * v[0] - u[0] * v[2],
-            u[0] * v[1] - u[1] * v[0],
-        ];
+        let n = [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]];
         for &i in f {
             if let Some(s) = acc.get_mut(i as usize) {
                 for k in 0..3 {

@@ -51,26 +51,13 @@ impl Mesh {
     pub fn validate(&self) -> Result<()> {
         let n = self.vertices.len();
         if !self.normals.is_empty() && self.normals.len() != n {
-            return Err(invalid(format!(
-                "mesh has {n} vertices but {} normals",
-                self.normals.len()
-            )));
+            return Err(invalid(format!("mesh has {n} vertices but {} normals", self.normals.len())));
         }
         if !self.colors.is_empty() && self.colors.len() != n {
-            return Err(invalid(format!(
-                "mesh has {n} vertices but {} colours",
-                self.colors.len()
-            )));
+            return Err(invalid(format!("mesh has {n} vertices but {} colours", self.colors.len())));
         }
-        if let Some((fi, f)) = self
-            .faces
-            .iter()
-            .enumerate()
-            .find(|(_, f)| f.iter().any(|&i| i as usize >= n))
-        {
-            return Err(invalid(format!(
-                "face {fi} {f:?} refers past the {n} vertices"
-            )));
+        if let Some((fi, f)) = self.faces.iter().enumerate().find(|(_, f)| f.iter().any(|&i| i as usize >= n)) {
+            return Err(invalid(format!("face {fi} {f:?} refers past the {n} vertices")));
         }
         Ok(())
     }

@@ -126,10 +126,8 @@ impl FusionPlan {
             None => default_depth_max(views),
         };
         let rule = Integration { max_depth, free_space: opts.free_space };
-        let valid_pixels: u64 = views
-            .par_iter()
-            .map(|v| (0..v.depth.len()).filter(|&p| valid(v, p, max_depth)).count() as u64)
-            .sum();
+        let valid_pixels: u64 =
+            views.par_iter().map(|v| (0..v.depth.len()).filter(|&p| valid(v, p, max_depth)).count() as u64).sum();
         let pixels = views.iter().map(|v| v.depth.len() as u64).sum();
         if valid_pixels == 0 {
             return Err(Error::empty_volume(format!(
@@ -143,9 +141,8 @@ impl FusionPlan {
             None => {
                 let (lo, hi) = depth_bounds(views, max_depth);
                 let longest = (0..3).map(|a| hi[a] - lo[a]).fold(0.0, f64::max);
-                let v = opts
-                    .voxel_size
-                    .unwrap_or(if longest > 0.0 { longest / DEFAULT_RESOLUTION as f64 } else { 1e-3 });
+                let v =
+                    opts.voxel_size.unwrap_or(if longest > 0.0 { longest / DEFAULT_RESOLUTION as f64 } else { 1e-3 });
                 let t = opts.truncation.unwrap_or(DEFAULT_TRUNCATION_VOXELS * v);
                 let m = 1.5 * t + 2.0 * v;
                 VolumeSpec::from_bounds(lo.map(|x| x - m), hi.map(|x| x + m), Some(v), Some(t))?
@@ -223,7 +220,10 @@ fn check_camera(v: &DepthView<'_>) -> std::result::Result<(), String> {
         return Err(format!("intrinsics K {:?} are singular (focal lengths 0?)", cam.k));
     }
     if cam.world_to_camera[3] != [0.0, 0.0, 0.0, 1.0] {
-        return Err(format!("the world-to-camera matrix's last row must be [0, 0, 0, 1], got {:?}", cam.world_to_camera[3]));
+        return Err(format!(
+            "the world-to-camera matrix's last row must be [0, 0, 0, 1], got {:?}",
+            cam.world_to_camera[3]
+        ));
     }
     Ok(())
 }
@@ -244,10 +244,8 @@ pub fn default_depth_max(views: &[DepthView<'_>]) -> f32 {
     let centres: Vec<[f64; 3]> = views.iter().map(|v| centre(&v.camera.world_to_camera)).collect();
     let n = centres.len() as f64;
     let mean: [f64; 3] = std::array::from_fn(|a| centres.iter().map(|c| c[a]).sum::<f64>() / n);
-    let radius = centres
-        .iter()
-        .map(|c| (0..3).map(|a| (c[a] - mean[a]).powi(2)).sum::<f64>().sqrt())
-        .fold(0.0, f64::max);
+    let radius =
+        centres.iter().map(|c| (0..3).map(|a| (c[a] - mean[a]).powi(2)).sum::<f64>().sqrt()).fold(0.0, f64::max);
     let cut = 2.0 * 1.1 * radius;
     if cut > 0.0 && cut.is_finite() {
         cut as f32

@@ -16,10 +16,7 @@ use super::{invalid, Mesh};
 use crate::error::{Error, Result};
 
 fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> Error + '_ {
-    move |source| Error::Io {
-        path: path.to_path_buf(),
-        source,
-    }
+    move |source| Error::Io { path: path.to_path_buf(), source }
 }
 
 /// Writes `mesh` to `path` as binary little-endian PLY, atomically (temporary file + rename).
@@ -34,14 +31,9 @@ pub fn write_ply(path: &Path, mesh: &Mesh) -> Result<()> {
         )));
     }
     if mesh.vertices.len() > i32::MAX as usize {
-        return Err(invalid(format!(
-            "{} vertices do not fit PLY's int vertex indices",
-            mesh.vertices.len()
-        )));
+        return Err(invalid(format!("{} vertices do not fit PLY's int vertex indices", mesh.vertices.len())));
     }
-    let name = path.file_name().ok_or_else(|| {
-        invalid(format!("output path {} has no file name", path.display()))
-    })?;
+    let name = path.file_name().ok_or_else(|| invalid(format!("output path {} has no file name", path.display())))?;
     let dir = match path.parent() {
         Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
         _ => PathBuf::from("."),
@@ -62,14 +54,9 @@ pub fn write_ply(path: &Path, mesh: &Mesh) -> Result<()> {
 }
 
 fn write_to(tmp: &Path, mesh: &Mesh) -> Result<()> {
-    let file = fs::OpenOptions::new()
-        .write(true)
-        .create_new(true)
-        .open(tmp)
-        .map_err(io_err(tmp))?;
+    let file = fs::OpenOptions::new().write(true).create_new(true).open(tmp).map_err(io_err(tmp))?;
     let mut w = BufWriter::with_capacity(1 << 20, file);
-    let mut header =
-        String::from("ply\nformat binary_little_endian 1.0\ncomment written by gs2m\n");
+    let mut header = String::from("ply\nformat binary_little_endian 1.0\ncomment written by gs2m\n");
     header += &format!("element vertex {}\n", mesh.vertices.len());
     header += "property float x\nproperty float y\nproperty float z\n";
     if !mesh.normals.is_empty() {
@@ -78,10 +65,7 @@ fn write_to(tmp: &Path, mesh: &Mesh) -> Result<()> {
     if !mesh.colors.is_empty() {
         header += "property uchar red\nproperty uchar green\nproperty uchar blue\n";
     }
-    header += &format!(
-        "element face {}\nproperty list uchar int vertex_indices\nend_header\n",
-        mesh.faces.len()
-    );
+    header += &format!("element face {}\nproperty list uchar int vertex_indices\nend_header\n", mesh.faces.len());
     let write = |w: &mut BufWriter<fs::File>| -> std::io::Result<()> {
         w.write_all(header.as_bytes())?;
         for i in 0..mesh.vertices.len() {
@@ -189,14 +173,11 @@ impl Body<'_> {
             while self.pos < self.bytes.len() && !self.bytes[self.pos].is_ascii_whitespace() {
                 self.pos += 1;
             }
-            let tok =
-                std::str::from_utf8(&self.bytes[start..self.pos]).map_err(|e| e.to_string())?;
+            let tok = std::str::from_utf8(&self.bytes[start..self.pos]).map_err(|e| e.to_string())?;
             if tok.is_empty() {
                 return Err("the file ends before all elements were read".into());
             }
-            return tok
-                .parse::<f64>()
-                .map_err(|_| format!("'{tok}' is not a number"));
+            return tok.parse::<f64>().map_err(|_| format!("'{tok}' is not a number"));
         }
         let n = ty.size();
         let raw = self
@@ -243,27 +224,19 @@ fn parse_header(text: &str) -> Result<(Format, Vec<Element>), String> {
             }
             ["element", name, count] => elements.push(Element {
                 name: (*name).to_string(),
-                count: count
-                    .parse()
-                    .map_err(|_| format!("bad element count in '{line}'"))?,
+                count: count.parse().map_err(|_| format!("bad element count in '{line}'"))?,
                 props: Vec::new(),
             }),
             ["property", "list", ct, it, name] => {
-                let el = elements
-                    .last_mut()
-                    .ok_or("a property comes before any element")?;
+                let el = elements.last_mut().ok_or("a property comes before any element")?;
                 el.props.push(Property {
                     name: (*name).to_string(),
-                    list: Some(
-                        Scalar::parse(ct).ok_or_else(|| format!("unknown type in '{line}'"))?,
-                    ),
+                    list: Some(Scalar::parse(ct).ok_or_else(|| format!("unknown type in '{line}'"))?),
                     ty: Scalar::parse(it).ok_or_else(|| format!("unknown type in '{line}'"))?,
                 });
             }
             ["property", ty, name] => {
-                let el = elements
-                    .last_mut()
-                    .ok_or("a property comes before any element")?;
+                let el = elements.last_mut().ok_or("a property comes before any element")?;
                 el.props.push(Property {
                     name: (*name).to_string(),
                     list: None,
@@ -293,11 +266,7 @@ pub fn read_ply(path: &Path) -> Result<Mesh> {
     body_start += 1;
     let header = String::from_utf8_lossy(&bytes[..end + marker.len()]);
     let (format, elements) = parse_header(&header).map_err(bad)?;
-    let mut body = Body {
-        format,
-        bytes: bytes.get(body_start..).unwrap_or(&[]),
-        pos: 0,
-    };
+    let mut body = Body { format, bytes: bytes.get(body_start..).unwrap_or(&[]), pos: 0 };
     let mut mesh = Mesh::default();
     let mut saw_vertex = false;
     for el in &elements {
@@ -314,22 +283,14 @@ pub fn read_ply(path: &Path) -> Result<Mesh> {
         return Err(bad("the file has no 'vertex' element".into()));
     }
     let n = mesh.vertices.len();
-    if let Some(f) = mesh
-        .faces
-        .iter()
-        .find(|f| f.iter().any(|&i| i as usize >= n))
-    {
+    if let Some(f) = mesh.faces.iter().find(|f| f.iter().any(|&i| i as usize >= n)) {
         return Err(bad(format!("face {f:?} refers past the {n} vertices")));
     }
     Ok(mesh)
 }
 
 fn read_vertices(body: &mut Body<'_>, el: &Element, mesh: &mut Mesh) -> Result<(), String> {
-    let find = |n: &[&str]| {
-        el.props
-            .iter()
-            .position(|p| p.list.is_none() && n.contains(&p.name.as_str()))
-    };
+    let find = |n: &[&str]| el.props.iter().position(|p| p.list.is_none() && n.contains(&p.name.as_str()));
     let pos = [find(&["x"]), find(&["y"]), find(&["z"])];
     let nrm = [find(&["nx"]), find(&["ny"]), find(&["nz"])];
     let col = [
@@ -340,16 +301,8 @@ fn read_vertices(body: &mut Body<'_>, el: &Element, mesh: &mut Mesh) -> Result<(
     let [Some(px), Some(py), Some(pz)] = pos else {
         return Err("the vertex element lacks x, y or z".into());
     };
-    let nrm = if let [Some(a), Some(b), Some(c)] = nrm {
-        Some([a, b, c])
-    } else {
-        None
-    };
-    let col = if let [Some(a), Some(b), Some(c)] = col {
-        Some([a, b, c])
-    } else {
-        None
-    };
+    let nrm = if let [Some(a), Some(b), Some(c)] = nrm { Some([a, b, c]) } else { None };
+    let col = if let [Some(a), Some(b), Some(c)] = col { Some([a, b, c]) } else { None };
     let mut row = vec![0f64; el.props.len()];
     for _ in 0..el.count {
         for (k, p) in el.props.iter().enumerate() {
@@ -362,18 +315,13 @@ fn read_vertices(body: &mut Body<'_>, el: &Element, mesh: &mut Mesh) -> Result<(
                 row[k] = body.next(p.ty)?;
             }
         }
-        mesh.vertices
-            .push([row[px] as f32, row[py] as f32, row[pz] as f32]);
+        mesh.vertices.push([row[px] as f32, row[py] as f32, row[pz] as f32]);
         if let Some(n) = nrm {
             mesh.normals.push(n.map(|k| row[k] as f32));
         }
         if let Some(c) = col {
             mesh.colors.push(c.map(|k| {
-                let v = if el.props[k].ty.is_float() {
-                    row[k] * 255.0
-                } else {
-                    row[k]
-                };
+                let v = if el.props[k].ty.is_float() { row[k] * 255.0 } else { row[k] };
                 v.round().clamp(0.0, 255.0) as u8
             }));
         }

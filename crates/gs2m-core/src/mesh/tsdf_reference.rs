@@ -67,10 +67,7 @@ pub struct Integration {
 /// `max_depth` is the depth cut-off (depth values above it are ignored; pass `f32::INFINITY` for
 /// none). Errors if a buffer length disagrees with the camera's size or `K` is not a pinhole matrix.
 pub fn integrate(chunk: &mut TsdfChunk, view: &DepthView<'_>, max_depth: f32) -> Result<u64> {
-    let rule = Integration {
-        max_depth,
-        free_space: false,
-    };
+    let rule = Integration { max_depth, free_space: false };
     integrate_with(chunk, view, &rule)
 }
 
@@ -174,35 +171,20 @@ pub(crate) fn check_view(view: &DepthView<'_>) -> Result<()> {
         return Err(invalid(format!("the camera image must not be empty, got {w}x{h}")));
     }
     if view.depth.len() != w * h {
-        return Err(invalid(format!(
-            "depth map has {} values, the camera is {w}x{h} = {}",
-            view.depth.len(),
-            w * h
-        )));
+        return Err(invalid(format!("depth map has {} values, the camera is {w}x{h} = {}", view.depth.len(), w * h)));
     }
     if let Some(c) = view.color {
         if c.len() != w * h * 3 {
-            return Err(invalid(format!(
-                "colour image has {} values, expected {w}x{h}x3 = {}",
-                c.len(),
-                w * h * 3
-            )));
+            return Err(invalid(format!("colour image has {} values, expected {w}x{h}x3 = {}", c.len(), w * h * 3)));
         }
     }
     if let Some(m) = view.mask {
         if m.len() != w * h {
-            return Err(invalid(format!(
-                "mask has {} values, the camera is {w}x{h} = {}",
-                m.len(),
-                w * h
-            )));
+            return Err(invalid(format!("mask has {} values, the camera is {w}x{h} = {}", m.len(), w * h)));
         }
     }
     if cam.k[2] != [0.0, 0.0, 1.0] {
-        return Err(invalid(format!(
-            "intrinsics must have last row [0, 0, 1], got {:?}",
-            cam.k[2]
-        )));
+        return Err(invalid(format!("intrinsics must have last row [0, 0, 1], got {:?}", cam.k[2])));
     }
     Ok(())
 }

@@ -60,49 +60,28 @@ pub struct ChunkIter {
 
 impl VolumeSpec {
     /// Checks and builds a spec: voxel size and truncation positive and finite, every dim ≥ 2.
-    pub fn new(
-        origin: [f64; 3],
-        voxel_size: f64,
-        dims: [usize; 3],
-        truncation: f64,
-    ) -> Result<Self> {
+    pub fn new(origin: [f64; 3], voxel_size: f64, dims: [usize; 3], truncation: f64) -> Result<Self> {
         if !(voxel_size.is_finite() && voxel_size > 0.0) {
-            return Err(invalid(format!(
-                "voxel size must be positive and finite, got {voxel_size}"
-            )));
+            return Err(invalid(format!("voxel size must be positive and finite, got {voxel_size}")));
         }
         if !(truncation.is_finite() && truncation > 0.0) {
-            return Err(invalid(format!(
-                "truncation must be positive and finite, got {truncation}"
-            )));
+            return Err(invalid(format!("truncation must be positive and finite, got {truncation}")));
         }
         if origin.iter().any(|o| !o.is_finite()) {
-            return Err(invalid(format!(
-                "volume origin must be finite, got {origin:?}"
-            )));
+            return Err(invalid(format!("volume origin must be finite, got {origin:?}")));
         }
         if dims.iter().any(|&d| d < 2) {
             return Err(invalid(format!(
                 "the volume needs at least 2 voxels per axis to hold one marching-cubes cell, got {dims:?}"
             )));
         }
-        Ok(Self {
-            origin,
-            voxel_size,
-            dims,
-            truncation,
-        })
+        Ok(Self { origin, voxel_size, dims, truncation })
     }
 
     /// A spec covering the box `[min, max]`, with defaults derived from its extent: voxel size =
     /// longest side / [`DEFAULT_RESOLUTION`], truncation = [`DEFAULT_TRUNCATION_VOXELS`] voxels.
     /// The box is grown to a whole number of voxels (at least 2) per axis.
-    pub fn from_bounds(
-        min: [f64; 3],
-        max: [f64; 3],
-        voxel_size: Option<f64>,
-        truncation: Option<f64>,
-    ) -> Result<Self> {
+    pub fn from_bounds(min: [f64; 3], max: [f64; 3], voxel_size: Option<f64>, truncation: Option<f64>) -> Result<Self> {
         let mut extent = [0.0f64; 3];
         for a in 0..3 {
             extent[a] = max[a] - min[a];
@@ -116,9 +95,7 @@ impl VolumeSpec {
         let v = voxel_size.unwrap_or(longest / DEFAULT_RESOLUTION as f64);
         let t = truncation.unwrap_or(DEFAULT_TRUNCATION_VOXELS * v);
         if !(v.is_finite() && v > 0.0) {
-            return Err(invalid(format!(
-                "voxel size must be positive, got {v}"
-            )));
+            return Err(invalid(format!("voxel size must be positive, got {v}")));
         }
         let mut dims = [0usize; 3];
         for a in 0..3 {
@@ -143,25 +120,17 @@ impl VolumeSpec {
 
     /// Global linear index of global voxel `index` (x fastest); the basis of edge ids.
     pub fn linear_index(&self, index: [usize; 3]) -> u64 {
-        index[0] as u64
-            + self.dims[0] as u64 * (index[1] as u64 + self.dims[1] as u64 * index[2] as u64)
+        index[0] as u64 + self.dims[0] as u64 * (index[1] as u64 + self.dims[1] as u64 * index[2] as u64)
     }
 
     /// The chunks of at most `chunk_size³` voxels, overlapping by one voxel layer.
     /// `chunk_size` must be at least 2 (a chunk must hold a cell).
     pub fn chunks(&self, chunk_size: usize) -> Result<ChunkIter> {
         if chunk_size < 2 {
-            return Err(invalid(format!(
-                "chunk size must be at least 2 voxels, got {chunk_size}"
-            )));
+            return Err(invalid(format!("chunk size must be at least 2 voxels, got {chunk_size}")));
         }
         let counts = self.dims.map(|d| axis_chunk_count(d, chunk_size));
-        Ok(ChunkIter {
-            dims: self.dims,
-            chunk_size,
-            counts,
-            next: 0,
-        })
+        Ok(ChunkIter { dims: self.dims, chunk_size, counts, next: 0 })
     }
 
     /// Number of chunks [`chunks`](Self::chunks) yields (0 for `chunk_size < 2`).
@@ -169,19 +138,12 @@ impl VolumeSpec {
         if chunk_size < 2 {
             return 0;
         }
-        self.dims
-            .iter()
-            .map(|&d| axis_chunk_count(d, chunk_size))
-            .product()
+        self.dims.iter().map(|&d| axis_chunk_count(d, chunk_size)).product()
     }
 
     /// Bytes of the largest chunk (what one [`TsdfChunk`] holds in memory at a time).
     pub fn bytes_per_chunk(&self, chunk_size: usize) -> u64 {
-        self.dims
-            .iter()
-            .map(|&d| d.min(chunk_size) as u64)
-            .product::<u64>()
-            * BYTES_PER_VOXEL
+        self.dims.iter().map(|&d| d.min(chunk_size) as u64).product::<u64>() * BYTES_PER_VOXEL
     }
 
     /// Bytes the whole volume would take as one dense grid.
@@ -228,11 +190,7 @@ impl Iterator for ChunkIter {
         }
         let n = self.next;
         self.next += 1;
-        let idx = [
-            n % self.counts[0],
-            (n / self.counts[0]) % self.counts[1],
-            n / (self.counts[0] * self.counts[1]),
-        ];
+        let idx = [n % self.counts[0], (n / self.counts[0]) % self.counts[1], n / (self.counts[0] * self.counts[1])];
         let mut offset = [0usize; 3];
         let mut dims = [0usize; 3];
         for a in 0..3 {

@@ -66,7 +66,13 @@ pub fn image_weight(image: &[f64], w: usize, h: usize) -> Vec<f64> {
     let (lo, hi) = inner.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
     g.iter()
         .map(|&v| {
-            let gn = if v.is_nan() { 1.0 } else if hi > lo { (v - lo) / (hi - lo) } else { 0.0 };
+            let gn = if v.is_nan() {
+                1.0
+            } else if hi > lo {
+                (v - lo) / (hi - lo)
+            } else {
+                0.0
+            };
             (1.0 - gn).clamp(0.0, 1.0).powi(2)
         })
         .collect()

@@ -214,7 +214,8 @@ fn clamped_ln(v: f64) -> f64 {
 pub fn bce(alpha: &[f64], mask: &[f64], weight: f64) -> (f64, Vec<f64>) {
     assert_eq!(alpha.len(), mask.len(), "bce: alpha and mask lengths differ");
     let k = weight / alpha.len() as f64;
-    let value: f64 = alpha.iter().zip(mask).map(|(&a, &m)| -(m * clamped_ln(a) + (1.0 - m) * clamped_ln(1.0 - a))).sum();
+    let value: f64 =
+        alpha.iter().zip(mask).map(|(&a, &m)| -(m * clamped_ln(a) + (1.0 - m) * clamped_ln(1.0 - a))).sum();
     let grad = alpha.iter().zip(mask).map(|(&a, &m)| k * (a - m) / ((1.0 - a) * a).max(BCE_EPS)).collect();
     (k * value, grad)
 }

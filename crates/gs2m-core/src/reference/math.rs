@@ -35,21 +35,9 @@ pub(crate) fn normalize_quat_backward(qhat: [f64; 4], len: f64, dqhat: [f64; 4])
 pub(crate) fn quat_to_rotmat(q: [f64; 4]) -> DMat3 {
     let [w, x, y, z] = q;
     mat3_from_rows([
-        [
-            1.0 - 2.0 * (y * y + z * z),
-            2.0 * (x * y - w * z),
-            2.0 * (x * z + w * y),
-        ],
-        [
-            2.0 * (x * y + w * z),
-            1.0 - 2.0 * (x * x + z * z),
-            2.0 * (y * z - w * x),
-        ],
-        [
-            2.0 * (x * z - w * y),
-            2.0 * (y * z + w * x),
-            1.0 - 2.0 * (x * x + y * y),
-        ],
+        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)],
+        [2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)],
+        [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)],
     ])
 }
 
@@ -57,17 +45,12 @@ pub(crate) fn quat_to_rotmat(q: [f64; 4]) -> DMat3 {
 pub(crate) fn quat_to_rotmat_backward(q: [f64; 4], d: &DMat3) -> [f64; 4] {
     let [w, x, y, z] = q;
     let g = |i, j| at(d, i, j);
-    let dw =
-        2.0 * (-z * g(0, 1) + y * g(0, 2) + z * g(1, 0) - x * g(1, 2) - y * g(2, 0) + x * g(2, 1));
+    let dw = 2.0 * (-z * g(0, 1) + y * g(0, 2) + z * g(1, 0) - x * g(1, 2) - y * g(2, 0) + x * g(2, 1));
     let dx = 2.0
-        * (y * g(0, 1) + z * g(0, 2) + y * g(1, 0) - 2.0 * x * g(1, 1) - w * g(1, 2)
-            + z * g(2, 0)
-            + w * g(2, 1)
+        * (y * g(0, 1) + z * g(0, 2) + y * g(1, 0) - 2.0 * x * g(1, 1) - w * g(1, 2) + z * g(2, 0) + w * g(2, 1)
             - 2.0 * x * g(2, 2));
     let dy = 2.0
-        * (-2.0 * y * g(0, 0) + x * g(0, 1) + w * g(0, 2) + x * g(1, 0) + z * g(1, 2)
-            - w * g(2, 0)
-            + z * g(2, 1)
+        * (-2.0 * y * g(0, 0) + x * g(0, 1) + w * g(0, 2) + x * g(1, 0) + z * g(1, 2) - w * g(2, 0) + z * g(2, 1)
             - 2.0 * y * g(2, 2));
     let dz = 2.0
         * (-2.0 * z * g(0, 0) - w * g(0, 1) + x * g(0, 2) + w * g(1, 0) - 2.0 * z * g(1, 1)

@@ -11,10 +11,10 @@
 //! (spherical harmonics), [`rasterize`](mod@rasterize) (tile lists, blending and its backward),
 //! [`render`](mod@render) (both chained), [`rng`] and [`scene`] (seeded test scenes).
 
-mod math;
 pub mod adam;
 pub mod geometry;
 pub mod loss;
+mod math;
 pub mod multiview;
 pub mod project;
 pub mod rasterize;
@@ -71,11 +71,7 @@ impl Camera {
     /// The rotation R (world to camera).
     pub fn rotation(&self) -> DMat3 {
         let v = &self.viewmat;
-        math::mat3_from_rows([
-            [v[0][0], v[0][1], v[0][2]],
-            [v[1][0], v[1][1], v[1][2]],
-            [v[2][0], v[2][1], v[2][2]],
-        ])
+        math::mat3_from_rows([[v[0][0], v[0][1], v[0][2]], [v[1][0], v[1][1], v[1][2]], [v[2][0], v[2][1], v[2][2]]])
     }
     /// The translation t (world to camera).
     pub fn translation(&self) -> DVec3 {
@@ -147,19 +143,12 @@ impl Gaussians {
         assert_eq!(self.scales.len(), n, "scales length");
         assert_eq!(self.opacities.len(), n, "opacities length");
         assert_eq!(self.colors.len(), n * self.num_coeffs * 3, "colors length");
-        assert_eq!(
-            self.features.len(),
-            n * self.num_features,
-            "features length"
-        );
+        assert_eq!(self.features.len(), n * self.num_features, "features length");
         match self.sh_degree {
             None => assert_eq!(self.num_coeffs, 1, "RGB mode needs num_coeffs = 1"),
             Some(d) => {
                 assert!(d <= 3, "SH degree {d} > 3");
-                assert!(
-                    self.num_coeffs >= sh::num_sh_coeffs(d),
-                    "too few SH coefficients"
-                );
+                assert!(self.num_coeffs >= sh::num_sh_coeffs(d), "too few SH coefficients");
             }
         }
     }
@@ -191,12 +180,7 @@ pub struct RenderOptions {
 
 impl Default for RenderOptions {
     fn default() -> Self {
-        Self {
-            near: 0.01,
-            far: 1e10,
-            background: [0.0; 3],
-            mode: Mode::Exact,
-        }
+        Self { near: 0.01, far: 1e10, background: [0.0; 3], mode: Mode::Exact }
     }
 }
 

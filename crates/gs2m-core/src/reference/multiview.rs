@@ -119,7 +119,12 @@ fn bilinear(map: &[f64], c: usize, (w, h): (usize, usize), s: DVec2, border: boo
     let (x0, y0) = (s.x.floor(), s.y.floor());
     let (fx, fy) = (s.x - x0, s.y - y0);
     let mut out = vec![0.0; c];
-    for (dx, dy, wt) in [(0.0, 0.0, (1.0 - fx) * (1.0 - fy)), (1.0, 0.0, fx * (1.0 - fy)), (0.0, 1.0, (1.0 - fx) * fy), (1.0, 1.0, fx * fy)] {
+    for (dx, dy, wt) in [
+        (0.0, 0.0, (1.0 - fx) * (1.0 - fy)),
+        (1.0, 0.0, fx * (1.0 - fy)),
+        (0.0, 1.0, (1.0 - fx) * fy),
+        (1.0, 1.0, fx * fy),
+    ] {
         let (x, y) = (x0 + dx, y0 + dy);
         if x < 0.0 || y < 0.0 || x >= w as f64 || y >= h as f64 || wt == 0.0 {
             continue;

@@ -3,13 +3,11 @@
 
 use glam::{DMat3, DVec3};
 
-use super::math::{
-    normalize_quat, normalize_quat_backward, outer, quat_to_rotmat, quat_to_rotmat_backward,
-};
+use super::math::{normalize_quat, normalize_quat_backward, outer, quat_to_rotmat, quat_to_rotmat_backward};
 use super::sh::{eval_sh, eval_sh_backward};
 use super::{
-    Camera, GaussianGrads, Gaussians, Projected, ProjectedGrads, RenderOptions, ALPHA_MIN,
-    BASE_CHANNELS, COV_BLUR, EIG_FLOOR, FRUSTUM_CLAMP, TILE,
+    Camera, GaussianGrads, Gaussians, Projected, ProjectedGrads, RenderOptions, ALPHA_MIN, BASE_CHANNELS, COV_BLUR,
+    EIG_FLOOR, FRUSTUM_CLAMP, TILE,
 };
 
 /// Colour intermediates of one visible Gaussian.
@@ -143,15 +141,7 @@ fn forward_one(g: &Gaussians, i: usize, cam: &Camera, opts: &RenderOptions) -> O
             let dir = to / dist;
             let sh = eval_sh(degree, coeffs, dir.to_array());
             let raw = sh.map(|x| x + 0.5);
-            (
-                ColorState::Sh {
-                    degree,
-                    dir,
-                    dist,
-                    raw,
-                },
-                raw.map(|x| x.max(0.0)),
-            )
+            (ColorState::Sh { degree, dir, dist, raw }, raw.map(|x| x.max(0.0)))
         }
     };
 
@@ -163,11 +153,7 @@ fn forward_one(g: &Gaussians, i: usize, cam: &Camera, opts: &RenderOptions) -> O
         }
     }
     let col_k = rq.col(axis);
-    let sign = if col_k.dot(centre - mu) < 0.0 {
-        -1.0
-    } else {
-        1.0
-    };
+    let sign = if col_k.dot(centre - mu) < 0.0 { -1.0 } else { 1.0 };
     let n = col_k * sign;
     let nc = rot * n;
     let dist = n.dot(centre - mu);
@@ -264,8 +250,7 @@ fn conic_backward(cov2: [f64; 3], det: f64, dconic: [f64; 3]) -> [f64; 3] {
     let d2 = det * det;
     // A = c/det, B = −b/det, C = a/det, det = ac − b².
     let ga = da_ * (-c * c / d2) + db_ * (b * c / d2) + dc_ * (1.0 / det - a * c / d2);
-    let gb =
-        da_ * (2.0 * b * c / d2) + db_ * (-1.0 / det - 2.0 * b * b / d2) + dc_ * (2.0 * a * b / d2);
+    let gb = da_ * (2.0 * b * c / d2) + db_ * (-1.0 / det - 2.0 * b * b / d2) + dc_ * (2.0 * a * b / d2);
     let gc = da_ * (1.0 / det - a * c / d2) + db_ * (a * b / d2) + dc_ * (-a * a / d2);
     [ga, gb, gc]
 }
@@ -297,11 +282,7 @@ pub fn project_backward(
             continue;
         };
         let vi = &v[i];
-        assert_eq!(
-            vi.channels.len(),
-            BASE_CHANNELS + nf,
-            "channel gradient length"
-        );
+        assert_eq!(vi.channels.len(), BASE_CHANNELS + nf, "channel gradient length");
         out.opacities[i] = vi.opacity;
         out.means2d[i] = vi.mean2d;
         out.means2d_abs[i] = vi.mean2d_abs;
@@ -354,12 +335,7 @@ pub fn project_backward(
         let base = i * k * 3;
         match &f.color {
             ColorState::Rgb => out.colors[base..base + 3].copy_from_slice(&dcol),
-            ColorState::Sh {
-                degree,
-                dir,
-                dist,
-                raw,
-            } => {
+            ColorState::Sh { degree, dir, dist, raw } => {
                 let masked = [0, 1, 2].map(|c| if raw[c] < 0.0 { 0.0 } else { dcol[c] });
                 let coeffs = &g.colors[base..base + k * 3];
                 let (dcoeffs, ddir) = eval_sh_backward(*degree, coeffs, dir.to_array(), masked);

@@ -5,8 +5,8 @@
 //! the forward's decisions (which Gaussians are skipped, clamped, or stop the pixel).
 
 use super::{
-    Camera, GBuffer, GBufferGrads, Mode, Projected, ProjectedGrads, RenderOptions, ALPHA_MAX,
-    ALPHA_MIN, BASE_CHANNELS, DEN_MIN, OBSERVE_T, TILE, T_MIN,
+    Camera, GBuffer, GBufferGrads, Mode, Projected, ProjectedGrads, RenderOptions, ALPHA_MAX, ALPHA_MIN, BASE_CHANNELS,
+    DEN_MIN, OBSERVE_T, TILE, T_MIN,
 };
 
 /// One Gaussian blended at one pixel.
@@ -33,15 +33,8 @@ struct Trace {
 
 /// Visible Gaussians (radius > 0) ordered by depth ascending, ties by lower index.
 fn depth_order(p: &[Projected]) -> Vec<u32> {
-    let mut ids: Vec<u32> = (0..p.len() as u32)
-        .filter(|&i| p[i as usize].radius > 0)
-        .collect();
-    ids.sort_by(|&a, &b| {
-        p[a as usize]
-            .depth
-            .total_cmp(&p[b as usize].depth)
-            .then(a.cmp(&b))
-    });
+    let mut ids: Vec<u32> = (0..p.len() as u32).filter(|&i| p[i as usize].radius > 0).collect();
+    ids.sort_by(|&a, &b| p[a as usize].depth.total_cmp(&p[b as usize].depth).then(a.cmp(&b)));
     ids
 }
 
@@ -64,11 +57,7 @@ pub fn tile_lists(p: &[Projected], cam: &Camera) -> Vec<Vec<u32>> {
 /// The viewing ray through the centre of pixel (px, py), with z = 1:
 /// ((px + 0.5 − cx)/fx, (py + 0.5 − cy)/fy, 1).
 pub fn pixel_ray(cam: &Camera, px: usize, py: usize) -> [f64; 3] {
-    [
-        (px as f64 + 0.5 - cam.cx()) / cam.fx(),
-        (py as f64 + 0.5 - cam.cy()) / cam.fy(),
-        1.0,
-    ]
+    [(px as f64 + 0.5 - cam.cx()) / cam.fx(), (py as f64 + 0.5 - cam.cy()) / cam.fy(), 1.0]
 }
 
 /// Replays the blending loop of spec §3 at pixel (px, py) over `list`.
@@ -89,11 +78,7 @@ fn trace_pixel(p: &[Projected], list: &[u32], px: usize, py: usize, mode: Mode) 
                 if sigma > 0.0 {
                     continue;
                 }
-                let (alpha, clamped) = if raw > ALPHA_MAX {
-                    (ALPHA_MAX, true)
-                } else {
-                    (raw, false)
-                };
+                let (alpha, clamped) = if raw > ALPHA_MAX { (ALPHA_MAX, true) } else { (raw, false) };
                 if alpha < ALPHA_MIN {
                     continue;
                 }
@@ -103,15 +88,7 @@ fn trace_pixel(p: &[Projected], list: &[u32], px: usize, py: usize, mode: Mode) 
                 (alpha, clamped)
             }
         };
-        blends.push(Blend {
-            id: id as usize,
-            alpha,
-            t,
-            vis,
-            clamped,
-            dx,
-            dy,
-        });
+        blends.push(Blend { id: id as usize, alpha, t, vis, clamped, dx, dy });
         t *= 1.0 - alpha;
     }
     Trace { blends, t_final: t }
@@ -137,14 +114,8 @@ fn depth_den(acc: &[f64], ray: [f64; 3]) -> f64 {
 /// Channel count 7 + F, checked to agree over all projections.
 fn num_channels(p: &[Projected]) -> usize {
     let kch = p.first().map_or(BASE_CHANNELS, |g| g.channels.len());
-    assert!(
-        kch >= BASE_CHANNELS,
-        "a projection has fewer than 7 channels"
-    );
-    assert!(
-        p.iter().all(|g| g.channels.len() == kch),
-        "projections disagree on channels"
-    );
+    assert!(kch >= BASE_CHANNELS, "a projection has fewer than 7 channels");
+    assert!(p.iter().all(|g| g.channels.len() == kch), "projections disagree on channels");
     kch
 }
 
@@ -160,18 +131,8 @@ impl PixelLists {
     fn new(p: &[Projected], cam: &Camera, mode: Mode) -> Self {
         let (tiles_x, _) = cam.tiles();
         match mode {
-            Mode::Exact => Self {
-                tiles: tile_lists(p, cam),
-                all: Vec::new(),
-                tiles_x,
-                mode,
-            },
-            Mode::Smooth => Self {
-                tiles: Vec::new(),
-                all: depth_order(p),
-                tiles_x,
-                mode,
-            },
+            Mode::Exact => Self { tiles: tile_lists(p, cam), all: Vec::new(), tiles_x, mode },
+            Mode::Smooth => Self { tiles: Vec::new(), all: depth_order(p), tiles_x, mode },
         }
     }
     fn get(&self, px: usize, py: usize) -> &[u32] {
@@ -236,11 +197,7 @@ fn read(map: &[f64], idx: usize) -> f64 {
 
 /// Panics (programmer error) unless `map` is empty or has `len` entries.
 fn check_len(map: &[f64], len: usize, name: &str) {
-    assert!(
-        map.is_empty() || map.len() == len,
-        "{name} gradient has {} entries, not {len}",
-        map.len()
-    );
+    assert!(map.is_empty() || map.len() == len, "{name} gradient has {} entries, not {len}", map.len());
 }
 
 /// Spec §4 for the rasterizer: dL/d(mean2d, conic, opacity, channels) per Gaussian, plus the AbsGS
@@ -305,10 +262,7 @@ pub fn rasterize_backward(
                 }
             }
             // T_final enters alpha (1 − T) and colour (+ T·b).
-            let gt_final = read(&v.alpha, pix)
-                - (0..3)
-                    .map(|c| bg[c] * read(&v.color, pix * 3 + c))
-                    .sum::<f64>();
+            let gt_final = read(&v.alpha, pix) - (0..3).map(|c| bg[c] * read(&v.color, pix * 3 + c)).sum::<f64>();
 
             // Back to front: `behind` = Σ over later blends of channel·α·T.
             let mut behind = vec![0.0; kch];

@@ -14,20 +14,10 @@ pub const SCENE_NEAR: f64 = 0.01;
 /// An OpenCV camera at `eye` looking at `target` (world up +y, so image y points to world −y),
 /// with fy = 1.04·fx and the principal point off-centre, cx = W/2 + 0.63 and cy = H/2 − 0.41,
 /// so that swapped focal lengths or a centred principal point show up in tests.
-pub fn look_at_camera(
-    eye: [f64; 3],
-    target: [f64; 3],
-    width: usize,
-    height: usize,
-    fx: f64,
-) -> Camera {
+pub fn look_at_camera(eye: [f64; 3], target: [f64; 3], width: usize, height: usize, fx: f64) -> Camera {
     let eye = DVec3::from_array(eye);
     let forward = (DVec3::from_array(target) - eye).normalize();
-    let down = if forward.cross(DVec3::Y).length() > 1e-6 {
-        -DVec3::Y
-    } else {
-        DVec3::Z
-    };
+    let down = if forward.cross(DVec3::Y).length() > 1e-6 { -DVec3::Y } else { DVec3::Z };
     let right = down.cross(forward).normalize();
     let down = forward.cross(right);
     let rows = [right, down, forward];
@@ -38,16 +28,7 @@ pub fn look_at_camera(
     }
     viewmat[3] = [0.0, 0.0, 0.0, 1.0];
     let (w, h) = (width as f64, height as f64);
-    Camera {
-        viewmat,
-        k: [
-            [fx, 0.0, 0.5 * w + 0.63],
-            [0.0, 1.04 * fx, 0.5 * h - 0.41],
-            [0.0, 0.0, 1.0],
-        ],
-        width,
-        height,
-    }
+    Camera { viewmat, k: [[fx, 0.0, 0.5 * w + 0.63], [0.0, 1.04 * fx, 0.5 * h - 0.41], [0.0, 0.0, 1.0]], width, height }
 }
 
 /// Where a Gaussian of [`random_scene`] is placed.
@@ -101,13 +82,7 @@ fn past_clamp_coord(rng: &mut SplitMix64, size: usize) -> f64 {
 /// (a stable depth order for every n); no Gaussian is seen edge-on (|cos| ≥ 0.2 between its
 /// normal and the view ray: a stable normal sign, den away from 0 near its centre); unclamped SH
 /// colours are ≥ 0.05 away from 0; clamped u/v lie ≥ 10 % of the image past the limit.
-pub fn random_scene(
-    seed: u64,
-    n: usize,
-    num_features: usize,
-    sh_degree: Option<u32>,
-    cam: &Camera,
-) -> Gaussians {
+pub fn random_scene(seed: u64, n: usize, num_features: usize, sh_degree: Option<u32>, cam: &Camera) -> Gaussians {
     let mut rng = SplitMix64::new(seed);
     let num_coeffs = sh_degree.map_or(1, num_sh_coeffs);
     let (w, h) = (cam.width, cam.height);
@@ -133,34 +108,21 @@ pub fn random_scene(
     for (i, &slot) in slots.iter().enumerate() {
         let place = placement(i);
         let (mx, my) = match place {
-            Placement::Inside | Placement::NearPlane => (
-                rng.uniform(0.1, 0.9) * w as f64,
-                rng.uniform(0.1, 0.9) * h as f64,
-            ),
+            Placement::Inside | Placement::NearPlane => {
+                (rng.uniform(0.1, 0.9) * w as f64, rng.uniform(0.1, 0.9) * h as f64)
+            }
             Placement::Straddle => {
                 if rng.next_f64() < 0.5 {
-                    (
-                        straddle_coord(&mut rng, w),
-                        rng.uniform(0.1, 0.9) * h as f64,
-                    )
+                    (straddle_coord(&mut rng, w), rng.uniform(0.1, 0.9) * h as f64)
                 } else {
-                    (
-                        rng.uniform(0.1, 0.9) * w as f64,
-                        straddle_coord(&mut rng, h),
-                    )
+                    (rng.uniform(0.1, 0.9) * w as f64, straddle_coord(&mut rng, h))
                 }
             }
             Placement::PastClamp => {
                 if rng.next_f64() < 0.5 {
-                    (
-                        past_clamp_coord(&mut rng, w),
-                        rng.uniform(0.1, 0.9) * h as f64,
-                    )
+                    (past_clamp_coord(&mut rng, w), rng.uniform(0.1, 0.9) * h as f64)
                 } else {
-                    (
-                        rng.uniform(0.1, 0.9) * w as f64,
-                        past_clamp_coord(&mut rng, h),
-                    )
+                    (rng.uniform(0.1, 0.9) * w as f64, past_clamp_coord(&mut rng, h))
                 }
             }
         };
@@ -185,11 +147,7 @@ pub fn random_scene(
         .max(1.0)
             * z
             / fx;
-        let mut s = [
-            big * rng.uniform(0.5, 1.0),
-            big * rng.uniform(0.5, 1.0),
-            big * rng.uniform(0.05, 0.25),
-        ];
+        let mut s = [big * rng.uniform(0.5, 1.0), big * rng.uniform(0.5, 1.0), big * rng.uniform(0.05, 0.25)];
         s.swap(2, rng.below(3));
         let thin = (0..3).fold(0, |k, j| if s[j] < s[k] { j } else { k });
         g.scales.push(s);
@@ -211,18 +169,10 @@ pub fn random_scene(
             None => g.colors.extend([0, 1, 2].map(|_| rng.uniform(0.05, 1.0))),
             Some(deg) => loop {
                 let mut c: Vec<f64> = (0..num_coeffs * 3)
-                    .map(|j| {
-                        if j < 3 {
-                            rng.uniform(-1.5, 1.5)
-                        } else {
-                            0.4 * rng.normal()
-                        }
-                    })
+                    .map(|j| if j < 3 { rng.uniform(-1.5, 1.5) } else { 0.4 * rng.normal() })
                     .collect();
                 // Never an exact zero coefficient.
-                c.iter_mut()
-                    .filter(|x| x.abs() < 1e-3)
-                    .for_each(|x| *x = 0.01);
+                c.iter_mut().filter(|x| x.abs() < 1e-3).for_each(|x| *x = 0.01);
                 let raw = eval_sh(deg, &c, view.to_array());
                 if raw.iter().all(|r| (r + 0.5).abs() >= 0.05) {
                     g.colors.extend(c);
@@ -242,11 +192,7 @@ pub fn random_scene(
 /// features).
 pub fn random_grads(seed: u64, gb: &GBuffer) -> GBufferGrads {
     let mut rng = SplitMix64::new(seed);
-    let mut fill = |len: usize| {
-        (0..len)
-            .map(|_| rng.uniform(-1.0, 1.0))
-            .collect::<Vec<f64>>()
-    };
+    let mut fill = |len: usize| (0..len).map(|_| rng.uniform(-1.0, 1.0)).collect::<Vec<f64>>();
     GBufferGrads {
         color: fill(gb.color.len()),
         alpha: fill(gb.alpha.len()),

@@ -85,21 +85,9 @@ pub fn sh_basis_grad(degree: u32, dir: [f64; 3]) -> Vec<[f64; 3]> {
         g.extend([
             [c[0] * 6.0 * x * y, c[0] * 3.0 * (xx - yy), 0.0],
             [c[1] * y * z, c[1] * x * z, c[1] * x * y],
-            [
-                -2.0 * c[2] * x * y,
-                c[2] * (4.0 * zz - xx - 3.0 * yy),
-                8.0 * c[2] * y * z,
-            ],
-            [
-                -6.0 * c[3] * x * z,
-                -6.0 * c[3] * y * z,
-                c[3] * (6.0 * zz - 3.0 * xx - 3.0 * yy),
-            ],
-            [
-                c[4] * (4.0 * zz - 3.0 * xx - yy),
-                -2.0 * c[4] * x * y,
-                8.0 * c[4] * x * z,
-            ],
+            [-2.0 * c[2] * x * y, c[2] * (4.0 * zz - xx - 3.0 * yy), 8.0 * c[2] * y * z],
+            [-6.0 * c[3] * x * z, -6.0 * c[3] * y * z, c[3] * (6.0 * zz - 3.0 * xx - 3.0 * yy)],
+            [c[4] * (4.0 * zz - 3.0 * xx - yy), -2.0 * c[4] * x * y, 8.0 * c[4] * x * z],
             [2.0 * c[5] * x * z, -2.0 * c[5] * y * z, c[5] * (xx - yy)],
             [c[6] * 3.0 * (xx - yy), -6.0 * c[6] * x * y, 0.0],
         ]);
@@ -123,12 +111,7 @@ pub fn eval_sh(degree: u32, coeffs: &[f64], dir: [f64; 3]) -> [f64; 3] {
 
 /// Backward of [`eval_sh`]: (dL/dcoeffs with `coeffs.len()` entries, zero past (deg+1)²;
 /// dL/ddir with the components as independent variables).
-pub fn eval_sh_backward(
-    degree: u32,
-    coeffs: &[f64],
-    dir: [f64; 3],
-    dout: [f64; 3],
-) -> (Vec<f64>, [f64; 3]) {
+pub fn eval_sh_backward(degree: u32, coeffs: &[f64], dir: [f64; 3], dout: [f64; 3]) -> (Vec<f64>, [f64; 3]) {
     let basis = sh_basis(degree, dir);
     let grads = sh_basis_grad(degree, dir);
     assert!(coeffs.len() >= 3 * basis.len(), "too few SH coefficients");

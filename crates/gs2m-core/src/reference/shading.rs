@@ -12,7 +12,9 @@ pub mod losses;
 use glam::DVec3;
 
 use super::Camera;
-use crate::shading::envmap::{level_resolutions, level_roughness, lobe_cutoff, ndf_ggx, texel_solid_angle, LIGHT_MIN_RES};
+use crate::shading::envmap::{
+    level_resolutions, level_roughness, lobe_cutoff, ndf_ggx, texel_solid_angle, LIGHT_MIN_RES,
+};
 
 /// Cut-off of the irradiance cosine (as nvdiffrec).
 pub const DIFFUSE_COS_MAX: f64 = 0.999;
@@ -142,7 +144,13 @@ pub fn prefilter_texel(chain: &Chain, pooled: &[f64], k: usize, t: usize) -> ([f
     let (mut col, mut ws) = ([0.0; 3], 0.0);
     for s in 0..6 * res * res {
         let (x, y) = (s % res, (s / res) % res);
-        let w = prefilter_weight(texel_dir(s / (res * res), x, y, res), r, a2, chain.cos_cut[k], texel_solid_angle(x as u32, y as u32, res as u32));
+        let w = prefilter_weight(
+            texel_dir(s / (res * res), x, y, res),
+            r,
+            a2,
+            chain.cos_cut[k],
+            texel_solid_angle(x as u32, y as u32, res as u32),
+        );
         if w != 0.0 {
             let o = chain.offsets[k] + s;
             (0..3).for_each(|c| col[c] += w * pooled[3 * o + c]);
@@ -160,7 +168,8 @@ pub fn diffuse_texel(chain: &Chain, pooled: &[f64], t: usize) -> [f64; 3] {
     let mut col = [0.0; 3];
     for s in 0..6 * res * res {
         let (x, y) = (s % res, (s / res) % res);
-        let w = n.dot(texel_dir(s / (res * res), x, y, res)).clamp(0.0, DIFFUSE_COS_MAX) * texel_solid_angle(x as u32, y as u32, res as u32)
+        let w = n.dot(texel_dir(s / (res * res), x, y, res)).clamp(0.0, DIFFUSE_COS_MAX)
+            * texel_solid_angle(x as u32, y as u32, res as u32)
             / std::f64::consts::PI;
         (0..3).for_each(|c| col[c] += w * pooled[3 * (chain.offsets[k] + s) + c]);
     }
@@ -177,7 +186,10 @@ pub fn pool_chain(chain: &Chain, base: &[f64]) -> Vec<f64> {
             let (f, y, x) = (t / (res * res), (t / res) % res, t % res);
             let s = chain.offsets[k - 1] + f * fine * fine + 2 * y * fine + 2 * x;
             for c in 0..3 {
-                let v = pooled[3 * s + c] + pooled[3 * (s + 1) + c] + pooled[3 * (s + fine) + c] + pooled[3 * (s + fine + 1) + c];
+                let v = pooled[3 * s + c]
+                    + pooled[3 * (s + 1) + c]
+                    + pooled[3 * (s + fine) + c]
+                    + pooled[3 * (s + fine + 1) + c];
                 pooled[3 * (chain.offsets[k] + t) + c] = 0.25 * v;
             }
         }
@@ -422,7 +434,16 @@ pub fn shade_pixel(gb: &[f64], f: usize, cam: &Camera, chain: &Chain, maps: &[f6
 /// The reference `shade`: `[P, 9]` (pbr, diffuse, specular) of a G-buffer `[P, stride]` whose
 /// channel 0 is at `offset`.
 #[allow(clippy::too_many_arguments)]
-pub fn shade(gbuffer: &[f64], stride: usize, offset: usize, f: usize, cam: &Camera, mips: &Mips, lut: &[f64], bg: [f64; 3]) -> Vec<f64> {
+pub fn shade(
+    gbuffer: &[f64],
+    stride: usize,
+    offset: usize,
+    f: usize,
+    cam: &Camera,
+    mips: &Mips,
+    lut: &[f64],
+    bg: [f64; 3],
+) -> Vec<f64> {
     let n = cam.width * cam.height;
     let mut out = vec![0.0; 9 * n];
     for p in 0..n {
@@ -443,7 +464,16 @@ pub fn shade(gbuffer: &[f64], stride: usize, offset: usize, f: usize, cam: &Came
 /// The reference `shade_backward` for dL/dpbr `v_pbr` `[P, 3]`: (dL/dgbuffer `[P, 7 + F + 2]`
 /// — albedo slots only —, dL/dmaps `[total_texels, 3]`).
 #[allow(clippy::too_many_arguments)]
-pub fn shade_backward(gbuffer: &[f64], stride: usize, offset: usize, f: usize, cam: &Camera, mips: &Mips, lut: &[f64], v_pbr: &[f64]) -> (Vec<f64>, Vec<f64>) {
+pub fn shade_backward(
+    gbuffer: &[f64],
+    stride: usize,
+    offset: usize,
+    f: usize,
+    cam: &Camera,
+    mips: &Mips,
+    lut: &[f64],
+    v_pbr: &[f64],
+) -> (Vec<f64>, Vec<f64>) {
     let n = cam.width * cam.height;
     let vs = 7 + f + 2;
     let ch = &mips.chain;

@@ -29,7 +29,10 @@ pub struct Splats<'a> {
 
 fn check_len(what: &str, data: &[f32], n: usize, per: usize, shape: &str) -> Result<()> {
     if data.len() != n * per {
-        return Err(Error::bad_input(what, format!("expected shape {shape} = {} values for N = {n}, got {}", n * per, data.len())));
+        return Err(Error::bad_input(
+            what,
+            format!("expected shape {shape} = {} values for N = {n}, got {}", n * per, data.len()),
+        ));
     }
     if let Some(i) = data.iter().position(|v| !v.is_finite()) {
         return Err(Error::bad_input(what, format!("value {i} is not finite ({})", data[i])));
@@ -60,24 +63,43 @@ impl Splats<'_> {
         check_len("opacities", self.opacities, n, 1, "(N,)")?;
         check_len("colors", self.colors, n, 3 * self.num_coeffs, "(N, K, 3)")?;
         if self.num_features > MAX_FEATURES {
-            return Err(Error::bad_input("features", format!("at most {MAX_FEATURES} feature channels, got {}", self.num_features)));
+            return Err(Error::bad_input(
+                "features",
+                format!("at most {MAX_FEATURES} feature channels, got {}", self.num_features),
+            ));
         }
         check_len("features", self.features, n, self.num_features, "(N, F)")?;
         match self.sh_degree {
             Some(d) if d > 3 => return Err(Error::bad_input("sh_degree", format!("must be 0..3, got {d}"))),
             Some(d) if self.num_coeffs < ((d + 1) * (d + 1)) as usize => {
-                return Err(Error::bad_input("colors", format!("SH degree {d} needs {} coefficients per Gaussian, got {}", (d + 1) * (d + 1), self.num_coeffs)))
+                return Err(Error::bad_input(
+                    "colors",
+                    format!(
+                        "SH degree {d} needs {} coefficients per Gaussian, got {}",
+                        (d + 1) * (d + 1),
+                        self.num_coeffs
+                    ),
+                ))
             }
             None if self.num_coeffs != 1 => {
-                return Err(Error::bad_input("colors", "plain RGB colours must have shape (N, 3); pass sh_degree for SH coefficients"))
+                return Err(Error::bad_input(
+                    "colors",
+                    "plain RGB colours must have shape (N, 3); pass sh_degree for SH coefficients",
+                ))
             }
             _ => {}
         }
         if let Some(i) = self.scales.iter().position(|&s| s <= 0.0) {
-            return Err(Error::bad_input("scales", format!("scales are linear and must be > 0; value {i} is {}", self.scales[i])));
+            return Err(Error::bad_input(
+                "scales",
+                format!("scales are linear and must be > 0; value {i} is {}", self.scales[i]),
+            ));
         }
         if let Some(i) = self.opacities.iter().position(|&o| !(0.0..=1.0).contains(&o)) {
-            return Err(Error::bad_input("opacities", format!("opacities must lie in [0, 1]; value {i} is {}", self.opacities[i])));
+            return Err(Error::bad_input(
+                "opacities",
+                format!("opacities must lie in [0, 1]; value {i} is {}", self.opacities[i]),
+            ));
         }
         Ok(())
     }

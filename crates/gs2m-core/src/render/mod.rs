@@ -214,7 +214,12 @@ pub struct GradBuffers {
 }
 
 /// Back-propagates `v_gbuffer` (`[H, W, 7 + F + 2]`: channels, alpha, depth) through `state`'s render.
-pub fn render_backward(ctx: &GpuContext, scene: &GaussianBuffers, state: &RenderState, v_gbuffer: &wgpu::Buffer) -> Result<GradBuffers> {
+pub fn render_backward(
+    ctx: &GpuContext,
+    scene: &GaussianBuffers,
+    state: &RenderState,
+    v_gbuffer: &wgpu::Buffer,
+) -> Result<GradBuffers> {
     let p = &state.params;
     let n = scene.count as usize;
     let f = state.num_features;

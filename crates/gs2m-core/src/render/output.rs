@@ -90,7 +90,10 @@ impl GBufferGrads {
         ];
         for (name, map, per) in maps {
             if !map.is_empty() && map.len() != pixels * per {
-                return Err(Error::bad_input(format!("grad_outputs['{name}']"), format!("expected {} values, got {}", pixels * per, map.len())));
+                return Err(Error::bad_input(
+                    format!("grad_outputs['{name}']"),
+                    format!("expected {} values, got {}", pixels * per, map.len()),
+                ));
             }
         }
         let num_ch = GEOM_CHANNELS + num_features;

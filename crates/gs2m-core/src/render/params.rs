@@ -24,7 +24,10 @@ impl Camera {
         }
         let [fx, fy, cx, cy] = [self.k[0][0], self.k[1][1], self.k[0][2], self.k[1][2]];
         if !(fx > 0.0 && fy > 0.0 && fx.is_finite() && fy.is_finite() && cx.is_finite() && cy.is_finite()) {
-            return bad("K", format!("focal lengths must be positive and finite, got fx={fx}, fy={fy}, cx={cx}, cy={cy}"));
+            return bad(
+                "K",
+                format!("focal lengths must be positive and finite, got fx={fx}, fy={fy}, cx={cx}, cy={cy}"),
+            );
         }
         if self.viewmat.iter().flatten().any(|v| !v.is_finite()) {
             return bad("viewmat", "the world-to-camera matrix has non-finite entries".into());
@@ -110,7 +113,13 @@ pub struct RenderParams {
 
 impl RenderParams {
     /// The block for one camera, scene size and colour mode.
-    pub fn new(camera: &Camera, opts: &RenderOptions, num_gaussians: u32, num_coeffs: u32, sh_degree: Option<u32>) -> Self {
+    pub fn new(
+        camera: &Camera,
+        opts: &RenderOptions,
+        num_gaussians: u32,
+        num_coeffs: u32,
+        sh_degree: Option<u32>,
+    ) -> Self {
         let m = camera.viewmat;
         let viewmat = std::array::from_fn(|c| std::array::from_fn(|r| m[r][c]));
         Self {

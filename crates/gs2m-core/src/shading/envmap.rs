@@ -167,7 +167,10 @@ impl EnvMap {
         check_resolution(resolution)?;
         let n = 18 * (resolution as usize).pow(2);
         if texels.len() != n {
-            return Err(Error::bad_input("cubemap texels", format!("has {} floats, [6, {resolution}, {resolution}, 3] needs {n}", texels.len())));
+            return Err(Error::bad_input(
+                "cubemap texels",
+                format!("has {} floats, [6, {resolution}, {resolution}, 3] needs {n}", texels.len()),
+            ));
         }
         Ok(Self {
             resolution,
@@ -306,7 +309,9 @@ impl EnvMips {
 
     /// The uniform block of level k.
     pub(crate) fn params(&self, k: usize) -> Result<&wgpu::Buffer> {
-        self.params.get(k).ok_or_else(|| Error::bad_input("env level", format!("{k} is past the {} levels", self.levels.len())))
+        self.params
+            .get(k)
+            .ok_or_else(|| Error::bad_input("env level", format!("{k} is past the {} levels", self.levels.len())))
     }
 }
 
@@ -334,7 +339,10 @@ pub fn kernel_specs() -> Vec<KernelSpec> {
 
 fn check_pair(env: &EnvMap, mips: &EnvMips) -> Result<()> {
     if env.resolution != mips.resolution {
-        return Err(Error::bad_input("EnvMips", format!("were made for R = {}, the cubemap has R = {}", mips.resolution, env.resolution)));
+        return Err(Error::bad_input(
+            "EnvMips",
+            format!("were made for R = {}, the cubemap has R = {}", mips.resolution, env.resolution),
+        ));
     }
     Ok(())
 }
@@ -348,10 +356,22 @@ pub fn build_mips(ctx: &GpuContext, enc: &mut wgpu::CommandEncoder, env: &EnvMap
     check_pair(env, out)?;
     enc.copy_buffer_to_buffer(&env.base, 0, &out.pooled, 0, Some(4 * u64::from(env.num_floats())));
     for k in 1..out.levels.len() {
-        record(ctx, enc, &spec("env_pool"), &[("ep", out.params(k)?), ("pooled", &out.pooled)], Work::Threads(texels(out.levels[k])))?;
+        record(
+            ctx,
+            enc,
+            &spec("env_pool"),
+            &[("ep", out.params(k)?), ("pooled", &out.pooled)],
+            Work::Threads(texels(out.levels[k])),
+        )?;
     }
     for k in 0..out.levels.len() {
-        let b = [("ep", out.params(k)?), ("pooled_in", &out.pooled), ("omega", &out.omega), ("maps", &out.maps), ("wsum", &out.wsum)];
+        let b = [
+            ("ep", out.params(k)?),
+            ("pooled_in", &out.pooled),
+            ("omega", &out.omega),
+            ("maps", &out.maps),
+            ("wsum", &out.wsum),
+        ];
         record(ctx, enc, &spec("env_prefilter"), &b, Work::Threads(texels(out.levels[k])))?;
     }
     let last = out.params(out.levels.len() - 1)?;
@@ -363,19 +383,46 @@ pub fn build_mips(ctx: &GpuContext, enc: &mut wgpu::CommandEncoder, env: &EnvMap
 /// irradiance, as left by `shade_backward`) → ADDED into `grad_base` (`[6, R, R, 3]`). Uses the
 /// `wsum` of the last [`build_mips`] (the weights do not depend on the texels) and overwrites
 /// `mips.grad_pooled`. The pooling's adjoint is exact (¼ of the parent's gradient per texel).
-pub fn build_mips_backward(ctx: &GpuContext, enc: &mut wgpu::CommandEncoder, env: &EnvMap, mips: &EnvMips, grad_base: &wgpu::Buffer) -> Result<()> {
+pub fn build_mips_backward(
+    ctx: &GpuContext,
+    enc: &mut wgpu::CommandEncoder,
+    env: &EnvMap,
+    mips: &EnvMips,
+    grad_base: &wgpu::Buffer,
+) -> Result<()> {
     check_pair(env, mips)?;
     super::check_floats("build_mips_backward grad_base", grad_base, u64::from(env.num_floats()))?;
-    super::check_distinct("build_mips_backward grad_base", grad_base, &[&env.base, &mips.grad_maps, &mips.grad_pooled])?;
+    super::check_distinct(
+        "build_mips_backward grad_base",
+        grad_base,
+        &[&env.base, &mips.grad_maps, &mips.grad_pooled],
+    )?;
     let l = mips.levels.len();
     for k in 0..l {
-        let b = [("ep", mips.params(k)?), ("grad_maps", &mips.grad_maps), ("wsum_in", &mips.wsum), ("omega", &mips.omega), ("grad_pooled", &mips.grad_pooled)];
+        let b = [
+            ("ep", mips.params(k)?),
+            ("grad_maps", &mips.grad_maps),
+            ("wsum_in", &mips.wsum),
+            ("omega", &mips.omega),
+            ("grad_pooled", &mips.grad_pooled),
+        ];
         record(ctx, enc, &spec("env_prefilter_backward"), &b, Work::Threads(texels(mips.levels[k])))?;
     }
-    let b = [("ep", mips.params(l - 1)?), ("grad_maps", &mips.grad_maps), ("omega", &mips.omega), ("grad_pooled", &mips.grad_pooled)];
+    let b = [
+        ("ep", mips.params(l - 1)?),
+        ("grad_maps", &mips.grad_maps),
+        ("omega", &mips.omega),
+        ("grad_pooled", &mips.grad_pooled),
+    ];
     record(ctx, enc, &spec("env_diffuse_backward"), &b, Work::Threads(texels(LIGHT_MIN_RES)))?;
     for k in (1..l).rev() {
-        record(ctx, enc, &spec("env_pool_backward"), &[("ep", mips.params(k)?), ("grad_pooled", &mips.grad_pooled)], Work::Threads(texels(mips.levels[k - 1])))?;
+        record(
+            ctx,
+            enc,
+            &spec("env_pool_backward"),
+            &[("ep", mips.params(k)?), ("grad_pooled", &mips.grad_pooled)],
+            Work::Threads(texels(mips.levels[k - 1])),
+        )?;
     }
     let b = [("ep", mips.params(0)?), ("grad_base", grad_base), ("grad_pooled", &mips.grad_pooled)];
     record(ctx, enc, &spec("env_add_base"), &b, Work::Threads(env.num_floats()))
@@ -396,7 +443,13 @@ pub fn equirect(ctx: &GpuContext, env: &EnvMap, width: u32) -> Result<Vec<f32>> 
     let n = (width * height) as usize;
     let image = ctx.buffer_zeroed::<f32>("equirect", 3 * n)?;
     let mut enc = ctx.device.create_command_encoder(&Default::default());
-    record(ctx, &mut enc, &spec("env_equirect"), &[("ep", &ep), ("base_in", &env.base), ("image", &image)], Work::Threads(width * height))?;
+    record(
+        ctx,
+        &mut enc,
+        &spec("env_equirect"),
+        &[("ep", &ep), ("base_in", &env.base), ("image", &image)],
+        Work::Threads(width * height),
+    )?;
     ctx.queue.submit([enc.finish()]);
     ctx.read(&image, 3 * n)
 }

@@ -22,7 +22,10 @@ pub(crate) fn check_view(what: &str, view: &ImageView, channels: u32, pixels: u3
     if view.stride == 0 || u64::from(view.offset) + u64::from(channels) > u64::from(view.stride) {
         return Err(Error::bad_input(
             what,
-            format!("offset {} + {channels} channels must fit in the stride {} floats per pixel", view.offset, view.stride),
+            format!(
+                "offset {} + {channels} channels must fit in the stride {} floats per pixel",
+                view.offset, view.stride
+            ),
         ));
     }
     let floats = u64::from(pixels) * u64::from(view.stride);

@@ -70,7 +70,13 @@ pub fn kernel_specs() -> Vec<KernelSpec> {
     v
 }
 
-fn setup(what: &str, gbuffer: &ImageView, num_features: u32, camera: &Camera, lut: &wgpu::Buffer) -> Result<(ShadeParams, u32)> {
+fn setup(
+    what: &str,
+    gbuffer: &ImageView,
+    num_features: u32,
+    camera: &Camera,
+    lut: &wgpu::Buffer,
+) -> Result<(ShadeParams, u32)> {
     camera.validate()?;
     if !(4..=MAX_FEATURES as u32).contains(&num_features) {
         return Err(Error::bad_input(
@@ -80,7 +86,10 @@ fn setup(what: &str, gbuffer: &ImageView, num_features: u32, camera: &Camera, lu
     }
     let pixels = u64::from(camera.width) * u64::from(camera.height);
     if pixels * u64::from(ENTRIES_PER_PIXEL) * 3 > u64::from(u32::MAX) {
-        return Err(Error::bad_input(format!("{what} size"), format!("{}×{} is too large to shade in one call", camera.width, camera.height)));
+        return Err(Error::bad_input(
+            format!("{what} size"),
+            format!("{}×{} is too large to shade in one call", camera.width, camera.height),
+        ));
     }
     let pixels = pixels as u32;
     check_view(&format!("{what} gbuffer"), gbuffer, GEOM_CHANNELS as u32 + num_features + 2, pixels)?;
@@ -129,7 +138,14 @@ pub fn shade(
     }
     p.background = [background[0], background[1], background[2], 0.0];
     let sp = ctx.uniform("shade params", &p);
-    let b = [("sp", &sp), ("ep", mips.params(0)?), ("gbuffer", gbuffer.buffer), ("maps", &mips.maps), ("lut", lut), ("shade_out", out)];
+    let b = [
+        ("sp", &sp),
+        ("ep", mips.params(0)?),
+        ("gbuffer", gbuffer.buffer),
+        ("maps", &mips.maps),
+        ("lut", lut),
+        ("shade_out", out),
+    ];
     record(ctx, enc, &spec("shade", num_features), &b, Work::Threads(pixels))
 }
 
@@ -153,7 +169,11 @@ pub fn shade_backward(
     let (mut p, pixels) = setup("shade_backward", &gbuffer, num_features, camera, lut)?;
     check_view("shade_backward v_pbr", &v_pbr, 3, pixels)?;
     check_view("shade_backward v_gbuffer", &v_gbuffer, GEOM_CHANNELS as u32 + num_features + 2, pixels)?;
-    check_distinct("shade_backward v_gbuffer", v_gbuffer.buffer, &[gbuffer.buffer, v_pbr.buffer, lut, &mips.maps, &mips.grad_maps])?;
+    check_distinct(
+        "shade_backward v_gbuffer",
+        v_gbuffer.buffer,
+        &[gbuffer.buffer, v_pbr.buffer, lut, &mips.maps, &mips.grad_maps],
+    )?;
     p.vp_stride = v_pbr.stride;
     p.vp_offset = v_pbr.offset;
     p.vg_stride = v_gbuffer.stride;

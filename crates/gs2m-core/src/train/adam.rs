@@ -115,7 +115,10 @@ pub fn adam_step(
             return Err(Error::bad_input(*what, format!("holds {} f32, fewer than n = {n}", buf.size() / 4)));
         }
         if let Some((other, _)) = buffers[..i].iter().find(|(_, b)| b == buf) {
-            return Err(Error::bad_input(*what, format!("is the same buffer as {other}; Adam needs four different buffers")));
+            return Err(Error::bad_input(
+                *what,
+                format!("is the same buffer as {other}; Adam needs four different buffers"),
+            ));
         }
     }
     let uniforms = ctx.uniform("adam params", &AdamUniforms::new(n, p));

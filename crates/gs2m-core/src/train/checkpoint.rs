@@ -42,7 +42,10 @@ struct Reader<'a> {
 impl Reader<'_> {
     fn take(&mut self, n: usize) -> Result<&[u8]> {
         if self.data.len() < n {
-            return Err(Error::bad_input(self.path.display().to_string(), "the checkpoint is truncated or corrupt; resume from an earlier one"));
+            return Err(Error::bad_input(
+                self.path.display().to_string(),
+                "the checkpoint is truncated or corrupt; resume from an earlier one",
+            ));
         }
         let (a, b) = self.data.split_at(n);
         self.data = b;
@@ -101,10 +104,15 @@ impl Checkpoint {
     /// Reads a checkpoint written by [`Checkpoint::save`].
     pub fn load(path: &Path) -> Result<Self> {
         let mut bytes = Vec::new();
-        std::fs::File::open(path).and_then(|mut f| f.read_to_end(&mut bytes)).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
+        std::fs::File::open(path)
+            .and_then(|mut f| f.read_to_end(&mut bytes))
+            .map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
         let mut r = Reader { data: &bytes, path };
         if r.take(8)? != MAGIC || r.u32()? != VERSION {
-            return Err(Error::bad_input(path.display().to_string(), "not a gs2m checkpoint (or one from an incompatible version)"));
+            return Err(Error::bad_input(
+                path.display().to_string(),
+                "not a gs2m checkpoint (or one from an incompatible version)",
+            ));
         }
         let iteration = r.u32()?;
         let rng_state = r.u64()?;
@@ -119,9 +127,14 @@ impl Checkpoint {
         let stats = r.f32s()?;
         let [params, m, v] = hosts;
         let n = params.len();
-        let consistent = [&params, &m, &v].iter().all(|h| GROUPS.iter().enumerate().all(|(g, (_, w))| h.groups[g].len() == n * w)) && stats.len() == 4 * n;
+        let consistent =
+            [&params, &m, &v].iter().all(|h| GROUPS.iter().enumerate().all(|(g, (_, w))| h.groups[g].len() == n * w))
+                && stats.len() == 4 * n;
         if !consistent {
-            return Err(Error::bad_input(path.display().to_string(), "the checkpoint's arrays disagree in size; it is corrupt"));
+            return Err(Error::bad_input(
+                path.display().to_string(),
+                "the checkpoint's arrays disagree in size; it is corrupt",
+            ));
         }
         Ok(Self { iteration, rng_state, queue, params, m, v, stats })
     }

@@ -38,14 +38,20 @@ impl Dataset {
             v.camera.validate().map_err(|e| Error::bad_input(format!("view '{}'", v.name), e.to_string()))?;
             let pixels = (v.camera.width * v.camera.height) as usize;
             if v.image.len() != 3 * pixels {
-                return Err(Error::bad_input(format!("view '{}'", v.name), format!("image has {} values, expected {}x{}x3", v.image.len(), v.camera.height, v.camera.width)));
+                return Err(Error::bad_input(
+                    format!("view '{}'", v.name),
+                    format!("image has {} values, expected {}x{}x3", v.image.len(), v.camera.height, v.camera.width),
+                ));
             }
             if v.image.iter().any(|x| !x.is_finite()) {
                 return Err(Error::bad_input(format!("view '{}'", v.name), "image has non-finite values"));
             }
             if let Some(m) = &v.mask {
                 if m.len() != pixels {
-                    return Err(Error::bad_input(format!("view '{}'", v.name), format!("mask has {} values, expected {pixels}", m.len())));
+                    return Err(Error::bad_input(
+                        format!("view '{}'", v.name),
+                        format!("mask has {} values, expected {pixels}", m.len()),
+                    ));
                 }
             }
         }
@@ -65,7 +71,10 @@ impl Dataset {
         let centres: Vec<[f32; 3]> = self.views.iter().map(|v| camera_centre(&v.camera)).collect();
         let n = centres.len().max(1) as f32;
         let mean = centres.iter().fold([0.0; 3], |a, c| [a[0] + c[0] / n, a[1] + c[1] / n, a[2] + c[2] / n]);
-        let radius = centres.iter().map(|c| ((c[0] - mean[0]).powi(2) + (c[1] - mean[1]).powi(2) + (c[2] - mean[2]).powi(2)).sqrt()).fold(0.0, f32::max);
+        let radius = centres
+            .iter()
+            .map(|c| ((c[0] - mean[0]).powi(2) + (c[1] - mean[1]).powi(2) + (c[2] - mean[2]).powi(2)).sqrt())
+            .fold(0.0, f32::max);
         1.1 * radius.max(1e-6)
     }
 }

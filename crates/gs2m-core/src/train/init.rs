@@ -86,7 +86,8 @@ pub type Points = (Vec<[f32; 3]>, Vec<[f32; 3]>);
 /// point nearest to all optical axes, keeping points that project into at least half the views.
 pub fn random_in_view(data: &Dataset, count: usize, rng: &mut SplitMix64) -> Result<Points> {
     let centres: Vec<[f32; 3]> = data.views.iter().map(|v| camera_centre(&v.camera)).collect();
-    let axes: Vec<[f32; 3]> = data.views.iter().map(|v| [v.camera.viewmat[2][0], v.camera.viewmat[2][1], v.camera.viewmat[2][2]]).collect();
+    let axes: Vec<[f32; 3]> =
+        data.views.iter().map(|v| [v.camera.viewmat[2][0], v.camera.viewmat[2][1], v.camera.viewmat[2][2]]).collect();
     // Least-squares point closest to every optical axis: Σ (I − a aᵀ) x = Σ (I − a aᵀ) c.
     let mut m = [[0.0f64; 3]; 3];
     let mut b = [0.0f64; 3];
@@ -109,7 +110,8 @@ pub fn random_in_view(data: &Dataset, count: usize, rng: &mut SplitMix64) -> Res
             .iter()
             .filter(|v| {
                 let m = v.camera.viewmat;
-                let x: [f64; 3] = std::array::from_fn(|r| (0..3).map(|c| m[r][c] as f64 * p[c]).sum::<f64>() + m[r][3] as f64);
+                let x: [f64; 3] =
+                    std::array::from_fn(|r| (0..3).map(|c| m[r][c] as f64 * p[c]).sum::<f64>() + m[r][3] as f64);
                 let k = v.camera.k;
                 x[2] > 1e-3 && {
                     let u = k[0][0] as f64 * x[0] / x[2] + k[0][2] as f64;
@@ -138,7 +140,8 @@ pub fn random_in_view(data: &Dataset, count: usize, rng: &mut SplitMix64) -> Res
 
 fn solve3(m: [[f64; 3]; 3], b: [f64; 3]) -> Option<[f64; 3]> {
     let det = |m: [[f64; 3]; 3]| {
-        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1]) - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0]) + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
+        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1]) - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+            + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
     };
     let d = det(m);
     if d.abs() < 1e-9 {

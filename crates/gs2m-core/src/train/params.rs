@@ -42,7 +42,8 @@ impl HostParams {
     pub fn retain(&mut self, keep: &[bool]) {
         for (g, (_, w)) in GROUPS.iter().enumerate() {
             let old = std::mem::take(&mut self.groups[g]);
-            self.groups[g] = old.chunks_exact(*w).zip(keep).filter(|(_, k)| **k).flat_map(|(r, _)| r.iter().copied()).collect();
+            self.groups[g] =
+                old.chunks_exact(*w).zip(keep).filter(|(_, k)| **k).flat_map(|(r, _)| r.iter().copied()).collect();
         }
     }
 
@@ -96,12 +97,20 @@ fn train_spec(entry: &'static str) -> KernelSpec {
 
 /// Every trainer kernel (for validation tests).
 pub fn kernel_specs() -> Vec<KernelSpec> {
-    ["activate", "split_geom_grads", "split_color_grads", "accumulate_stats", "composite_target"].into_iter().map(train_spec).collect()
+    ["activate", "split_geom_grads", "split_color_grads", "accumulate_stats", "composite_target"]
+        .into_iter()
+        .map(train_spec)
+        .collect()
 }
 
 impl ParamBuffers {
     /// Uploads parameters and moments (`moments = None`: zeros).
-    pub fn upload(ctx: &GpuContext, host: &HostParams, moments: Option<(&HostParams, &HostParams)>, stats: Option<&[f32]>) -> Result<Self> {
+    pub fn upload(
+        ctx: &GpuContext,
+        host: &HostParams,
+        moments: Option<(&HostParams, &HostParams)>,
+        stats: Option<&[f32]>,
+    ) -> Result<Self> {
         let n = host.len();
         let mut params = Vec::new();
         let mut ms = Vec::new();
@@ -151,7 +160,14 @@ impl ParamBuffers {
     }
 
     fn uniform(&self, ctx: &GpuContext, width: u32, height: u32) -> wgpu::Buffer {
-        let tp = TrainParams { num_gaussians: self.count, num_rest: NUM_REST as u32, width, height, background: [0.0; 3], num_pixels: 0 };
+        let tp = TrainParams {
+            num_gaussians: self.count,
+            num_rest: NUM_REST as u32,
+            width,
+            height,
+            background: [0.0; 3],
+            num_pixels: 0,
+        };
         ctx.uniform("train params", &tp)
     }
 
@@ -187,7 +203,15 @@ impl ParamBuffers {
     /// Records the chain from the renderer's gradients to the raw-parameter gradients (added to
     /// what is there), and
     /// (when `stats` is true) the densification statistics of this view.
-    pub fn gather_grads(&self, ctx: &GpuContext, enc: &mut wgpu::CommandEncoder, grads: &crate::render::GradBuffers, splats: &wgpu::Buffer, size: [u32; 2], stats: bool) -> Result<()> {
+    pub fn gather_grads(
+        &self,
+        ctx: &GpuContext,
+        enc: &mut wgpu::CommandEncoder,
+        grads: &crate::render::GradBuffers,
+        splats: &wgpu::Buffer,
+        size: [u32; 2],
+        stats: bool,
+    ) -> Result<()> {
         let u = self.uniform(ctx, size[0], size[1]);
         let g = &self.grads;
         record(
@@ -227,8 +251,22 @@ impl ParamBuffers {
 }
 
 /// Records `target = image + (1 − mask)·background` for `pixels` pixels.
-pub fn composite_target(ctx: &GpuContext, enc: &mut wgpu::CommandEncoder, image: &wgpu::Buffer, mask: &wgpu::Buffer, out: &wgpu::Buffer, pixels: u32, background: [f32; 3]) -> Result<()> {
+pub fn composite_target(
+    ctx: &GpuContext,
+    enc: &mut wgpu::CommandEncoder,
+    image: &wgpu::Buffer,
+    mask: &wgpu::Buffer,
+    out: &wgpu::Buffer,
+    pixels: u32,
+    background: [f32; 3],
+) -> Result<()> {
     let tp = TrainParams { num_gaussians: 0, num_rest: 0, width: 0, height: 0, background, num_pixels: pixels };
     let u = ctx.uniform("train params", &tp);
-    record(ctx, enc, &train_spec("composite_target"), &[("tp", &u), ("image", image), ("mask", mask), ("target_image", out)], Work::Threads(pixels))
+    record(
+        ctx,
+        enc,
+        &train_spec("composite_target"),
+        &[("tp", &u), ("image", image), ("mask", mask), ("target_image", out)],
+        Work::Threads(pixels),
+    )
 }

@@ -8,7 +8,8 @@ use super::params::{HostParams, NUM_REST};
 use crate::error::{Error, Result};
 
 fn property_names() -> Vec<String> {
-    let mut names: Vec<String> = ["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2"].map(String::from).to_vec();
+    let mut names: Vec<String> =
+        ["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2"].map(String::from).to_vec();
     names.extend((0..3 * NUM_REST).map(|i| format!("f_rest_{i}")));
     names.push("opacity".into());
     names.extend((0..3).map(|i| format!("scale_{i}")));
@@ -42,7 +43,8 @@ pub fn write_splats(path: &Path, p: &HostParams) -> Result<()> {
 pub fn read_splats(path: &Path) -> Result<HostParams> {
     let bad = |why: &str| Error::bad_input(path.display().to_string(), why.to_string());
     let bytes = std::fs::read(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
-    let end = bytes.windows(11).position(|w| w == b"end_header\n").ok_or_else(|| bad("not a PLY file (no end_header)"))?;
+    let end =
+        bytes.windows(11).position(|w| w == b"end_header\n").ok_or_else(|| bad("not a PLY file (no end_header)"))?;
     let header = String::from_utf8_lossy(&bytes[..end]);
     if !header.starts_with("ply") || !header.contains("format binary_little_endian") {
         return Err(bad("only binary little-endian splat PLY files are supported"));
@@ -66,10 +68,13 @@ pub fn read_splats(path: &Path) -> Result<HostParams> {
     }
     let col = |name: &str| props.iter().position(|p| p == name);
     let need = |name: &str| col(name).ok_or_else(|| bad(&format!("missing property '{name}'")));
-    let idx: Vec<usize> = ["x", "y", "z", "f_dc_0", "f_dc_1", "f_dc_2", "opacity", "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3"]
-        .iter()
-        .map(|n| need(n))
-        .collect::<Result<_>>()?;
+    let idx: Vec<usize> = [
+        "x", "y", "z", "f_dc_0", "f_dc_1", "f_dc_2", "opacity", "scale_0", "scale_1", "scale_2", "rot_0", "rot_1",
+        "rot_2", "rot_3",
+    ]
+    .iter()
+    .map(|n| need(n))
+    .collect::<Result<_>>()?;
     let rest: Vec<Option<usize>> = (0..3 * NUM_REST).map(|i| col(&format!("f_rest_{i}"))).collect();
     let mut h = HostParams::default();
     for i in 0..count {
@@ -78,7 +83,10 @@ pub fn read_splats(path: &Path) -> Result<HostParams> {
             f32::from_le_bytes([data[o], data[o + 1], data[o + 2], data[o + 3]])
         };
         let v: Vec<f32> = idx.iter().map(|&c| at(c)).collect();
-        let r: Vec<f32> = (0..NUM_REST).flat_map(|k| (0..3).map(move |c| (k, c))).map(|(k, c)| rest[c * NUM_REST + k].map(at).unwrap_or(0.0)).collect();
+        let r: Vec<f32> = (0..NUM_REST)
+            .flat_map(|k| (0..3).map(move |c| (k, c)))
+            .map(|(k, c)| rest[c * NUM_REST + k].map(at).unwrap_or(0.0))
+            .collect();
         h.push([&v[0..3], &v[10..14], &v[7..10], &v[6..7], &v[3..6], &r]);
     }
     Ok(h)

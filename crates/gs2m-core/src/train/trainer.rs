@@ -113,7 +113,19 @@ impl Trainer {
         let extent = data.extent();
         let cameras: Vec<Camera> = data.views.iter().map(|v| v.camera.clone()).collect();
         let neighbours = multiview::neighbours(&cameras, extent);
-        Ok(Self { ctx, config, data, views, extent, params, iteration, rng: SplitMix64::new(rng_state), queue, scratch: HashMap::new(), neighbours })
+        Ok(Self {
+            ctx,
+            config,
+            data,
+            views,
+            extent,
+            params,
+            iteration,
+            rng: SplitMix64::new(rng_state),
+            queue,
+            scratch: HashMap::new(),
+            neighbours,
+        })
     }
 
     /// Iterations completed.
@@ -232,14 +244,39 @@ impl Trainer {
             bce(&ctx, &mut enc, alpha, m, v_alpha, w, h, cfg.lambda_alpha, &s.bce_terms)?;
         }
         if geometry_stage {
-            depth_normal_loss(&ctx, &mut enc, pred, target, grad_view(&s.v_gbuffer), &camera, 0, cfg.lambda_dn, &s.dn_terms)?;
+            depth_normal_loss(
+                &ctx,
+                &mut enc,
+                pred,
+                target,
+                grad_view(&s.v_gbuffer),
+                &camera,
+                0,
+                cfg.lambda_dn,
+                &s.dn_terms,
+            )?;
         }
         if let Some((n, nb)) = &nb_state {
             enc.clear_buffer(&s.v_neighbour, 0, None);
-            let weights = MultiViewWeights { geo: cfg.lambda_mv * 2e-3, ncc: cfg.lambda_mv * 0.15, ..Default::default() };
+            let weights =
+                MultiViewWeights { geo: cfg.lambda_mv * 2e-3, ncc: cfg.lambda_mv * 0.15, ..Default::default() };
             let nb_view = ImageView { buffer: &nb.gbuffer, stride, offset: 0 };
             let nb_cam = &self.data.views[*n].camera;
-            multiview_loss(&ctx, &mut enc, pred, &gray, &camera, nb_view, &self.views[*n].gray, nb_cam, 0, &weights, grad_view(&s.v_gbuffer), grad_view(&s.v_neighbour), &s.mv_terms)?;
+            multiview_loss(
+                &ctx,
+                &mut enc,
+                pred,
+                &gray,
+                &camera,
+                nb_view,
+                &self.views[*n].gray,
+                nb_cam,
+                0,
+                &weights,
+                grad_view(&s.v_gbuffer),
+                grad_view(&s.v_neighbour),
+                &s.mv_terms,
+            )?;
         }
         ctx.queue.submit([enc.finish()]);
         let grads = render::render_backward(&ctx, &self.params.render, &state, &s.v_gbuffer)?;
@@ -256,17 +293,36 @@ impl Trainer {
             self.params.gather_grads(&ctx, &mut enc, g, &nb.splats, [w, h], false)?;
         }
         if cfg.geometry {
-            plane_loss(&ctx, &mut enc, &self.params.params[2], &state.splats, self.params.count, cfg.lambda_plane, &self.params.grads[2], &s.plane_terms)?;
+            plane_loss(
+                &ctx,
+                &mut enc,
+                &self.params.params[2],
+                &state.splats,
+                self.params.count,
+                cfg.lambda_plane,
+                &self.params.grads[2],
+                &s.plane_terms,
+            )?;
         }
         let lrs = cfg.learning_rates(it, self.extent);
         for (g, (_, width)) in GROUPS.iter().enumerate() {
             let p = AdamParams { lr: lrs[g], beta1: 0.9, beta2: 0.999, eps: cfg.adam_eps, step: it };
             let n = self.params.count * *width as u32;
-            adam_step(&ctx, &mut enc, &self.params.params[g], &self.params.grads[g], &self.params.m[g], &self.params.v[g], n, &p)?;
+            adam_step(
+                &ctx,
+                &mut enc,
+                &self.params.params[g],
+                &self.params.grads[g],
+                &self.params.m[g],
+                &self.params.v[g],
+                n,
+                &p,
+            )?;
         }
         ctx.queue.submit([enc.finish()]);
         let t: Vec<f32> = ctx.read(&s.terms, 2)?;
-        let read1 = |b: &wgpu::Buffer, on: bool| -> Result<f32> { Ok(if on { ctx.read::<f32>(b, 1)?[0] } else { 0.0 }) };
+        let read1 =
+            |b: &wgpu::Buffer, on: bool| -> Result<f32> { Ok(if on { ctx.read::<f32>(b, 1)?[0] } else { 0.0 }) };
         let alpha_bce = read1(&s.bce_terms, masked)?;
         let plane = read1(&s.plane_terms, cfg.geometry)?;
         let depth_normal = read1(&s.dn_terms, geometry_stage)?;
@@ -295,7 +351,17 @@ impl Trainer {
                 format!("the loss became {loss} at iteration {it}; lower the learning rates or resume from the last checkpoint"),
             ));
         }
-        Ok(StepReport { iteration: it, loss, l1, ssim, alpha_bce, plane, depth_normal, multiview, num_gaussians: self.num_gaussians() })
+        Ok(StepReport {
+            iteration: it,
+            loss,
+            l1,
+            ssim,
+            alpha_bce,
+            plane,
+            depth_normal,
+            multiview,
+            num_gaussians: self.num_gaussians(),
+        })
     }
 
     /// Reads everything back, applies densification / opacity reset / trim as scheduled, re-uploads.
@@ -317,13 +383,19 @@ impl Trainer {
             for h in [&mut host, &mut m, &mut v] {
                 h.retain(&keep);
             }
-            stats = stats.chunks_exact(4).zip(&keep).filter(|(_, k)| **k).flat_map(|(s, _)| s.iter().copied()).collect();
+            stats =
+                stats.chunks_exact(4).zip(&keep).filter(|(_, k)| **k).flat_map(|(s, _)| s.iter().copied()).collect();
         }
         if cfg.resets_opacity_at(it) {
             densify::reset_opacity(&mut host, &mut m, &mut v, cfg.opacity_reset_value);
         }
         if host.is_empty() {
-            return Err(Error::bad_input("training", format!("every Gaussian was pruned at iteration {it}; check the poses and images, or lower prune_opacity")));
+            return Err(Error::bad_input(
+                "training",
+                format!(
+                    "every Gaussian was pruned at iteration {it}; check the poses and images, or lower prune_opacity"
+                ),
+            ));
         }
         let sh = self.params.render.sh_degree;
         self.params = ParamBuffers::upload(&ctx, &host, Some((&m, &v)), Some(&stats))?;
@@ -357,7 +429,8 @@ impl Trainer {
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         self.params.activate(ctx, &mut enc)?;
         ctx.queue.submit([enc.finish()]);
-        let state = render::render(ctx, &self.params.render, camera, &RenderOptions { background, ..Default::default() })?;
+        let state =
+            render::render(ctx, &self.params.render, camera, &RenderOptions { background, ..Default::default() })?;
         GBuffer::read(ctx, &state)
     }
 
@@ -390,9 +463,22 @@ impl Trainer {
         data.validate()?;
         let c = Checkpoint::load(path)?;
         if c.queue.iter().any(|&q| q as usize >= data.views.len()) {
-            return Err(Error::bad_input(path.display().to_string(), "the checkpoint refers to views this dataset does not have; resume with the dataset it was trained on"));
+            return Err(Error::bad_input(
+                path.display().to_string(),
+                "the checkpoint refers to views this dataset does not have; resume with the dataset it was trained on",
+            ));
         }
-        let mut t = Self::assemble(ctx, data, config, &c.params, Some((&c.m, &c.v)), Some(&c.stats), c.iteration, c.rng_state, c.queue)?;
+        let mut t = Self::assemble(
+            ctx,
+            data,
+            config,
+            &c.params,
+            Some((&c.m, &c.v)),
+            Some(&c.stats),
+            c.iteration,
+            c.rng_state,
+            c.queue,
+        )?;
         t.params.render.sh_degree = Some(t.config.sh_degree_at(c.iteration.max(1)));
         Ok(t)
     }

@@ -52,11 +52,17 @@ fn sobel(p: &[f64], w: usize) -> Vec<f64> {
 }
 
 fn bilinear(img: &dyn Fn(usize, usize) -> f64, w: usize, h: usize, s: [f64; 2], zero_pad: bool) -> f64 {
-    let (sx, sy) = if zero_pad { (s[0], s[1]) } else { (s[0].clamp(0.0, (w - 1) as f64), s[1].clamp(0.0, (h - 1) as f64)) };
+    let (sx, sy) =
+        if zero_pad { (s[0], s[1]) } else { (s[0].clamp(0.0, (w - 1) as f64), s[1].clamp(0.0, (h - 1) as f64)) };
     let (x0, y0) = (sx.floor(), sy.floor());
     let (fx, fy) = (sx - x0, sy - y0);
     let mut v = 0.0;
-    for (dx, dy, wt) in [(0.0, 0.0, (1.0 - fx) * (1.0 - fy)), (1.0, 0.0, fx * (1.0 - fy)), (0.0, 1.0, (1.0 - fx) * fy), (1.0, 1.0, fx * fy)] {
+    for (dx, dy, wt) in [
+        (0.0, 0.0, (1.0 - fx) * (1.0 - fy)),
+        (1.0, 0.0, fx * (1.0 - fy)),
+        (0.0, 1.0, (1.0 - fx) * fy),
+        (1.0, 1.0, fx * fy),
+    ] {
         let (x, y) = (x0 + dx, y0 + dy);
         let (x, y) = if zero_pad { (x, y) } else { (x.min((w - 1) as f64), y.min((h - 1) as f64)) };
         if x >= 0.0 && y >= 0.0 && x <= (w - 1) as f64 && y <= (h - 1) as f64 {
@@ -114,9 +120,13 @@ pub fn roughness_loss(
                 if tx >= 0 && ty >= 0 && tx < w as i64 && ty < h as i64 {
                     pa[k] = gray[ty as usize * w + tx as usize];
                 }
-                let xr = DVec3::new((tx as f64 + 0.5 - cam.cx()) / cam.fx(), (ty as f64 + 0.5 - cam.cy()) / cam.fy(), 1.0);
+                let xr =
+                    DVec3::new((tx as f64 + 0.5 - cam.cx()) / cam.fx(), (ty as f64 + 0.5 - cam.cy()) / cam.fy(), 1.0);
                 let yv = rel * xr - t_rel * nd.dot(xr);
-                let qh = [(nb_cam.fx() * yv.x + nb_cam.cx() * yv.z) / (yv.z + 1e-10) - 0.5, (nb_cam.fy() * yv.y + nb_cam.cy() * yv.z) / (yv.z + 1e-10) - 0.5];
+                let qh = [
+                    (nb_cam.fx() * yv.x + nb_cam.cx() * yv.z) / (yv.z + 1e-10) - 0.5,
+                    (nb_cam.fy() * yv.y + nb_cam.cy() * yv.z) / (yv.z + 1e-10) - 0.5,
+                ];
                 pb[k] = bilinear(&nb_g, nw, nh, qh, true);
             }
         }
@@ -176,7 +186,10 @@ pub fn normal_tv(gb: &[f64], (stride, offset): (usize, usize), img: &[f64], cam:
     let (w, h) = (cam.width, cam.height);
     let rot = cam.rotation();
     let vs = 7 + f + 2;
-    let nw = |p: usize| rot.transpose() * DVec3::new(gb[p * stride + offset + 3], gb[p * stride + offset + 4], gb[p * stride + offset + 5]);
+    let nw = |p: usize| {
+        rot.transpose()
+            * DVec3::new(gb[p * stride + offset + 3], gb[p * stride + offset + 4], gb[p * stride + offset + 5])
+    };
     let rw = |p: usize| 0.5 * (8.0 * ((1.0 - gb[p * stride + offset + 10]) - 0.5)).tanh() + 0.5;
     let mut grad_w = vec![DVec3::ZERO; w * h];
     let mut tv = 0.0;
@@ -197,7 +210,13 @@ pub fn normal_tv(gb: &[f64], (stride, offset): (usize, usize), img: &[f64], cam:
 }
 
 /// The reference L_sm: ([TV²(R), TV¹(A)], dTV²(R)/dgbuffer, dTV¹(A)/dgbuffer).
-pub fn brdf_tv(gb: &[f64], (stride, offset): (usize, usize), img: &[f64], cam: &Camera, f: usize) -> ([f64; 2], Vec<f64>, Vec<f64>) {
+pub fn brdf_tv(
+    gb: &[f64],
+    (stride, offset): (usize, usize),
+    img: &[f64],
+    cam: &Camera,
+    f: usize,
+) -> ([f64; 2], Vec<f64>, Vec<f64>) {
     let (w, h) = (cam.width, cam.height);
     let vs = 7 + f + 2;
     let ch = |p: usize, c: usize| gb[p * stride + offset + c];
