@@ -3,6 +3,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use gs2m_core::mesh as m;
+use gs2m_core::rng::SplitMix64;
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -12,20 +13,6 @@ use std::time::Instant;
 // ---------------------------------------------------------------------------------------------
 
 /// Dependency-free seeded generator.
-struct SplitMix64(u64);
-
-impl SplitMix64 {
-    fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-    fn uniform(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
-}
 
 fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
@@ -467,13 +454,13 @@ fn random_fields_give_watertight_meshes_in_every_case() {
     let spec = unit_spec(n);
     let mut seen_cases = [false; 256];
     for seed in 0..6u64 {
-        let mut rng = SplitMix64(seed);
+        let mut rng = SplitMix64::new(seed);
         let mut vals = vec![0f32; n * n * n];
         for z in 0..n {
             for y in 0..n {
                 for x in 0..n {
                     let border = [x, y, z].iter().any(|&i| i == 0 || i == n - 1);
-                    vals[x + n * (y + n * z)] = if border { 1.0 } else { (rng.uniform() * 2.0 - 1.0) as f32 };
+                    vals[x + n * (y + n * z)] = if border { 1.0 } else { (rng.next_f64() * 2.0 - 1.0) as f32 };
                 }
             }
         }

@@ -5,25 +5,11 @@
 mod common;
 
 use gs2m_core::mesh as m;
+use gs2m_core::rng::SplitMix64;
 
 // ---------------------------------------------------------------------------------------------
 // Helpers
 // ---------------------------------------------------------------------------------------------
-
-struct SplitMix64(u64);
-
-impl SplitMix64 {
-    fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-    fn uniform(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
-}
 
 fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
@@ -167,8 +153,8 @@ fn random_views(rng: &mut SplitMix64) -> Views {
         let mut mask = vec![true; w * h];
         for p in 0..w * h {
             let (x, y) = ((p % w) as f64 / w as f64, (p / w) as f64 / h as f64);
-            let base = 1.6 + 0.25 * (6.0 * x).sin() * (4.0 * y).cos() + 0.02 * rng.uniform();
-            let r = rng.uniform();
+            let base = 1.6 + 0.25 * (6.0 * x).sin() * (4.0 * y).cos() + 0.02 * rng.next_f64();
+            let r = rng.next_f64();
             depth[p] = match r {
                 r if r < 0.04 => 0.0,
                 r if r < 0.05 => f32::NAN,
@@ -176,7 +162,7 @@ fn random_views(rng: &mut SplitMix64) -> Views {
                 r if r < 0.08 => 3.5, // beyond the cut-off of the cut-off cases
                 _ => base as f32,
             };
-            mask[p] = rng.uniform() > 0.1;
+            mask[p] = rng.next_f64() > 0.1;
             for c in 0..3 {
                 color[3 * p + c] = (rng.next_u64() % 256) as f32 / 255.0;
             }
@@ -191,7 +177,7 @@ fn random_views(rng: &mut SplitMix64) -> Views {
 #[test]
 fn gpu_integration_matches_the_cpu_reference() {
     let ctx = common::gpu();
-    let mut rng = SplitMix64(7);
+    let mut rng = SplitMix64::new(7);
     let (cams, data, masks) = random_views(&mut rng);
     let mut all = views(&cams, &data, Some(&masks));
     all[2].color = None;
