@@ -15,6 +15,7 @@
 use bytemuck::{Pod, Zeroable};
 
 use super::image::ImageView;
+use super::{check_floats, check_view, rotation_rows};
 use crate::error::{Error, Result};
 use crate::gpu::{record, shaders, GpuContext, KernelSpec, Work};
 use crate::render::params::SPLAT_STRIDE;
@@ -75,42 +76,6 @@ pub fn kernel_specs() -> Vec<KernelSpec> {
 
 fn spec(entry: &'static str) -> KernelSpec {
     KernelSpec::new(shaders::GEOMETRY, entry)
-}
-
-/// Checks that `view` holds `channels` floats from its offset for each of `pixels` pixels.
-pub(crate) fn check_view(what: &str, view: &ImageView, channels: u32, pixels: u32) -> Result<()> {
-    if view.stride == 0 || u64::from(view.offset) + u64::from(channels) > u64::from(view.stride) {
-        return Err(Error::bad_input(
-            what,
-            format!(
-                "offset {} + {channels} channels must fit in the stride {} floats per pixel",
-                view.offset, view.stride
-            ),
-        ));
-    }
-    let floats = u64::from(pixels) * u64::from(view.stride);
-    if floats > u64::from(u32::MAX) {
-        return Err(Error::bad_input(what, format!("{pixels} pixels × stride {} exceeds 2^32 floats", view.stride)));
-    }
-    let needed = floats - u64::from(view.stride) + u64::from(view.offset) + u64::from(channels);
-    if view.buffer.size() / 4 < needed {
-        return Err(Error::bad_input(what, format!("holds {} f32, the view needs {needed}", view.buffer.size() / 4)));
-    }
-    Ok(())
-}
-
-/// Checks that `buffer` holds at least `needed` f32.
-pub(crate) fn check_floats(what: &str, buffer: &wgpu::Buffer, needed: u64) -> Result<()> {
-    if buffer.size() / 4 < needed {
-        return Err(Error::bad_input(what, format!("holds {} f32, needs {needed}", buffer.size() / 4)));
-    }
-    Ok(())
-}
-
-/// Rows of the camera's rotation R (world → camera), padded to vec4.
-pub(crate) fn rotation_rows(camera: &Camera) -> [[f32; 4]; 3] {
-    let m = camera.viewmat;
-    std::array::from_fn(|r| [m[r][0], m[r][1], m[r][2], 0.0])
 }
 
 fn params(count: u32) -> GeoParams {

@@ -17,9 +17,9 @@
 
 use bytemuck::{Pod, Zeroable};
 
+use super::{check_floats, check_view};
 use crate::error::{Error, Result};
 use crate::gpu::{record, shaders, GpuContext, KernelSpec, Work};
-use crate::reference::loss::gaussian_window;
 
 /// Invocations (pixels) per workgroup of every loss kernel; one partial sum per workgroup.
 pub const LOSS_WORKGROUP: u32 = 256;
@@ -72,32 +72,15 @@ pub fn kernel_specs() -> Vec<KernelSpec> {
         .collect()
 }
 
-fn check_view(what: &str, view: &ImageView, channels: u32, pixels: u32) -> Result<()> {
-    if view.stride == 0 || u64::from(view.offset) + u64::from(channels) > u64::from(view.stride) {
-        return Err(Error::bad_input(
-            what,
-            format!(
-                "offset {} + {channels} channels must fit in the stride {} floats per pixel",
-                view.offset, view.stride
-            ),
-        ));
-    }
-    let floats = u64::from(pixels) * u64::from(view.stride);
-    if floats > u64::from(u32::MAX) {
-        return Err(Error::bad_input(what, format!("{pixels} pixels × stride {} exceeds 2^32 floats", view.stride)));
-    }
-    let needed = floats - u64::from(view.stride) + u64::from(view.offset) + u64::from(channels);
-    if view.buffer.size() / 4 < needed {
-        return Err(Error::bad_input(what, format!("holds {} f32, the view needs {needed}", view.buffer.size() / 4)));
-    }
-    Ok(())
-}
-
-fn check_floats(what: &str, buffer: &wgpu::Buffer, needed: u32) -> Result<()> {
-    if buffer.size() / 4 < u64::from(needed) {
-        return Err(Error::bad_input(what, format!("holds {} f32, needs {needed}", buffer.size() / 4)));
-    }
-    Ok(())
+/// The normalised 11-tap Gaussian (σ = 1.5) of 3DGS's SSIM. The reference computes its own
+/// (checked against scipy), so a wrong window here fails the GPU-vs-reference test.
+fn ssim_window() -> [f64; 11] {
+    let g: [f64; 11] = std::array::from_fn(|k| {
+        let d = k as f64 - 5.0;
+        (-d * d / (2.0 * 1.5 * 1.5)).exp()
+    });
+    let sum: f64 = g.iter().sum();
+    g.map(|v| v / sum)
 }
 
 /// Checks sizes, views and aliasing, and fills the uniform block.
@@ -124,9 +107,9 @@ fn setup(
     check_view(&format!("{name} target"), target, channels, pixels)?;
     check_view(&format!("{name} grad"), grad, channels, pixels)?;
     if let Some(w) = pixel_weight {
-        check_floats(&format!("{name} pixel_weight"), w, pixels)?;
+        check_floats(&format!("{name} pixel_weight"), w, u64::from(pixels))?;
     }
-    check_floats(&format!("{name} terms"), terms.0, terms.1)?;
+    check_floats(&format!("{name} terms"), terms.0, u64::from(terms.1))?;
     let read_only = [Some(pred.buffer), Some(target.buffer), pixel_weight];
     if read_only.iter().flatten().any(|b| *b == grad.buffer) {
         return Err(Error::bad_input(
@@ -138,9 +121,8 @@ fn setup(
         return Err(Error::bad_input(name, format!("lambda {lambda} and weight {weight} must be finite")));
     }
     let denominator = f64::from(channels) * f64::from(pixels);
-    let g = gaussian_window();
     let mut window = [[0.0f32; 4]; 3];
-    for (k, v) in g.iter().enumerate() {
+    for (k, v) in ssim_window().iter().enumerate() {
         window[k / 4][k % 4] = *v as f32;
     }
     let params = LossParams {

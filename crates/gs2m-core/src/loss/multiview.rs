@@ -24,8 +24,8 @@
 use bytemuck::{Pod, Zeroable};
 use glam::DVec3;
 
-use super::geometry::{check_floats, check_view, rotation_rows};
 use super::image::ImageView;
+use super::{check_floats, check_view, rotation_rows};
 use crate::error::{Error, Result};
 use crate::gpu::{record, shaders, sort, GpuContext, KernelSpec, Work};
 use crate::reference::multiview::MvWeights;
