@@ -107,7 +107,7 @@ fn gpu_ro(ctx: &GpuContext, s: &Pair, lambda_ref: f32, radius: u32, v_init: &[f3
     let terms = ctx.buffer_zeroed::<f32>("terms", 4).unwrap();
     let vs = (7 + F + 2) as u32;
     let mut enc = ctx.device.create_command_encoder(&Default::default());
-    roughness::roughness_loss_sized(
+    roughness::roughness_loss(
         ctx,
         &mut enc,
         ImageView { buffer: &gb, stride: STRIDE as u32, offset: 0 },

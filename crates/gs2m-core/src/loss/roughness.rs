@@ -94,53 +94,17 @@ fn relative_pose(r: &Camera, n: &Camera) -> ([[f32; 4]; 3], [f32; 4]) {
     (rel.map(|row| [row[0] as f32, row[1] as f32, row[2] as f32, 0.0]), [t[0] as f32, t[1] as f32, t[2] as f32, 0.0])
 }
 
-/// Records L_ro with 7×7 patches ([`RO_PATCH_RADIUS`]); see [`roughness_loss_sized`].
-#[allow(clippy::too_many_arguments)]
-pub fn roughness_loss(
-    ctx: &GpuContext,
-    enc: &mut wgpu::CommandEncoder,
-    ref_gbuffer: ImageView,
-    ref_gray: &wgpu::Buffer,
-    ref_cam: &Camera,
-    nb_gbuffer: ImageView,
-    nb_gray: &wgpu::Buffer,
-    nb_cam: &Camera,
-    num_features: u32,
-    lambda_ref: f32,
-    k_ro: f32,
-    weight: f32,
-    v_gbuffer: ImageView,
-    terms: &wgpu::Buffer,
-) -> Result<()> {
-    roughness_loss_sized(
-        ctx,
-        enc,
-        ref_gbuffer,
-        ref_gray,
-        ref_cam,
-        nb_gbuffer,
-        nb_gray,
-        nb_cam,
-        num_features,
-        lambda_ref,
-        k_ro,
-        weight,
-        v_gbuffer,
-        terms,
-        RO_PATCH_RADIUS,
-    )
-}
-
 /// Records L_ro = mean over kept pixels of e·R (method §2.8) for the reference render
 /// `ref_gbuffer` (a view whose `offset` is channel 0 of the G-buffer layout; roughness = feature 3,
 /// so F ≥ 4) with its GT gray image `ref_gray` (`[H, W]`, Y = 0.299R + 0.587G + 0.114B) against a
 /// nearby view (`nb_gbuffer` for its depth in the occlusion test, `nb_gray`), with patches of
-/// half-size `patch_radius` (1 = 3×3 as the paper, 3 = 7×7 as the code). ADDS weight·e/kept into
+/// half-size `patch_radius` (1 = 3×3 as the paper, 3 = 7×7 as the code; gs2m uses
+/// [`RO_PATCH_RADIUS`]). ADDS weight·e/kept into
 /// the roughness slot (7 + 3) of `v_gbuffer` (gradient layout, `offset` = its channel 0) and writes
 /// [`RO_TERMS`] floats into `terms`: the unweighted L_ro, the kept and valid pixel counts and the
 /// mean NCC error over valid pixels. Typical values: λ_ref 0.6–1.0, k_ro = 8, weight 1e-4.
 #[allow(clippy::too_many_arguments)]
-pub fn roughness_loss_sized(
+pub fn roughness_loss(
     ctx: &GpuContext,
     enc: &mut wgpu::CommandEncoder,
     ref_gbuffer: ImageView,
