@@ -130,6 +130,18 @@ pub struct GaussianBuffers {
 }
 
 impl GaussianBuffers {
+    /// The bindings `project` and `project_backward` share: the parameters block and the scene.
+    pub(crate) fn bindings<'a>(&'a self, params: &'a wgpu::Buffer) -> [(&'static str, &'a wgpu::Buffer); 6] {
+        [
+            ("params", params),
+            ("means", &self.means),
+            ("quats", &self.quats),
+            ("scales", &self.scales),
+            ("opacities", &self.opacities),
+            ("colors", &self.colors),
+        ]
+    }
+
     /// Validates and uploads a scene.
     pub fn upload(ctx: &GpuContext, s: &Splats<'_>) -> Result<Self> {
         s.validate()?;

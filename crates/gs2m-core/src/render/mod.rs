@@ -96,16 +96,7 @@ pub fn render(ctx: &GpuContext, scene: &GaussianBuffers, camera: &Camera, opts: 
         ctx,
         &mut enc,
         &spec(shaders::PROJECT, "project"),
-        &[
-            ("params", &uniform),
-            ("means", &scene.means),
-            ("quats", &scene.quats),
-            ("scales", &scene.scales),
-            ("opacities", &scene.opacities),
-            ("colors", &scene.colors),
-            ("splats", &splats),
-            ("channels", &channels),
-        ],
+        &[scene.bindings(&uniform).as_slice(), &[("splats", &splats), ("channels", &channels)]].concat(),
         Work::Threads(n),
     )?;
     let bin = |entry| spec(shaders::BIN, entry);
@@ -279,16 +270,10 @@ pub fn render_backward(
         &mut enc,
         &spec(shaders::PROJECT, "project_backward"),
         &[
-            ("params", &uniform),
-            ("means", &scene.means),
-            ("quats", &scene.quats),
-            ("scales", &scene.scales),
-            ("opacities", &scene.opacities),
-            ("colors", &scene.colors),
-            ("v_splats", &v_splats),
-            ("v_geom", &v_geom),
-            ("v_colors", &v_colors),
-        ],
+            scene.bindings(&uniform).as_slice(),
+            &[("v_splats", &v_splats), ("v_geom", &v_geom), ("v_colors", &v_colors)],
+        ]
+        .concat(),
         Work::Threads(scene.count),
     )?;
     ctx.queue.submit([enc.finish()]);
