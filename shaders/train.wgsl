@@ -2,8 +2,9 @@
 // densification statistics, and target compositing. One invocation per Gaussian (or pixel).
 //
 // Raw parameters (what Adam updates): means, quats, log_scales, logits (opacity), sh_dc [N, 3],
-// sh_rest [N, REST, 3]. The renderer reads linear scales, opacities in [0, 1] and colors [N, K, 3]
-// with K = REST + 1 (DC first).
+// sh_rest [N, REST, 3], albedo [N, 3], roughness [N]. The renderer reads linear scales, opacities
+// in [0, 1], colors [N, K, 3] with K = REST + 1 (DC first) and features [N, 4] = sigmoid(albedo),
+// sigmoid(roughness).
 
 struct TrainParams {
     num_gaussians: u32,
@@ -43,6 +44,14 @@ struct TrainParams {
 @group(0) @binding(22) var<storage, read> mask: array<f32>;           // [P]
 @group(0) @binding(23) var<storage, read_write> target_image: array<f32>; // [P, 3]
 
+@group(0) @binding(24) var<storage, read> albedo: array<f32>;          // [N, 3] logits
+@group(0) @binding(25) var<storage, read> roughness: array<f32>;       // [N] logits
+@group(0) @binding(26) var<storage, read_write> features: array<f32>;  // [N, 4]
+@group(0) @binding(27) var<storage, read> v_features: array<f32>;      // [N, 4] from the rasterizer
+@group(0) @binding(28) var<storage, read> features_in: array<f32>;     // = features
+@group(0) @binding(29) var<storage, read_write> g_albedo: array<f32>;
+@group(0) @binding(30) var<storage, read_write> g_roughness: array<f32>;
+
 fn sigmoid(x: f32) -> f32 {
     return 1.0 / (1.0 + exp(-x));
 }
@@ -64,6 +73,18 @@ fn activate(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgrou
     for (var k = 0u; k < 3u * tp.num_rest; k++) {
         colors[stride * i + 3u + k] = sh_rest[3u * tp.num_rest * i + k];
     }
+}
+
+@compute @workgroup_size(128)
+fn activate_materials(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let i = linear_index(gid, nwg, 128u);
+    if i >= tp.num_gaussians {
+        return;
+    }
+    for (var c = 0u; c < 3u; c++) {
+        features[4u * i + c] = sigmoid(albedo[3u * i + c]);
+    }
+    features[4u * i + 3u] = sigmoid(roughness[i]);
 }
 
 // Chains the renderer's gradients through the activations: d/dlog s = s·d/ds, d/dlogit = o(1−o)·d/do.
@@ -99,6 +120,24 @@ fn split_color_grads(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num
     }
     for (var k = 0u; k < 3u * tp.num_rest; k++) {
         g_sh_rest[3u * tp.num_rest * i + k] += v_colors[stride * i + 3u + k];
+    }
+}
+
+// d/dlogit = f(1 − f)·d/df for the four material features.
+@compute @workgroup_size(128)
+fn split_material_grads(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let i = linear_index(gid, nwg, 128u);
+    if i >= tp.num_gaussians {
+        return;
+    }
+    for (var c = 0u; c < 4u; c++) {
+        let f = features_in[4u * i + c];
+        let g = v_features[4u * i + c] * f * (1.0 - f);
+        if c < 3u {
+            g_albedo[3u * i + c] += g;
+        } else {
+            g_roughness[i] += g;
+        }
     }
 }
 

@@ -78,7 +78,8 @@ def test_exported_splats_use_the_inria_layout(dataset, tmp_path):
     names = [line.split()[-1] for line in header.splitlines() if line.startswith("property")]
     assert names[:9] == ["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2"]
     assert names[9:54] == [f"f_rest_{i}" for i in range(45)]
-    assert names[54:] == ["opacity", "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3"]
+    assert names[54:62] == ["opacity", "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3"]
+    assert names[62:] == ["albedo_0", "albedo_1", "albedo_2", "roughness"]
     assert f"element vertex {trainer.num_gaussians}" in header
     assert not list(tmp_path.glob(".*tmp*"))
 

@@ -74,6 +74,8 @@ class Trainer:
         """One iteration; a dict of loss terms."""
     def render(self, k: np.ndarray, viewmat: np.ndarray, width: int, height: int, background: Optional[tuple[float, float, float]] = None) -> dict:
         """Render the current scene."""
+    def environment(self, width: int = 512) -> Optional[np.ndarray]:
+        """The learned environment as an equirectangular image, or None without materials."""
     def save_checkpoint(self, path: Path) -> None:
         """Write a checkpoint atomically."""
     def export_splats(self, path: Path) -> None:

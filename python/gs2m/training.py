@@ -68,6 +68,20 @@ class TrainConfig:
     lambda_plane: float = 100.0
     lambda_dn: float = 0.03  # 0.015 for DTU-like data
     lambda_mv: float = 1.0
+    # GS-2M materials: per-Gaussian albedo and roughness shaded by a deferred Cook–Torrance pass
+    # under a learnable environment cubemap; L_pbr replaces L_rgb after ``material_from_iter``,
+    # with L_ro (multi-view roughness supervision), L_tv and L_sm. False: the "w/o BRDF" variant.
+    materials: bool = True
+    material_from_iter: int = 5000
+    lambda_ref: float = 0.9  # 0.9–1.1 mirror-like, 0.6–0.9 semi-glossy; ≥ 1: everything diffuse
+    lambda_ro: float = 1e-4
+    lambda_normal_tv: float = 0.1
+    lambda_smooth: float = 0.0
+    lambda_albedo_tv: float = 0.01
+    lr_albedo: float = 0.05
+    lr_roughness: float = 0.05
+    lr_envmap: float = 0.05
+    envmap_resolution: int = 32  # cubemap face size 16·2^k; the paper: 512 (raise on a GPU, for large photos)
 
     def scaled(self, iterations: int) -> "TrainConfig":
         """The same schedule compressed (or stretched) to ``iterations`` iterations.
@@ -77,6 +91,7 @@ class TrainConfig:
         """
         f = iterations / self.iterations
         floors = {"lr_means_steps": 1, "sh_up_every": 1, "densify_from": 1, "densify_until": 1, "geometry_from_iter": 1,
+                  "material_from_iter": 1,
                   "densify_every": 10, "prune_big_from": 1, "opacity_reset_every": 10, "trim_every": 10}
         changes = {k: max(low, round(getattr(self, k) * f)) if getattr(self, k) else 0 for k, low in floors.items()}
         return dataclasses.replace(self, iterations=iterations, **changes)
@@ -153,8 +168,10 @@ class Trainer:
         Returns:
             dict with **iteration**, **loss** (total, weighted), the unweighted terms **l1**,
             **ssim**, **alpha_bce** (0 without masks), **plane**, **depth_normal** (0 before the
-            geometry stage), the weighted **multiview** term, and **num_gaussians** (after this
-            iteration's densification).
+            geometry stage), the weighted **multiview** term, the unweighted **roughness** (L_ro)
+            and the weighted **smoothness** (L_tv + L_sm; both 0 outside the material stage), and
+            **num_gaussians** (after this iteration's densification). In the material stage
+            **l1** and **ssim** are those of the PBR image.
         """
         return self._core.step()
 
@@ -191,9 +208,19 @@ class Trainer:
         return last
 
     def render(self, camera: Camera, background: Optional[tuple] = None) -> dict:
-        """Render the current scene from ``camera``: the same dict as :func:`gs2m.render`."""
+        """Render the current scene from ``camera``: the same dict as :func:`gs2m.render`.
+
+        With ``config.materials`` it also holds the material maps: **albedo** ``[H, W, 3]``,
+        **roughness** and **metallic** ``[H, W]``, and the **diffuse**, **specular** and shaded
+        **pbr** images ``[H, W, 3]`` under the learned environment.
+        """
         return self._core.render(np.ascontiguousarray(camera.K, np.float32), np.ascontiguousarray(camera.viewmat, np.float32),
                                  int(camera.width), int(camera.height), background)
+
+    def environment(self, width: int = 512) -> Optional[np.ndarray]:
+        """The learned environment light as an equirectangular ``[width/2, width, 3]`` float32
+        image of linear radiance (+Y up in the top row), or None without materials."""
+        return self._core.environment(int(width))
 
     def save_checkpoint(self, path: Union[str, Path]) -> None:
         """Write parameters, Adam moments, statistics, iteration and RNG state atomically."""

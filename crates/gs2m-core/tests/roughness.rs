@@ -314,3 +314,33 @@ fn smoothness_matches_reference_and_finite_differences() {
         assert!((fd - detached - g).abs() < 1e-6, "TV FD at pixel {p} channel {c}: {} vs {g}", fd - detached);
     }
 }
+
+#[test]
+fn nearby_views_span_the_allowed_baselines_evenly() {
+    use gs2m_core::loss::multiview::{nearby, NEARBY_COUNT};
+    // 73 cameras 4.93° apart on a circle of radius 2 around the origin: views 10°–60° away (3..=12
+    // steps either side, 20 of them) qualify at extent 2.5; 16 are kept, spread over the sorted list.
+    let ring = |n: usize| -> Vec<Camera> {
+        (0..n)
+            .map(|i| {
+                let a = std::f64::consts::TAU * i as f64 / n as f64;
+                cameras([2.0 * a.cos(), 0.0, 2.0 * a.sin()], [0.0; 3], 32, 24).1
+            })
+            .collect()
+    };
+    let lists = nearby(&ring(73), 2.5);
+    let steps = |i: usize, j: usize| (i as i64 - j as i64).rem_euclid(73).min((j as i64 - i as i64).rem_euclid(73));
+    for (i, l) in lists.iter().enumerate() {
+        assert_eq!(l.len(), NEARBY_COUNT, "view {i}");
+        let s: Vec<i64> = l.iter().map(|&j| steps(i, j)).collect();
+        assert!(s.iter().all(|d| (3..=12).contains(d)), "view {i}: {s:?} outside 10°–60°");
+        assert!(s.windows(2).all(|p| p[0] <= p[1]), "view {i}: not sorted by distance: {s:?}");
+        assert_eq!((s[0], s[15]), (3, 12), "view {i}: the closest and the widest baseline are both kept");
+        let mut u = l.clone();
+        u.sort_unstable();
+        u.dedup();
+        assert_eq!(u.len(), l.len(), "view {i}: duplicates");
+    }
+    // Fewer candidates than 16: all of them (11 views 32.7° apart: one step either side).
+    assert!(nearby(&ring(11), 2.5).iter().all(|l| l.len() == 2));
+}

@@ -81,7 +81,7 @@ fn psnr(t: &Trainer, data: &Dataset) -> f64 {
     let mut mse = 0.0;
     let mut count = 0.0;
     for v in &data.views {
-        let out = t.render(&v.camera, None).unwrap();
+        let (out, _) = t.render(&v.camera, None).unwrap();
         for (a, b) in out.color.iter().zip(&v.image) {
             mse += ((a - b) as f64).powi(2);
             count += 1.0;
@@ -146,7 +146,7 @@ fn checkpoint_and_splat_ply_round_trip() {
     assert_eq!(read_splats(&dir.join("s.ply")).unwrap(), c.params);
     write_splats(&dir.join("s2.ply"), &c.params).unwrap();
     assert_eq!(std::fs::read(dir.join("s.ply")).unwrap(), std::fs::read(dir.join("s2.ply")).unwrap());
-    std::fs::write(dir.join("bad.ckpt"), b"GS2MCKPT\x01\0\0\0trunc").unwrap();
+    std::fs::write(dir.join("bad.ckpt"), b"GS2MCKPT\x02\0\0\0trunc").unwrap();
     let err = Checkpoint::load(&dir.join("bad.ckpt")).unwrap_err().to_string();
     assert!(err.contains("truncated or corrupt"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
@@ -168,6 +168,8 @@ fn densify_decisions_follow_the_criteria_and_the_budget() {
             &[rng.uniform(-7.0, 2.0) as f32],
             &[0.0; 3],
             &[0.0; 45],
+            &[1.0; 3],
+            &[1.0],
         ]);
         let views = rng.below(5) as f32;
         stats.extend([
@@ -220,4 +222,48 @@ fn the_geometry_stage_adds_depth_normal_and_multiview_terms() {
     let with_mv = reports[60..].iter().filter(|r| r.multiview > 0.0).count();
     assert!(with_mv > 30, "L_mv after the bootstrap: only {with_mv} of 40 iterations");
     assert!(psnr(&t, &data) > 18.0);
+}
+
+#[test]
+fn the_material_stage_shades_learns_the_light_and_resumes_bit_identically() {
+    let data = dataset(16);
+    let cfg = TrainConfig { geometry_from_iter: 30, material_from_iter: 30, envmap_resolution: 16, ..config(90) };
+    let mut a = Trainer::new(common::gpu(), data.clone(), cfg.clone()).unwrap();
+    let light_before = a.environment(32).unwrap().unwrap();
+    let mut reports: Vec<_> = (0..60).map(|_| a.step().unwrap()).collect();
+    let dir = std::env::temp_dir().join(format!("gs2m-materials-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("run.ckpt");
+    a.save_checkpoint(&path).unwrap();
+    let mut b = Trainer::resume(common::gpu(), data.clone(), cfg, &path).unwrap();
+    for _ in 0..30 {
+        let (x, y) = (a.step().unwrap(), b.step().unwrap());
+        assert_eq!(x, y, "a resumed material run must continue bit-identically");
+        reports.push(x);
+    }
+    assert_eq!(a.checkpoint().unwrap(), b.checkpoint().unwrap());
+    std::fs::remove_dir_all(&dir).unwrap();
+
+    assert!(reports[..30].iter().all(|r| r.roughness == 0.0 && r.smoothness == 0.0), "bootstrap: no material terms");
+    assert!(reports[30..].iter().all(|r| r.smoothness > 0.0 && r.loss.is_finite()), "L_tv / L_sm in the stage");
+    let with_ro = reports[30..].iter().filter(|r| r.roughness != 0.0).count();
+    assert!(with_ro > 50, "L_ro ran in only {with_ro} of 60 material iterations");
+    let early: f32 = reports[30..40].iter().map(|r| r.l1).sum();
+    let late: f32 = reports[80..].iter().map(|r| r.l1).sum();
+    assert!(late < 0.8 * early, "the PBR image must fit the views: L1 {early} -> {late} (sum of 10)");
+    assert_ne!(a.environment(32).unwrap().unwrap(), light_before, "the environment must learn");
+
+    let (g, maps) = a.render(&data.views[0].camera, None).unwrap();
+    let m = maps.expect("a material run renders material maps");
+    let px = g.width * g.height;
+    assert_eq!((m.albedo.len(), m.roughness.len(), m.pbr.len(), m.specular.len()), (3 * px, px, 3 * px, 3 * px));
+    assert!(m.pbr.iter().all(|v| (0.0..=1.0).contains(v)));
+    assert!(m
+        .metallic
+        .iter()
+        .zip(&m.roughness)
+        .zip(&g.alpha)
+        .all(|((mt, r), al)| (mt - (1.0 - r).clamp(0.0, 1.0) * al).abs() < 1e-6));
+    let hp = a.host_params().unwrap();
+    assert!(hp.groups[7].iter().any(|&r| r != 1.0), "L_ro must move the roughness");
 }

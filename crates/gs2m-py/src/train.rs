@@ -69,7 +69,18 @@ fn config(d: &Bound<'_, PyDict>) -> PyResult<TrainConfig> {
             geometry_from_iter,
             lambda_plane,
             lambda_dn,
-            lambda_mv
+            lambda_mv,
+            materials,
+            material_from_iter,
+            lambda_ref,
+            lambda_ro,
+            lambda_normal_tv,
+            lambda_smooth,
+            lambda_albedo_tv,
+            lr_albedo,
+            lr_roughness,
+            lr_envmap,
+            envmap_resolution
         );
     }
     Ok(c)
@@ -149,11 +160,14 @@ impl PyTrainer {
         d.set_item("plane", r.plane)?;
         d.set_item("depth_normal", r.depth_normal)?;
         d.set_item("multiview", r.multiview)?;
+        d.set_item("roughness", r.roughness)?;
+        d.set_item("smoothness", r.smoothness)?;
         d.set_item("num_gaussians", r.num_gaussians)?;
         Ok(d)
     }
 
-    /// Renders the current scene; the same maps as `gs2m.render`.
+    /// Renders the current scene; the same maps as `gs2m.render`, plus the material maps (albedo,
+    /// roughness, metallic, diffuse, specular, pbr) when the run has materials.
     #[pyo3(signature = (k, viewmat, width, height, background=None))]
     fn render<'py>(
         &self,
@@ -166,8 +180,32 @@ impl PyTrainer {
     ) -> PyResult<Bound<'py, PyDict>> {
         let cam = camera(&k, &viewmat, width, height)?;
         let inner = &self.inner;
-        let out = py.detach(|| cam.validate().and_then(|_| inner.render(&cam, background))).py_err()?;
-        crate::render::gbuffer_dict(py, out, None)
+        let (out, maps) = py.detach(|| cam.validate().and_then(|_| inner.render(&cam, background))).py_err()?;
+        let (h, w) = (out.height, out.width);
+        let d = crate::render::gbuffer_dict(py, out, None)?;
+        if let Some(m) = maps {
+            for (key, data, c) in [
+                ("albedo", m.albedo, 3),
+                ("roughness", m.roughness, 1),
+                ("metallic", m.metallic, 1),
+                ("diffuse", m.diffuse, 3),
+                ("specular", m.specular, 3),
+                ("pbr", m.pbr, 3),
+            ] {
+                let shape: &[usize] = if c == 1 { &[h, w] } else { &[h, w, c] };
+                d.set_item(key, crate::render::array(py, data, shape)?)?;
+            }
+        }
+        Ok(d)
+    }
+
+    /// The learned environment as an equirectangular `[width/2, width, 3]` float32 array of
+    /// linear radiance (+Y up in the top row), or None without materials.
+    #[pyo3(signature = (width=512))]
+    fn environment<'py>(&self, py: Python<'py>, width: u32) -> PyResult<Option<Bound<'py, PyAny>>> {
+        let inner = &self.inner;
+        let env = py.detach(|| inner.environment(width)).py_err()?;
+        env.map(|e| crate::render::array(py, e, &[(width / 2) as usize, width as usize, 3])).transpose()
     }
 
     /// Writes a checkpoint atomically.

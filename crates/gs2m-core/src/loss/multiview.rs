@@ -378,6 +378,42 @@ pub const NEAREST_COUNT: usize = 8;
 /// reproduce those at extent E = 2.5, about the camera extent of the normalised DTU rigs it was
 /// tuned on (an estimate: E = 1.1 × the largest centre distance from the mean centre). Pure Rust.
 pub fn neighbours(cameras: &[Camera], extent: f32) -> Vec<Vec<usize>> {
+    let (lo, hi) = (f64::from(NEAREST_MIN_DIST_FACTOR * extent), f64::from(NEAREST_MAX_DIST_FACTOR * extent));
+    sorted_candidates(cameras, |d, a| a <= NEAREST_MAX_ANGLE_DEG && d > lo && d < hi)
+        .into_iter()
+        .map(|c| c.into_iter().take(NEAREST_COUNT).collect())
+        .collect()
+}
+
+/// Distances below this × extent are not "nearby" (the reference's 0.05 at E = 2.5).
+pub const NEARBY_MIN_DIST_FACTOR: f32 = 0.02;
+/// Distances above this × extent are not "nearby" (the reference's 2.5 at E = 2.5).
+pub const NEARBY_MAX_DIST_FACTOR: f32 = 1.0;
+/// Angles between the viewing directions of "nearby" views, degrees (inclusive).
+pub const NEARBY_ANGLE_DEG: [f64; 2] = [10.0, 60.0];
+/// "Nearby" views kept per view.
+pub const NEARBY_COUNT: usize = 16;
+
+/// The "nearby" list of every view, for L_ro (method §5): the other views with 10° ≤ angle ≤ 60°
+/// and `0.02·extent ≤ distance ≤ extent`, sorted by distance then angle, and of those k = min(16, n)
+/// spread evenly over the sorted list (indices round(linspace(0, n − 1, k))), so L_ro sees both
+/// close and wide baselines. Extent scaling as in [`neighbours`].
+pub fn nearby(cameras: &[Camera], extent: f32) -> Vec<Vec<usize>> {
+    let (lo, hi) = (f64::from(NEARBY_MIN_DIST_FACTOR * extent), f64::from(NEARBY_MAX_DIST_FACTOR * extent));
+    let [a_lo, a_hi] = NEARBY_ANGLE_DEG;
+    sorted_candidates(cameras, |d, a| a >= a_lo && a <= a_hi && d >= lo && d <= hi)
+        .into_iter()
+        .map(|c| {
+            let (n, k) = (c.len(), c.len().min(NEARBY_COUNT));
+            let at = |i: usize| if k > 1 { (i as f64 * (n - 1) as f64 / (k - 1) as f64).round() as usize } else { 0 };
+            (0..k).map(|i| c[at(i)]).collect()
+        })
+        .collect()
+}
+
+/// Per view, the other views `keep(distance, angle in degrees)` accepts, sorted by distance, then
+/// angle, then index.
+fn sorted_candidates(cameras: &[Camera], keep: impl Fn(f64, f64) -> bool) -> Vec<Vec<usize>> {
     let pose = |c: &Camera| {
         let (r, t) = rt(c);
         let col = |k: usize| DVec3::new(r[0][k], r[1][k], r[2][k]);
@@ -385,7 +421,6 @@ pub fn neighbours(cameras: &[Camera], extent: f32) -> Vec<Vec<usize>> {
         (centre, DVec3::new(r[2][0], r[2][1], r[2][2]))
     };
     let poses: Vec<_> = cameras.iter().map(pose).collect();
-    let (lo, hi) = (f64::from(NEAREST_MIN_DIST_FACTOR * extent), f64::from(NEAREST_MAX_DIST_FACTOR * extent));
     poses
         .iter()
         .enumerate()
@@ -395,10 +430,10 @@ pub fn neighbours(cameras: &[Camera], extent: f32) -> Vec<Vec<usize>> {
                 .enumerate()
                 .filter(|(j, _)| *j != i)
                 .map(|(j, (cj, fj))| (ci.distance(*cj), fi.dot(*fj).clamp(-1.0, 1.0).acos().to_degrees(), j))
-                .filter(|&(d, a, _)| a <= NEAREST_MAX_ANGLE_DEG && d > lo && d < hi)
+                .filter(|&(d, a, _)| keep(d, a))
                 .collect();
             cands.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.total_cmp(&b.1)).then(a.2.cmp(&b.2)));
-            cands.into_iter().take(NEAREST_COUNT).map(|c| c.2).collect()
+            cands.into_iter().map(|c| c.2).collect()
         })
         .collect()
 }

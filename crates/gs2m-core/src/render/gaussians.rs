@@ -105,7 +105,8 @@ impl Splats<'_> {
     }
 }
 
-/// A scene on the GPU, one buffer per attribute.
+/// A scene on the GPU, one buffer per attribute (clones share the buffers).
+#[derive(Clone)]
 pub struct GaussianBuffers {
     /// N.
     pub count: u32,

@@ -8,7 +8,20 @@ use super::params::{HostParams, GROUPS};
 use crate::error::{Error, Result};
 
 const MAGIC: &[u8; 8] = b"GS2MCKPT";
-const VERSION: u32 = 1;
+const VERSION: u32 = 2;
+
+/// The environment of a material run: face resolution, texels and Adam moments (`[6, R, R, 3]` each).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct EnvState {
+    /// Face resolution R.
+    pub resolution: u32,
+    /// Texels.
+    pub texels: Vec<f32>,
+    /// Adam first moments.
+    pub m: Vec<f32>,
+    /// Adam second moments.
+    pub v: Vec<f32>,
+}
 
 /// Everything a run needs to continue bit-identically.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -27,6 +40,8 @@ pub struct Checkpoint {
     pub v: HostParams,
     /// Densification statistics `[N, 4]`.
     pub stats: Vec<f32>,
+    /// The environment (runs with materials).
+    pub env: Option<EnvState>,
 }
 
 fn put_f32s(out: &mut Vec<u8>, v: &[f32]) {
@@ -98,6 +113,11 @@ impl Checkpoint {
             }
         }
         put_f32s(&mut out, &self.stats);
+        let env = self.env.clone().unwrap_or_default();
+        out.extend_from_slice(&env.resolution.to_le_bytes());
+        for a in [&env.texels, &env.m, &env.v] {
+            put_f32s(&mut out, a);
+        }
         write_atomic(path, &out)
     }
 
@@ -125,17 +145,23 @@ impl Checkpoint {
             }
         }
         let stats = r.f32s()?;
+        let resolution = r.u32()?;
+        let env = EnvState { resolution, texels: r.f32s()?, m: r.f32s()?, v: r.f32s()? };
+        let texels = 18 * (resolution as usize).pow(2);
+        let env_ok = [&env.texels, &env.m, &env.v].iter().all(|a| a.len() == texels);
         let [params, m, v] = hosts;
         let n = params.len();
         let consistent =
             [&params, &m, &v].iter().all(|h| GROUPS.iter().enumerate().all(|(g, (_, w))| h.groups[g].len() == n * w))
-                && stats.len() == 4 * n;
+                && stats.len() == 4 * n
+                && env_ok;
         if !consistent {
             return Err(Error::bad_input(
                 path.display().to_string(),
                 "the checkpoint's arrays disagree in size; it is corrupt",
             ));
         }
-        Ok(Self { iteration, rng_state, queue, params, m, v, stats })
+        let env = (resolution > 0).then_some(env);
+        Ok(Self { iteration, rng_state, queue, params, m, v, stats, env })
     }
 }

@@ -89,6 +89,33 @@ pub struct TrainConfig {
     pub lambda_dn: f32,
     /// Weight of L_mv (its geometric and NCC parts carry 2e-3 and 0.15 inside).
     pub lambda_mv: f32,
+    /// GS-2M's materials: per-Gaussian albedo and roughness, a learnable environment, deferred
+    /// PBR shading, L_ro, L_tv and L_sm after `material_from_iter`; false gives "w/o BRDF".
+    pub materials: bool,
+    /// The material stage (L_pbr replaces L_rgb) starts after this iteration.
+    pub material_from_iter: u32,
+    /// λ_ref of L_ro: the NCC error above which a surface counts as view-dependent (0.9–1.1
+    /// mirror-like, 0.6–0.9 semi-glossy; ≥ 1 treats everything as diffuse).
+    pub lambda_ref: f32,
+    /// Weight of L_ro.
+    pub lambda_ro: f32,
+    /// Weight λ_n of the roughness-weighted normal TV.
+    pub lambda_normal_tv: f32,
+    /// Weight λ_sm of the roughness TV².
+    pub lambda_smooth: f32,
+    /// Weight of the albedo TV.
+    pub lambda_albedo_tv: f32,
+    /// Albedo (logit) learning rate.
+    pub lr_albedo: f32,
+    /// Roughness (logit) learning rate.
+    pub lr_roughness: f32,
+    /// Learning rate of the environment cubemap texels (its own Adam, ε = 1e-8).
+    pub lr_envmap: f32,
+    /// Face resolution of the environment cubemap (16·2ᵏ). The paper uses 512; 32 keeps the
+    /// per-iteration prefilter of the wide GGX lobes cheap on a CPU adapter (measured on lavapipe:
+    /// 0.9 s per iteration at 64, 0.16 s at 32, for 6·32² mirror-level texels of 2.8°, enough for
+    /// images of a few hundred pixels). Raise it on a GPU for large photos.
+    pub envmap_resolution: u32,
 }
 
 impl Default for TrainConfig {
@@ -131,6 +158,17 @@ impl Default for TrainConfig {
             lambda_plane: 100.0,
             lambda_dn: 0.03,
             lambda_mv: 1.0,
+            materials: true,
+            material_from_iter: 5000,
+            lambda_ref: 0.9,
+            lambda_ro: 1e-4,
+            lambda_normal_tv: 0.1,
+            lambda_smooth: 0.0,
+            lambda_albedo_tv: 0.01,
+            lr_albedo: 0.05,
+            lr_roughness: 0.05,
+            lr_envmap: 0.05,
+            envmap_resolution: 32,
         }
     }
 }
@@ -143,8 +181,22 @@ impl TrainConfig {
     }
 
     /// The learning rate of each parameter group at `it`, in `params::GROUPS` order.
-    pub fn learning_rates(&self, it: u32, extent: f32) -> [f32; 6] {
-        [self.lr_means_at(it, extent), self.lr_quats, self.lr_scales, self.lr_opacity, self.lr_sh_dc, self.lr_sh_rest]
+    pub fn learning_rates(&self, it: u32, extent: f32) -> [f32; super::params::NUM_GROUPS] {
+        [
+            self.lr_means_at(it, extent),
+            self.lr_quats,
+            self.lr_scales,
+            self.lr_opacity,
+            self.lr_sh_dc,
+            self.lr_sh_rest,
+            self.lr_albedo,
+            self.lr_roughness,
+        ]
+    }
+
+    /// Whether iteration `it` is in the material stage.
+    pub fn material_stage(&self, it: u32) -> bool {
+        self.materials && it > self.material_from_iter
     }
 
     /// The SH degree in use at `it`.

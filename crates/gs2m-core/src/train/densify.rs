@@ -3,7 +3,7 @@
 //! prune transparent, huge and under-observed ones, reset opacities, all within a hard budget.
 
 use super::config::TrainConfig;
-use super::params::{HostParams, GROUPS};
+use super::params::{HostParams, GROUPS, NUM_GROUPS};
 use crate::rng::SplitMix64;
 
 /// What densification decides for each Gaussian.
@@ -86,7 +86,7 @@ pub fn apply(params: &mut HostParams, m: &mut HostParams, v: &mut HostParams, d:
     let mut new = HostParams::default();
     for i in 0..n {
         if d.clone[i] {
-            let rows: [&[f32]; 6] = std::array::from_fn(|g| params.row(g, i));
+            let rows: [&[f32]; NUM_GROUPS] = std::array::from_fn(|g| params.row(g, i));
             new.push(rows);
         }
         if d.split[i] {
@@ -97,7 +97,11 @@ pub fn apply(params: &mut HostParams, m: &mut HostParams, v: &mut HostParams, d:
                 let e: Vec<f32> = (0..3).map(|k| s[k] * rng.normal() as f32).collect();
                 let mu = params.row(0, i);
                 let pos: Vec<f32> = (0..3).map(|a| mu[a] + (0..3).map(|b| r[a][b] * e[b]).sum::<f32>()).collect();
-                new.push([&pos, params.row(1, i), &child_scale, params.row(3, i), params.row(4, i), params.row(5, i)]);
+                new.push(std::array::from_fn(|g| match g {
+                    0 => &pos,
+                    2 => &child_scale,
+                    _ => params.row(g, i),
+                }));
             }
         }
     }

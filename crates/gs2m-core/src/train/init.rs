@@ -4,7 +4,7 @@
 use std::collections::HashMap;
 
 use super::dataset::{camera_centre, Dataset};
-use super::params::{HostParams, NUM_REST};
+use super::params::{HostParams, MATERIAL_INIT_LOGIT, NUM_REST};
 use crate::error::{Error, Result};
 use crate::rng::SplitMix64;
 
@@ -74,7 +74,16 @@ pub fn from_points(points: &[[f32; 3]], colors: &[[f32; 3]]) -> HostParams {
     for ((p, c), d) in points.iter().zip(colors).zip(d2) {
         let s = d.sqrt().ln();
         let dc = c.map(|v| (v - 0.5) / SH_C0);
-        h.push([p, &[1.0, 0.0, 0.0, 0.0], &[s, s, s], &[logit], &dc, &[0.0; 3 * NUM_REST]]);
+        h.push([
+            p,
+            &[1.0, 0.0, 0.0, 0.0],
+            &[s, s, s],
+            &[logit],
+            &dc,
+            &[0.0; 3 * NUM_REST],
+            &[MATERIAL_INIT_LOGIT; 3],
+            &[MATERIAL_INIT_LOGIT],
+        ]);
     }
     h
 }

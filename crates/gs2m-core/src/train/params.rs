@@ -10,15 +10,33 @@ use crate::render::GaussianBuffers;
 /// SH coefficients per Gaussian beyond DC (degree 3).
 pub const NUM_REST: usize = 15;
 
-/// A parameter group: its name, floats per Gaussian.
-pub const GROUPS: [(&str, usize); 6] =
-    [("means", 3), ("quats", 4), ("log_scales", 3), ("logits", 1), ("sh_dc", 3), ("sh_rest", 3 * NUM_REST)];
+/// Parameter groups.
+pub const NUM_GROUPS: usize = 8;
+
+/// A parameter group: its name, floats per Gaussian. Albedo and roughness are sigmoid logits
+/// (GS-2M §3.2), blended by the renderer as its features 0..3 and 3.
+pub const GROUPS: [(&str, usize); NUM_GROUPS] = [
+    ("means", 3),
+    ("quats", 4),
+    ("log_scales", 3),
+    ("logits", 1),
+    ("sh_dc", 3),
+    ("sh_rest", 3 * NUM_REST),
+    ("albedo", 3),
+    ("roughness", 1),
+];
+
+/// Renderer features of the material stage: albedo (3), roughness (1).
+pub const MATERIAL_FEATURES: u32 = 4;
+
+/// The raw albedo and roughness a new Gaussian starts with (sigmoid(1) ≈ 0.73, as the reference).
+pub const MATERIAL_INIT_LOGIT: f32 = 1.0;
 
 /// Host copy of every group, row-major `[N, width]` each, in [`GROUPS`] order.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct HostParams {
     /// One vector per group.
-    pub groups: [Vec<f32>; 6],
+    pub groups: [Vec<f32>; NUM_GROUPS],
 }
 
 impl HostParams {
@@ -48,7 +66,7 @@ impl HostParams {
     }
 
     /// Appends one row per group.
-    pub fn push(&mut self, rows: [&[f32]; 6]) {
+    pub fn push(&mut self, rows: [&[f32]; NUM_GROUPS]) {
         for (g, r) in rows.iter().enumerate() {
             self.groups[g].extend_from_slice(r);
         }
@@ -97,10 +115,18 @@ fn train_spec(entry: &'static str) -> KernelSpec {
 
 /// Every trainer kernel (for validation tests).
 pub fn kernel_specs() -> Vec<KernelSpec> {
-    ["activate", "split_geom_grads", "split_color_grads", "accumulate_stats", "composite_target"]
-        .into_iter()
-        .map(train_spec)
-        .collect()
+    [
+        "activate",
+        "activate_materials",
+        "split_geom_grads",
+        "split_color_grads",
+        "split_material_grads",
+        "accumulate_stats",
+        "composite_target",
+    ]
+    .into_iter()
+    .map(train_spec)
+    .collect()
 }
 
 impl ParamBuffers {
@@ -144,7 +170,7 @@ impl ParamBuffers {
             scales: ctx.buffer_zeroed::<f32>("scales", 3 * n)?,
             opacities: ctx.buffer_zeroed::<f32>("opacities", n)?,
             colors: ctx.buffer_zeroed::<f32>("colors", 3 * (1 + NUM_REST) * n)?,
-            features: ctx.buffer_zeroed::<f32>("features", 0)?,
+            features: ctx.buffer_zeroed::<f32>("features", MATERIAL_FEATURES as usize * n)?,
         };
         Ok(Self { count: n as u32, params, m: ms, v: vs, grads, stats, render })
     }
@@ -171,7 +197,8 @@ impl ParamBuffers {
         ctx.uniform("train params", &tp)
     }
 
-    /// Records the activations: linear scales, opacities and packed SH colours for the renderer.
+    /// Records the activations for the renderer: linear scales, opacities, packed SH colours and the
+    /// material features (sigmoid albedo and roughness, `[N, 4]`).
     pub fn activate(&self, ctx: &GpuContext, enc: &mut wgpu::CommandEncoder) -> Result<()> {
         let u = self.uniform(ctx, 0, 0);
         let p = &self.params;
@@ -190,6 +217,13 @@ impl ParamBuffers {
                 ("colors", &self.render.colors),
             ],
             Work::Threads(self.count),
+        )?;
+        record(
+            ctx,
+            enc,
+            &train_spec("activate_materials"),
+            &[("tp", &u), ("albedo", &p[6]), ("roughness", &p[7]), ("features", &self.render.features)],
+            Work::Threads(self.count),
         )
     }
 
@@ -201,7 +235,7 @@ impl ParamBuffers {
     }
 
     /// Records the chain from the renderer's gradients to the raw-parameter gradients (added to
-    /// what is there), and
+    /// what is there; the material groups too when the render blended the material features), and
     /// (when `stats` is true) the densification statistics of this view.
     pub fn gather_grads(
         &self,
@@ -237,6 +271,21 @@ impl ParamBuffers {
             &[("tp", &u), ("v_colors", &grads.v_colors), ("g_sh_dc", &g[4]), ("g_sh_rest", &g[5])],
             Work::Threads(self.count),
         )?;
+        if self.render.num_features == MATERIAL_FEATURES {
+            record(
+                ctx,
+                enc,
+                &train_spec("split_material_grads"),
+                &[
+                    ("tp", &u),
+                    ("v_features", &grads.v_features),
+                    ("features_in", &self.render.features),
+                    ("g_albedo", &g[6]),
+                    ("g_roughness", &g[7]),
+                ],
+                Work::Threads(self.count),
+            )?;
+        }
         if stats {
             record(
                 ctx,

@@ -1,10 +1,11 @@
 //! The INRIA 3DGS `.ply` layout (x y z, nx ny nz, f_dc_*, f_rest_* channel-major, opacity as a
-//! logit, scale_* as logs, rot_* as w x y z), which SuperSplat and other viewers open.
+//! logit, scale_* as logs, rot_* as w x y z), which SuperSplat and other viewers open, followed by
+//! gs2m's material logits (albedo_0..2, roughness) that viewers ignore.
 
 use std::path::Path;
 
 use super::checkpoint::write_atomic;
-use super::params::{HostParams, NUM_REST};
+use super::params::{HostParams, MATERIAL_INIT_LOGIT, NUM_REST};
 use crate::error::{Error, Result};
 
 fn property_names() -> Vec<String> {
@@ -14,6 +15,8 @@ fn property_names() -> Vec<String> {
     names.push("opacity".into());
     names.extend((0..3).map(|i| format!("scale_{i}")));
     names.extend((0..4).map(|i| format!("rot_{i}")));
+    names.extend((0..3).map(|i| format!("albedo_{i}")));
+    names.push("roughness".into());
     names
 }
 
@@ -34,12 +37,15 @@ pub fn write_splats(path: &Path, p: &HostParams) -> Result<()> {
         row.extend_from_slice(p.row(3, i));
         row.extend_from_slice(p.row(2, i));
         row.extend_from_slice(p.row(1, i));
+        row.extend_from_slice(p.row(6, i));
+        row.extend_from_slice(p.row(7, i));
         out.extend(row.iter().flat_map(|x| x.to_le_bytes()));
     }
     write_atomic(path, &out)
 }
 
-/// Reads an INRIA splat PLY (binary little-endian floats; missing f_rest_* are zero).
+/// Reads an INRIA splat PLY (binary little-endian floats; missing f_rest_* are zero, missing
+/// material logits [`MATERIAL_INIT_LOGIT`]).
 pub fn read_splats(path: &Path) -> Result<HostParams> {
     let bad = |why: &str| Error::bad_input(path.display().to_string(), why.to_string());
     let bytes = std::fs::read(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
@@ -76,6 +82,8 @@ pub fn read_splats(path: &Path) -> Result<HostParams> {
     .map(|n| need(n))
     .collect::<Result<_>>()?;
     let rest: Vec<Option<usize>> = (0..3 * NUM_REST).map(|i| col(&format!("f_rest_{i}"))).collect();
+    let material: Vec<Option<usize>> =
+        ["albedo_0", "albedo_1", "albedo_2", "roughness"].iter().map(|n| col(n)).collect();
     let mut h = HostParams::default();
     for i in 0..count {
         let at = |c: usize| {
@@ -87,7 +95,8 @@ pub fn read_splats(path: &Path) -> Result<HostParams> {
             .flat_map(|k| (0..3).map(move |c| (k, c)))
             .map(|(k, c)| rest[c * NUM_REST + k].map(at).unwrap_or(0.0))
             .collect();
-        h.push([&v[0..3], &v[10..14], &v[7..10], &v[6..7], &v[3..6], &r]);
+        let m: Vec<f32> = material.iter().map(|c| c.map(at).unwrap_or(MATERIAL_INIT_LOGIT)).collect();
+        h.push([&v[0..3], &v[10..14], &v[7..10], &v[6..7], &v[3..6], &r, &m[0..3], &m[3..4]]);
     }
     Ok(h)
 }

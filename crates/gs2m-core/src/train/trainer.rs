@@ -1,18 +1,21 @@
 //! One training run: per iteration, all on the GPU — activate → render → L1 + D-SSIM (+ BCE on
-//! alpha with masks) → backward → gradient chain and statistics → Adam — then, on schedule,
-//! densification, opacity reset and multi-view trim through one host read-back.
+//! alpha with masks; the geometric terms after the bootstrap; in the material stage the PBR image
+//! replaces the colour and L_ro, L_tv, L_sm join) → backward → gradient chain and statistics →
+//! Adam — then, on schedule, densification, opacity reset and multi-view trim through one host
+//! read-back.
 
 use std::collections::HashMap;
 use std::path::Path;
 use std::sync::Arc;
 
 use super::adam::{adam_step, AdamParams};
-use super::checkpoint::Checkpoint;
+use super::checkpoint::{Checkpoint, EnvState};
 use super::config::{Background, TrainConfig};
 use super::dataset::{self, Dataset, GpuView};
 use super::densify;
 use super::init;
-use super::params::{composite_target, HostParams, ParamBuffers, GROUPS};
+use super::materials::{MaterialInputs, MaterialMaps, MaterialTerms, Materials};
+use super::params::{composite_target, HostParams, ParamBuffers, GROUPS, MATERIAL_FEATURES};
 use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
 use crate::loss::geometry::{depth_normal_loss, plane_loss};
@@ -21,6 +24,7 @@ use crate::loss::multiview::{self, multiview_loss, MultiViewWeights};
 use crate::render::params::GEOM_CHANNELS;
 use crate::render::{self, Camera, GBuffer, RenderOptions};
 use crate::rng::SplitMix64;
+use crate::shading::EnvMap;
 
 /// Loss terms and scene size after one iteration.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -41,9 +45,16 @@ pub struct StepReport {
     pub depth_normal: f32,
     /// L_mv: weighted multi-view geometric + photometric loss (0 before the geometry stage).
     pub multiview: f32,
+    /// L_ro: multi-view roughness supervision, unweighted (0 outside the material stage).
+    pub roughness: f32,
+    /// L_tv + L_sm, weighted (0 outside the material stage).
+    pub smoothness: f32,
     /// Gaussians after this iteration's densification.
     pub num_gaussians: usize,
 }
+
+/// Floats per pixel of an upstream G-buffer gradient, room for the material features.
+const GRAD_CHANNELS: usize = GEOM_CHANNELS + MATERIAL_FEATURES as usize + 2;
 
 /// Per-image-size scratch: the upstream-gradient buffer, the composited target, the loss terms.
 struct Scratch {
@@ -76,6 +87,10 @@ pub struct Trainer {
     scratch: HashMap<(u32, u32), Scratch>,
     /// Per view, the multi-view neighbours (GS-2M §5 "nearest").
     neighbours: Vec<Vec<usize>>,
+    /// Per view, the views L_ro compares with (§5 "nearby").
+    nearby: Vec<Vec<usize>>,
+    /// The environment and the material losses (runs with materials).
+    materials: Option<Materials>,
 }
 
 impl Trainer {
@@ -93,7 +108,7 @@ impl Trainer {
             let keep: Vec<bool> = (0..host.len()).map(|i| i < config.max_gaussians).collect();
             host.retain(&keep);
         }
-        Self::assemble(ctx, data, config, &host, None, None, 0, rng.state(), Vec::new())
+        Self::assemble(ctx, data, config, &host, None, None, 0, rng.state(), Vec::new(), None)
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -107,12 +122,24 @@ impl Trainer {
         iteration: u32,
         rng_state: u64,
         queue: Vec<u32>,
+        env: Option<&EnvState>,
     ) -> Result<Self> {
         let views = dataset::upload(&ctx, &data)?;
+        let materials = match (config.materials, env) {
+            (false, _) => None,
+            (true, None) => Some(Materials::new(&ctx, &config)?),
+            (true, Some(e)) => {
+                let map = EnvMap::from_texels(&ctx, e.resolution, &e.texels)?;
+                ctx.queue.write_buffer(&map.adam_m, 0, bytemuck::cast_slice(&e.m));
+                ctx.queue.write_buffer(&map.adam_v, 0, bytemuck::cast_slice(&e.v));
+                Some(Materials::with_env(&ctx, map)?)
+            }
+        };
         let params = ParamBuffers::upload(&ctx, host, moments, stats)?;
         let extent = data.extent();
         let cameras: Vec<Camera> = data.views.iter().map(|v| v.camera.clone()).collect();
         let neighbours = multiview::neighbours(&cameras, extent);
+        let nearby = multiview::nearby(&cameras, extent);
         Ok(Self {
             ctx,
             config,
@@ -125,6 +152,8 @@ impl Trainer {
             queue,
             scratch: HashMap::new(),
             neighbours,
+            nearby,
+            materials,
         })
     }
 
@@ -175,8 +204,8 @@ impl Trainer {
         match self.scratch.entry((w, h)) {
             std::collections::hash_map::Entry::Occupied(e) => Ok(e.into_mut()),
             std::collections::hash_map::Entry::Vacant(e) => Ok(e.insert(Scratch {
-                v_gbuffer: ctx.buffer_zeroed::<f32>("v_gbuffer", pixels * (GEOM_CHANNELS + 2))?,
-                v_neighbour: ctx.buffer_zeroed::<f32>("v_neighbour", pixels * (GEOM_CHANNELS + 2))?,
+                v_gbuffer: ctx.buffer_zeroed::<f32>("v_gbuffer", pixels * GRAD_CHANNELS)?,
+                v_neighbour: ctx.buffer_zeroed::<f32>("v_neighbour", pixels * GRAD_CHANNELS)?,
                 target: ctx.buffer_zeroed::<f32>("target", pixels * 3)?,
                 terms: ctx.buffer_zeroed::<f32>("loss terms", 4)?,
                 bce_terms: ctx.buffer_zeroed::<f32>("bce term", 4)?,
@@ -194,27 +223,34 @@ impl Trainer {
         let vi = self.next_view();
         let background = self.background();
         let geometry_stage = cfg.geometry && it > cfg.geometry_from_iter;
-        // The neighbour is drawn from the seeded RNG only in the geometry stage, so the bootstrap
-        // draws do not depend on whether geometry is on.
-        let neighbour = match &self.neighbours[vi] {
-            list if geometry_stage && !list.is_empty() => Some(list[self.rng.below(list.len())]),
+        let material_stage = cfg.material_stage(it) && self.materials.is_some();
+        // Neighbours are drawn from the seeded RNG only in their stage, so earlier draws do not
+        // depend on whether a stage is on.
+        let draw = |on: bool, list: &[usize], rng: &mut SplitMix64| match list {
+            l if on && !l.is_empty() => Some(l[rng.below(l.len())]),
             _ => None,
         };
+        let neighbour = draw(geometry_stage, &self.neighbours[vi], &mut self.rng);
+        let nearby = draw(material_stage, &self.nearby[vi], &mut self.rng);
         let camera = self.data.views[vi].camera.clone();
         let masked = self.data.has_masks();
         let (w, h) = (camera.width, camera.height);
         let ctx = self.ctx.clone();
+        let f = if material_stage { MATERIAL_FEATURES } else { 0 };
         self.params.render.sh_degree = Some(cfg.sh_degree_at(it));
+        self.params.render.num_features = f;
 
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         self.params.activate(&ctx, &mut enc)?;
         ctx.queue.submit([enc.finish()]);
         let opts = RenderOptions { background: Some(background), ..Default::default() };
-        let state = render::render(&ctx, &self.params.render, &camera, &opts)?;
-        let nb_state = match neighbour {
-            Some(n) => Some((n, render::render(&ctx, &self.params.render, &self.data.views[n].camera, &opts)?)),
-            None => None,
+        let scene = &self.params.render;
+        let state = render::render(&ctx, scene, &camera, &opts)?;
+        let render_view = |n: Option<usize>| -> Result<Option<(usize, render::RenderState)>> {
+            n.map(|n| Ok((n, render::render(&ctx, scene, &self.data.views[n].camera, &opts)?))).transpose()
         };
+        let nb_state = render_view(neighbour)?;
+        let nearby_state = render_view(nearby)?;
 
         let view = &self.views[vi];
         let (image, mask, gray) = (view.image.clone(), view.mask.clone(), view.gray.clone());
@@ -229,17 +265,45 @@ impl Trainer {
             dn_terms: s.dn_terms.clone(),
             mv_terms: s.mv_terms.clone(),
         };
-        let stride = GEOM_CHANNELS as u32 + 3;
+        let stride = GEOM_CHANNELS as u32 + f + 3;
         let grad_view = |b| ImageView { buffer: b, stride: stride - 1, offset: 0 };
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         enc.clear_buffer(&s.v_gbuffer, 0, None);
         composite_target(&ctx, &mut enc, &image, &mask, &s.target, w * h, background)?;
         let pred = ImageView { buffer: &state.gbuffer, stride, offset: 0 };
         let target = ImageView { buffer: &s.target, stride: 3, offset: 0 };
-        l1_dssim(&ctx, &mut enc, pred, target, grad_view(&s.v_gbuffer), None, w, h, cfg.lambda_dssim, 1.0, &s.terms)?;
+        match self.materials.as_mut().filter(|_| material_stage) {
+            Some(m) => {
+                let input = MaterialInputs {
+                    state: &state,
+                    camera: &camera,
+                    target: &s.target,
+                    gray: &gray,
+                    nearby: nearby_state
+                        .as_ref()
+                        .map(|(n, st)| (st, &self.views[*n].gray, &self.data.views[*n].camera)),
+                    background,
+                    v_gbuffer: &s.v_gbuffer,
+                };
+                m.record_losses(&ctx, &mut enc, &input, &cfg)?;
+            }
+            None => l1_dssim(
+                &ctx,
+                &mut enc,
+                pred,
+                target,
+                grad_view(&s.v_gbuffer),
+                None,
+                w,
+                h,
+                cfg.lambda_dssim,
+                1.0,
+                &s.terms,
+            )?,
+        }
         if masked {
-            let alpha = ImageView { buffer: &state.gbuffer, stride, offset: GEOM_CHANNELS as u32 };
-            let v_alpha = ImageView { buffer: &s.v_gbuffer, stride: stride - 1, offset: GEOM_CHANNELS as u32 };
+            let alpha = ImageView { buffer: &state.gbuffer, stride, offset: GEOM_CHANNELS as u32 + f };
+            let v_alpha = ImageView { buffer: &s.v_gbuffer, stride: stride - 1, offset: GEOM_CHANNELS as u32 + f };
             let m = ImageView { buffer: &mask, stride: 1, offset: 0 };
             bce(&ctx, &mut enc, alpha, m, v_alpha, w, h, cfg.lambda_alpha, &s.bce_terms)?;
         }
@@ -251,7 +315,7 @@ impl Trainer {
                 target,
                 grad_view(&s.v_gbuffer),
                 &camera,
-                0,
+                f,
                 cfg.lambda_dn,
                 &s.dn_terms,
             )?;
@@ -271,7 +335,7 @@ impl Trainer {
                 nb_view,
                 &self.views[*n].gray,
                 nb_cam,
-                0,
+                f,
                 &weights,
                 grad_view(&s.v_gbuffer),
                 grad_view(&s.v_neighbour),
@@ -319,10 +383,19 @@ impl Trainer {
                 &p,
             )?;
         }
+        if let Some(m) = self.materials.as_ref().filter(|_| material_stage) {
+            m.record_env_step(&ctx, &mut enc, &cfg, it - cfg.material_from_iter)?;
+        }
         ctx.queue.submit([enc.finish()]);
-        let t: Vec<f32> = ctx.read(&s.terms, 2)?;
         let read1 =
             |b: &wgpu::Buffer, on: bool| -> Result<f32> { Ok(if on { ctx.read::<f32>(b, 1)?[0] } else { 0.0 }) };
+        let mt = match self.materials.as_ref().filter(|_| material_stage) {
+            Some(m) => m.read_terms(&ctx, nearby_state.is_some())?,
+            None => {
+                let t: Vec<f32> = ctx.read(&s.terms, 2)?;
+                MaterialTerms { l1: t[0], ssim: t[1], ..Default::default() }
+            }
+        };
         let alpha_bce = read1(&s.bce_terms, masked)?;
         let plane = read1(&s.plane_terms, cfg.geometry)?;
         let depth_normal = read1(&s.dn_terms, geometry_stage)?;
@@ -338,13 +411,17 @@ impl Trainer {
         if cfg.densifies_at(it) || cfg.resets_opacity_at(it) || cfg.trims_at(it) {
             self.refine(it)?;
         }
-        let (l1, ssim) = (t[0], t[1]);
+        let (l1, ssim) = (mt.l1, mt.ssim);
+        let smoothness =
+            cfg.lambda_normal_tv * mt.normal_tv + cfg.lambda_smooth * mt.rough_tv + cfg.lambda_albedo_tv * mt.albedo_tv;
         let loss = (1.0 - cfg.lambda_dssim) * l1
             + cfg.lambda_dssim * (1.0 - ssim)
             + cfg.lambda_alpha * alpha_bce
             + cfg.lambda_plane * plane
             + cfg.lambda_dn * depth_normal
-            + multiview;
+            + multiview
+            + cfg.lambda_ro * mt.ro
+            + smoothness;
         if !loss.is_finite() {
             return Err(Error::bad_input(
                 "training",
@@ -360,6 +437,8 @@ impl Trainer {
             plane,
             depth_normal,
             multiview,
+            roughness: mt.ro,
+            smoothness,
             num_gaussians: self.num_gaussians(),
         })
     }
@@ -423,15 +502,28 @@ impl Trainer {
         Ok(seen)
     }
 
-    /// Renders the current scene from `camera`.
-    pub fn render(&self, camera: &Camera, background: Option<[f32; 3]>) -> Result<GBuffer> {
+    /// Renders the current scene from `camera`; with materials, also its material maps (the
+    /// albedo, roughness, metallic, diffuse, specular and PBR images under the learned light).
+    pub fn render(&self, camera: &Camera, background: Option<[f32; 3]>) -> Result<(GBuffer, Option<MaterialMaps>)> {
         let ctx = &self.ctx;
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         self.params.activate(ctx, &mut enc)?;
         ctx.queue.submit([enc.finish()]);
-        let state =
-            render::render(ctx, &self.params.render, camera, &RenderOptions { background, ..Default::default() })?;
-        GBuffer::read(ctx, &state)
+        let mut scene = self.params.render.clone();
+        scene.num_features = if self.materials.is_some() { MATERIAL_FEATURES } else { 0 };
+        let state = render::render(ctx, &scene, camera, &RenderOptions { background, ..Default::default() })?;
+        let g = GBuffer::read(ctx, &state)?;
+        let maps = match &self.materials {
+            Some(m) => Some(m.maps(ctx, &state, &g, camera, background.unwrap_or([0.0; 3]))?),
+            None => None,
+        };
+        Ok((g, maps))
+    }
+
+    /// The learned environment as an equirectangular `[width/2, width, 3]` image of linear
+    /// radiance (+Y up at row 0), or None without materials.
+    pub fn environment(&self, width: u32) -> Result<Option<Vec<f32>>> {
+        self.materials.as_ref().map(|m| m.equirect(&self.ctx, width)).transpose()
     }
 
     /// The raw parameters, read back.
@@ -450,6 +542,18 @@ impl Trainer {
             m: self.params.read_groups(ctx, &self.params.m)?,
             v: self.params.read_groups(ctx, &self.params.v)?,
             stats: ctx.read(&self.params.stats, 4 * self.num_gaussians())?,
+            env: match &self.materials {
+                Some(m) => {
+                    let n = m.env.num_floats() as usize;
+                    Some(EnvState {
+                        resolution: m.env.resolution,
+                        texels: m.env.read(ctx)?,
+                        m: ctx.read(&m.env.adam_m, n)?,
+                        v: ctx.read(&m.env.adam_v, n)?,
+                    })
+                }
+                None => None,
+            },
         })
     }
 
@@ -478,6 +582,7 @@ impl Trainer {
             c.iteration,
             c.rng_state,
             c.queue,
+            c.env.as_ref(),
         )?;
         t.params.render.sh_degree = Some(t.config.sh_degree_at(c.iteration.max(1)));
         Ok(t)
