@@ -1,0 +1,113 @@
+"""Stage 3, mesh extraction: render every training view, write its maps, fuse the depths (TSDF)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Optional, Union
+
+import numpy as np
+
+from .cameras import Camera
+from .errors import InputError
+from .inputs import Inputs
+from .progress import Run
+from .training import Trainer
+
+#: With masks the silhouettes carve free space, so every component of at least this many faces is
+#: kept (a scene is often several objects); without masks only the largest one (floaters).
+MASKED_MIN_FACES = 500
+
+
+def extract_stage(trainer: Trainer, inputs: Inputs, workdir: Union[str, Path], *, voxel_size: Optional[float] = None,
+                  adapter: Optional[str] = None, run: Optional[Run] = None) -> tuple[Any, dict]:
+    """Stage 3: render every training view, write its maps, fuse the depths into a mesh.
+
+    Each view's depth is used where the render's alpha is above 0.5 (and, with masks, inside the
+    mask). With masks the pixels outside them are observed as free space (``free_space=True``),
+    which carves the silhouettes, and every component of at least 500 faces is kept; without
+    masks only the largest connected component is kept (the rest are floaters).
+
+    Writes ``workdir/maps/<view>/{render,depth,normal}.png``, ``workdir/mesh.ply`` and
+    ``workdir/preview.png``.
+
+    Returns:
+        ``(mesh, info)``: the ``trimesh.Trimesh`` and a dict with ``psnr_train``, ``preview`` and
+        the mesh statistics.
+    """
+    from .mesh import extract_mesh
+    from .report import depth_to_uint8, image_grid, normal_to_uint8, to_uint8, write_png
+
+    run = run or Run(quiet=True)
+    workdir = Path(workdir)
+    data = inputs.dataset
+    n = len(data.cameras)
+    depths, colors, valid = [], [], []
+    preview_rows, picks = [], set(np.linspace(0, n - 1, min(4, n)).round().astype(int).tolist())
+    mse = []
+    maps = workdir / "maps"
+    bar = run.bar(n, "extract: render", unit="view")
+    for i, cam in enumerate(data.cameras):
+        out = trainer.render(cam)
+        ok = out["alpha"] > 0.5
+        target = data.images[i]
+        if data.masks is not None:
+            ok &= data.masks[i] > 0.5
+            target = target * data.masks[i][..., None]  # composited over the black training background
+        color = np.clip(out["color"], 0.0, 1.0)
+        mse.append(float(np.mean((color - target) ** 2)))
+        depths.append(np.where(ok, out["depth"], 0.0).astype(np.float32))
+        colors.append(to_uint8(color))
+        valid.append(ok)
+        vdir = maps / Path(cam.name).stem
+        vdir.mkdir(parents=True, exist_ok=True)
+        dimg, _, _ = depth_to_uint8(out["depth"], out["alpha"] > 0.5)
+        nimg = normal_to_uint8(out["normal"], out["alpha"] > 0.5)
+        write_png(vdir / "render.png", colors[-1])
+        write_png(vdir / "depth.png", dimg)
+        write_png(vdir / "normal.png", nimg)
+        if i in picks:
+            preview_rows.append([to_uint8(target), colors[-1], dimg, nimg])
+        bar.update(1)
+    bar.close()
+    write_png(workdir / "preview.png", image_grid(preview_rows))
+    has_masks = data.masks is not None
+    if voxel_size is None:
+        voxel_size, why = _auto_voxel(depths, data.cameras)
+        run.notice(f"TSDF voxel size {voxel_size:.4g} ({why}); set --voxel-size to choose")
+    fbar = run.bar(1, "extract: fuse", unit="mesh")
+    mesh = extract_mesh(depths, data.cameras, colors=colors, masks=valid, voxel_size=voxel_size,
+                        free_space=has_masks, keep=MASKED_MIN_FACES if has_masks else "largest",
+                        out=workdir / "mesh.ply", adapter=adapter)
+    fbar.update(1)
+    fbar.close()
+    stats = dict(mesh.metadata["gs2m"]["stats"])
+    psnr = float(-10 * np.log10(max(float(np.mean(mse)), 1e-12)))
+    info = {"psnr_train": psnr, "preview": "preview.png", "stats": stats, "free_space": has_masks}
+    return mesh, info
+
+
+def _auto_voxel(depths: list[np.ndarray], cameras: list[Camera]) -> tuple[float, str]:
+    """The larger of one pixel's footprint at the median depth and the volume's longest side / 512.
+
+    Finer voxels than a pixel only add faces (and fusion time) without detail.
+    """
+    pts, footprints = [], []
+    for d, cam in zip(depths, cameras):
+        v, u = np.nonzero(d > 0)
+        if len(v) == 0:
+            continue
+        step = max(1, len(v) // 2000)
+        v, u, z = v[::step], u[::step], d[v[::step], u[::step]].astype(np.float64)
+        x = np.stack([(u + 0.5 - cam.K[0, 2]) / cam.K[0, 0] * z, (v + 0.5 - cam.K[1, 2]) / cam.K[1, 1] * z, z], 1)
+        pts.append((x - cam.viewmat[:3, 3]) @ cam.viewmat[:3, :3])
+        footprints.append(float(np.median(z)) / float(cam.K[0, 0]))
+    if not pts:
+        raise InputError("extract: no view has depth where the render is opaque; the training did not converge — "
+                         "train longer (--iterations) or check the inputs")
+    allp = np.concatenate(pts)
+    lo, hi = np.percentile(allp, 1, axis=0), np.percentile(allp, 99, axis=0)
+    by_volume = float((hi - lo).max()) / 512
+    by_pixel = float(np.median(footprints))
+    if by_pixel >= by_volume:
+        return by_pixel, "one pixel at the median depth"
+    return by_volume, "the volume's longest side / 512"
