@@ -8,13 +8,14 @@ per-view maps into a preview sheet.
 from __future__ import annotations
 
 import json
-import os
 import struct
 import zlib
 from pathlib import Path
 from typing import Any, Optional, Sequence, Union
 
 import numpy as np
+
+from .workdir import write_atomic
 
 __all__ = ["write_png", "to_uint8", "depth_to_uint8", "normal_to_uint8", "line_chart", "image_grid",
            "write_report", "render_markdown"]
@@ -45,10 +46,7 @@ def write_png(path: Union[str, Path], image: np.ndarray) -> None:
 
     data = (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, _COLOR_TYPES[c], 0, 0, 0))
             + chunk(b"IDAT", zlib.compress(raw.tobytes(), 6)) + chunk(b"IEND", b""))
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
+    write_atomic(Path(path), data)
 
 
 def to_uint8(image: np.ndarray) -> np.ndarray:
@@ -227,9 +225,7 @@ def write_report(workdir: Union[str, Path], report: dict) -> tuple[Path, Path]:
     workdir = Path(workdir)
     paths = (workdir / "report.json", workdir / "report.md")
     for path, text in zip(paths, (json.dumps(report, indent=2, default=_json_default), render_markdown(report))):
-        tmp = path.with_name(f".{path.name}.tmp")
-        tmp.write_text(text)
-        os.replace(tmp, path)
+        write_atomic(path, text)
     return paths
 
 
