@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 from _png import scene_dir
+from gs2m.cameras import Camera
+from gs2m.datasets import Dataset
 from gs2m.errors import InputError
-from gs2m.metrics import chamfer, psnr, sample_surface, ssim
+from gs2m.metrics import chamfer, evaluate_views, psnr, sample_surface, ssim
 
 SCENE = scene_dir("ground_checker_256")
 
@@ -149,3 +154,60 @@ def test_ssim() -> None:
     )
     with pytest.raises(InputError):
         ssim(a, b[..., 0])
+
+
+class _Echo:
+    """A stand-in trainer whose render is a known function of the view's image."""
+
+    def __init__(self, images: list, render, background: str = "black") -> None:
+        self.images, self._render = images, render
+        self.config = SimpleNamespace(background=background)
+        self.backgrounds: list = []
+
+    def render(self, camera: Camera, background: tuple) -> dict:
+        self.backgrounds.append(background)
+        return {"color": self._render(self.images[int(camera.name[1:])], background)}
+
+
+def _views(count: int, masks: bool) -> Dataset:
+    rng = np.random.default_rng(2)
+    K = np.array([[20.0, 0, 8], [0, 20.0, 6], [0, 0, 1]])
+    cams = [Camera.from_rt(K, np.eye(3), [0, 0, 4.0], 16, 12, f"v{i}") for i in range(count)]
+    images = [rng.uniform(0.2, 0.8, (12, 16, 3)).astype(np.float32) for _ in cams]
+    mask_list = None
+    if masks:
+        mask_list = [np.zeros((12, 16), np.float32) for _ in cams]
+        for m in mask_list:
+            m[3:9, 4:12] = 1.0
+    return Dataset(cams, [Path(f"v{i}.png") for i in range(count)], images, mask_list, None, None, 1.0, "nerf")
+
+
+def test_evaluate_views_known_answers() -> None:
+    """A render off by 0.1 everywhere is 20 dB per view; an exact one is inf dB and SSIM 1."""
+    data = _views(3, masks=False)
+    off = evaluate_views(_Echo(data.images, lambda im, bg: im + 0.1), data)
+    assert off["num_views"] == 3 and [v["name"] for v in off["views"]] == ["v0", "v1", "v2"]
+    assert off["psnr"] == pytest.approx(20.0) and all(v["psnr"] == pytest.approx(20.0) for v in off["views"])
+    assert 0.0 < off["ssim"] < 1.0
+    exact = evaluate_views(_Echo(data.images, lambda im, bg: im), data)
+    assert exact["psnr"] == math.inf and exact["ssim"] == pytest.approx(1.0, abs=1e-12)
+
+
+def test_evaluate_views_composites_masked_images_over_the_background() -> None:
+    """With masks the target is the image over the training background (or the one given)."""
+    data = _views(2, masks=True)
+
+    def over(im: np.ndarray, bg: tuple) -> np.ndarray:
+        m = data.masks[0][..., None]  # every view has the same mask
+        return im * m + np.asarray(bg) * (1 - m)
+
+    white = _Echo(data.images, over, background="white")
+    assert evaluate_views(white, data)["psnr"] == math.inf and white.backgrounds == [(1.0, 1.0, 1.0)] * 2
+    black = _Echo(data.images, over, background="random")
+    assert evaluate_views(black, data)["psnr"] == math.inf and black.backgrounds == [(0.0, 0.0, 0.0)] * 2
+    grey = _Echo(data.images, over)
+    assert evaluate_views(grey, data, background=(0.5, 0.5, 0.5))["ssim"] == pytest.approx(1.0, abs=1e-12)
+    unmasked = _Echo(data.images, lambda im, bg: im)  # the raw image is not the target
+    assert evaluate_views(unmasked, data)["psnr"] < 20.0
+    with pytest.raises(InputError, match="no views"):
+        evaluate_views(unmasked, dataclasses.replace(data, cameras=[], images=[], masks=None))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -52,6 +53,20 @@ def test_training_lowers_the_loss_and_raises_psnr(dataset, trained):
     assert after > before + 6.0, (before, after)
     assert steps[-1]["alpha_bce"] > 0  # the masks drive the alpha loss
     assert trainer.num_gaussians != 2000
+
+
+def test_held_out_psnr_and_ssim_improve_with_training(dataset, trained):
+    """gs2m.evaluate_views on the 8 test views (never trained on), before and after 200 iterations."""
+    test = gs2m.load_dataset(SCENE, split="test", downscale=8)
+    before = gs2m.evaluate_views(gs2m.Trainer(dataset, _config(200)), test)
+    after = gs2m.evaluate_views(trained[0], test)
+    assert after["num_views"] == len(test.cameras) == 8
+    for r in (before, after):
+        assert math.isfinite(r["psnr"]) and 0.0 <= r["ssim"] <= 1.0
+        assert all(math.isfinite(v["psnr"]) and 0.0 <= v["ssim"] <= 1.0 for v in r["views"])
+    # Measured 7.3 dB / SSIM 0.01 untrained, 22.1 dB / 0.89 after 200 iterations (lavapipe).
+    assert after["psnr"] > before["psnr"] + 10.0, (before["psnr"], after["psnr"])
+    assert after["ssim"] > before["ssim"] + 0.5, (before["ssim"], after["ssim"])
 
 
 def test_resume_reproduces_the_uninterrupted_run(dataset, tmp_path):

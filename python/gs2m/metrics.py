@@ -1,4 +1,4 @@
-"""Evaluation metrics: mesh Chamfer distance / F-score, image PSNR and SSIM.
+"""Evaluation metrics: mesh Chamfer distance / F-score, image PSNR and SSIM, rendered views.
 
 Mesh metrics compare point sets sampled uniformly (area-weighted) on the
 triangles of both meshes, with nearest neighbours from ``scipy.spatial.cKDTree``
@@ -6,19 +6,21 @@ triangles of both meshes, with nearest neighbours from ``scipy.spatial.cKDTree``
 sampling adds a bias of roughly half the sample spacing). Image metrics follow
 3DGS's ``metrics.py``: PSNR ``= -10 log10(MSE)`` for data in [0, 1] and SSIM
 with an 11×11 Gaussian window (σ = 1.5), zero padding, C1 = 0.01², C2 = 0.03².
+:func:`evaluate_views` applies them to a trained scene's renders of a dataset's
+views (the held-out test split, usually), averaging per view as 3DGS does.
 """
 
 from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any, Union
+from typing import Any, Optional, Sequence, Union
 
 import numpy as np
 
 from .errors import InputError
 
-__all__ = ["chamfer", "psnr", "sample_surface", "ssim"]
+__all__ = ["chamfer", "evaluate_views", "psnr", "sample_surface", "ssim"]
 
 MeshLike = Union[Any, tuple[np.ndarray, np.ndarray], str, Path]
 
@@ -188,6 +190,54 @@ def ssim(a: np.ndarray, b: np.ndarray) -> float:
     num = (2 * mu_x * mu_y + _SSIM_C1) * (2 * cov + _SSIM_C2)
     den = (mu_x**2 + mu_y**2 + _SSIM_C1) * (var_x + var_y + _SSIM_C2)
     return float((num / den).mean())
+
+
+def evaluate_views(trainer: Any, dataset: Any, *, background: Optional[Sequence[float]] = None) -> dict:
+    """PSNR and SSIM of a trained scene's renders against a dataset's images.
+
+    Each view is rendered from its camera (colours clipped to [0, 1]) and compared with its
+    image. Where the dataset has masks the image is first composited over the background, as
+    the training target is, so an object-only scene is scored on the object and its silhouette.
+    The means are over views (3DGS's ``metrics.py``), not the PSNR of the pooled error.
+
+    Args:
+        trainer: a :class:`gs2m.Trainer` (anything with ``render(camera, background)`` returning
+            a dict with ``"color"`` (H, W, 3) and, when ``background`` is None, a ``config``
+            with a ``background`` field).
+        dataset: a :class:`gs2m.Dataset` of the views to score, usually the held-out split:
+            ``gs2m.load_dataset(path, split="test")`` at the training resolution.
+        background: RGB in [0, 1] rendered behind the scene and composited behind masked
+            images; None takes the training background (white for ``"white"``, black for
+            ``"black"`` and ``"random"``).
+
+    Returns:
+        dict with **psnr** (dB) and **ssim**, the means over views; **num_views**; and
+        **views**, one ``{"name", "psnr", "ssim"}`` per view in the dataset's order. A view
+        rendered exactly has PSNR ``inf`` (and so then has the mean).
+
+    Raises:
+        InputError: the dataset has no views, or a render's size differs from its image.
+    """
+    if not dataset.cameras:
+        raise InputError("evaluate_views: the dataset has no views")
+    if background is None:
+        background = (1.0, 1.0, 1.0) if getattr(trainer.config, "background", "black") == "white" else (0.0, 0.0, 0.0)
+    bg = tuple(float(v) for v in background)
+    masks = dataset.masks if dataset.masks is not None else [None] * len(dataset.cameras)
+    views = []
+    for cam, image, mask in zip(dataset.cameras, dataset.images, masks):
+        target = np.asarray(image, np.float64)
+        if mask is not None:
+            m = np.asarray(mask, np.float64)[..., None]
+            target = target * m + np.asarray(bg) * (1.0 - m)
+        color = np.clip(np.asarray(trainer.render(cam, bg)["color"], np.float64), 0.0, 1.0)
+        views.append({"name": cam.name, "psnr": psnr(color, target), "ssim": ssim(color, target)})
+    return {
+        "psnr": float(np.mean([v["psnr"] for v in views])),
+        "ssim": float(np.mean([v["ssim"] for v in views])),
+        "num_views": len(views),
+        "views": views,
+    }
 
 
 def _pair(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
