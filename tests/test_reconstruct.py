@@ -7,6 +7,7 @@ two CPU cores with lavapipe; the full-size numbers are in the commit message / R
 from __future__ import annotations
 
 import json
+import math
 import shutil
 from pathlib import Path
 
@@ -23,6 +24,7 @@ from gs2m.sfm import align_similarity
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "examples" / "sample"
 SCENE = scene_dir("ground_checker_256")
+SHINY = scene_dir("shiny_courtyard_256")
 FAST = ["--preset", "fast", "--iterations", "30", "--resolution", "64", "--quiet"]
 #: Chamfer bound (scene units; the ground disk + objects span a 6.34-unit diagonal, so 0.3 is 4.7 %)
 #: of the cut-down run after aligning the SfM frame to the true cameras. Measured 0.20 at 30
@@ -58,6 +60,7 @@ def test_end_to_end_mesh_outputs_and_report(e2e):
     assert len(report["inputs"]["registered"]) == 24 and report["inputs"]["rejected"] == []
     assert [s["name"] for s in report["stages"]] == ["sfm", "train", "extract", "export"]
     assert all(s["seconds"] >= 0 for s in report["stages"])
+    assert "evaluation" not in report  # a photo folder has no held-out views
     assert report["training"]["iterations"] == 30 and report["training"]["num_gaussians"] > 0
     assert report["adapter"]["name"] and report["memory"]["peak_rss_mib"] > 0
     assert "masks from the images’ alpha channel (undistorted with the SfM cameras)" in report["notices"]
@@ -110,6 +113,23 @@ def test_rerun_skips_finished_stages_and_records_materials(e2e, capsys):
     assert any("not yet implemented: materials are ignored" in n for n in report["notices"])
     assert "materials = true" in (tmp / "mesh_gs2m" / "config.toml").read_text()
     assert "not yet implemented" in (tmp / "mesh_gs2m" / "report.md").read_text()
+
+
+@pytest.mark.skipif(SHINY is None, reason="shared/scenes/shiny_courtyard_256 not found")
+def test_a_nerf_test_split_gives_held_out_psnr_and_ssim(tmp_path):
+    """transforms_test.json's 8 views are scored after training (report.json `evaluation`); a re-run reuses it."""
+    args = dict(preset="fast", iterations=30, resolution=32, quiet=True, train={"init_points": 2000})
+    result = gs2m.reconstruct(SHINY, tmp_path / "m.ply", **args)
+    ev = result.report["evaluation"]
+    assert ev["split"] == "test" and ev["num_views"] == len(ev["views"]) == 8
+    assert math.isfinite(ev["psnr"]) and 0.0 <= ev["ssim"] <= 1.0
+    assert [s["name"] for s in result.report["stages"]] == ["load", "train", "evaluate", "extract", "export"]
+    wd = tmp_path / "m_gs2m"
+    assert json.loads((wd / "report.json").read_text())["evaluation"]["psnr"] == pytest.approx(ev["psnr"])
+    assert "held-out PSNR" in (wd / "report.md").read_text()
+    again = gs2m.reconstruct(SHINY, tmp_path / "m.ply", **args)
+    assert {s["name"]: s["note"] for s in again.report["stages"]}["evaluate"].startswith("skipped")
+    assert again.report["evaluation"] == json.loads(json.dumps(ev))
 
 
 def _copy_sfm(e2e, dest: Path) -> Path:

@@ -287,3 +287,14 @@ def reload_sfm(path: Path, workdir: Path, prev: dict, notice: Callable[[str], No
            f"images registered): reusing {workdir / 'sfm'}")
     return Inputs(data, "images", path, prev["names"], prev["registered"], prev["rejected"], factor, prev.get("masks"),
                   workdir / "sfm" / "undistorted")
+
+
+def load_test_split(inputs: Inputs) -> Optional[Dataset]:
+    """The held-out views of a NeRF-synthetic input (``transforms_test.json``), else None.
+
+    Loaded at the training views' downscale, with the test images' own masks (alpha or mask
+    files): a ``--masks`` folder names masks by image stem, which the train and test splits share.
+    """
+    if inputs.format != "nerf" or not (inputs.path / "transforms_test.json").is_file():
+        return None
+    return load_dataset(inputs.path, split="test", downscale=inputs.downscale, format="nerf")

@@ -1,9 +1,11 @@
 """Photos (or a posed dataset) to a mesh in one call: ``gs2m.reconstruct`` and its stages.
 
 Stages, each timed and reported: **sfm** (structure from motion with pycolmap on a photo folder;
-``load`` for a COLMAP / NeRF / DTU dataset) → **train** (Gaussian splatting) → **extract**
-(render every training view's depth and colour, TSDF fusion, marching cubes) → **export**
-(splats, cameras, preview, report). The work directory keeps everything::
+``load`` for a COLMAP / NeRF / DTU dataset) → **train** (Gaussian splatting) → **evaluate**
+(only for a NeRF-synthetic dataset with ``transforms_test.json``: PSNR/SSIM of the held-out views,
+``report.json`` key ``evaluation``) → **extract** (render every training view's depth and colour,
+TSDF fusion, marching cubes) → **export** (splats, cameras, preview, report). The work directory
+keeps everything::
 
     WORKDIR/
       config.toml          the resolved options (re-run with --config WORKDIR/config.toml)
@@ -42,10 +44,12 @@ import numpy as np
 from ._core import __version__
 from .cameras import Camera
 from .devices import adapter_info
+from .errors import InputError
 from .export_stage import export_stage, write_cameras
 from .extract_stage import MASKED_MIN_FACES, extract_stage
-from .inputs import Inputs, check_photos, detect_input, prepare_inputs, reload_sfm
+from .inputs import Inputs, check_photos, detect_input, load_test_split, prepare_inputs, reload_sfm
 from .memory import estimate_memory, fit_memory
+from .metrics import evaluate_views
 from .options import (
     PRESETS,
     ReconstructOptions,
@@ -198,6 +202,7 @@ def _reconstruct(input_path: Path, out: Optional[Union[str, Path]], opts: Recons
             done_here = len([h for h in history if not note.startswith("skipped")])
             rec["note"] = note or f"{config.iterations} iterations, {trainer.num_gaussians:,} Gaussians"
             train_seconds = time.perf_counter() - t0
+        _evaluate_held_out(trainer, inputs, note, run, state, workdir, report)
         extract_key = fingerprint({"train": state["train"]["key"], "voxel_size": opts.voxel_size,
                                    "keep": MASKED_MIN_FACES})
         with run.stage("extract") as rec:
@@ -236,6 +241,33 @@ def _reconstruct(input_path: Path, out: Optional[Union[str, Path]], opts: Recons
             write_report(workdir, report)
         run.event("error", error=type(err).__name__, message=str(err))
         raise
+
+
+def _evaluate_held_out(trainer: Trainer, inputs: Inputs, train_note: str, run: Run, state: dict, workdir: Path,
+                      report: dict) -> None:
+    """``report["evaluation"]``: PSNR/SSIM on the dataset's test split, when it has one (NeRF-synthetic).
+
+    Measured once training has finished; a re-run that skipped training reuses the stored result.
+    A test split that cannot be loaded is a notice, not a failure: the reconstruction does not need it.
+    """
+    try:
+        test = load_test_split(inputs)
+    except InputError as err:
+        run.notice(f"held-out evaluation skipped: {err}")
+        return
+    if test is None:
+        return
+    with run.stage("evaluate") as rec:
+        prev = state.get("evaluation", {})
+        if prev.get("key") == state["train"]["key"] and train_note.startswith("skipped"):
+            result = prev["result"]
+            rec["note"] = "skipped: measured in a previous run"
+        else:
+            result = {"split": "test", **evaluate_views(trainer, test)}
+            state["evaluation"] = {"key": state["train"]["key"], "result": result}
+            write_state(workdir, state)
+            rec["note"] = f"held-out PSNR {result['psnr']:.2f} dB, SSIM {result['ssim']:.3f} ({result['num_views']} test views)"
+    report["evaluation"] = result
 
 
 # --------------------------------------------------------------------------- report.json content
@@ -294,11 +326,13 @@ def _summary(report: dict, run: Run) -> None:
         return
     t, m, i = report["training"], report["mesh"], report["inputs"]
     stages = ", ".join(f"{s['name']} {s['seconds']:.1f} s" for s in report["stages"])
+    e = report.get("evaluation")
+    held_out = f"  held-out: PSNR {e['psnr']:.2f} dB, SSIM {e['ssim']:.3f} on {e['num_views']} test views\n" if e else ""
     print(f"gs2m: done in {report['total_seconds']:.1f} s ({stages})\n"
           f"  images: {len(i['registered'])}/{i['num_images']} used at {i['width']}x{i['height']}"
           f"{'; rejected: ' + ', '.join(i['rejected']) if i['rejected'] else ''}\n"
           f"  training: {t['iterations']} iterations, {t['num_gaussians']:,} Gaussians, train-view PSNR "
-          f"{t['psnr_train']:.2f} dB\n"
+          f"{t['psnr_train']:.2f} dB\n{held_out}"
           f"  mesh: {m['vertices']:,} vertices, {m['faces']:,} faces, "
           f"{'watertight' if m['watertight'] else 'not watertight'} -> {m['path']}\n"
           f"  report: {report['outputs']['report']}", flush=True)

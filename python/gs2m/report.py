@@ -164,6 +164,9 @@ def render_markdown(report: dict) -> str:
         summary.append(f"**{train.get('num_gaussians', 0):,} Gaussians** after {train.get('iterations', 0)} iterations")
         if train.get("psnr_train") is not None:
             summary.append(f"training-view PSNR **{train['psnr_train']:.2f} dB**")
+    if r.get("evaluation"):
+        e = r["evaluation"]
+        summary.append(f"held-out PSNR **{e['psnr']:.2f} dB**, SSIM **{e['ssim']:.3f}** ({e['num_views']} {e['split']} views)")
     summary.append(f"total **{_fmt_seconds(r.get('total_seconds', 0.0))}** on {r.get('adapter', {}).get('name', '?')}")
     lines += ["; ".join(summary) + ".", ""]
     if r.get("notices"):
