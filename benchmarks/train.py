@@ -45,7 +45,7 @@ def main() -> None:
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=here).stdout.strip()
     print(f"gs2m training benchmark — {args.scene.name}, {len(train.cameras)} train / {len(test.cameras)} test views, "
           f"{train.cameras[0].width}x{train.cameras[0].height}, adapter {info['name']} ({info['backend']}), commit {commit}")
-    cfg = gs2m.TrainConfig().scaled(args.iterations)
+    cfg = gs2m.TrainConfig(materials=False).scaled(args.iterations)  # PSNR of the SH colour (issue 3)
     trainer = gs2m.Trainer(train, cfg, adapter=args.adapter)
     times = []
     start = time.perf_counter()

@@ -102,17 +102,40 @@ def test_end_to_end_chamfer_after_alignment(e2e):
     assert result["chamfer"] < CHAMFER_BOUND, result
 
 
-def test_rerun_skips_finished_stages_and_records_materials(e2e, capsys):
+def test_rerun_skips_finished_stages(e2e, capsys):
     tmp, code = e2e
     assert code == 0
-    assert main(["reconstruct", str(SAMPLE), "--out", str(tmp / "mesh.ply"), *FAST, "--materials"]) == 0
+    assert main(["reconstruct", str(SAMPLE), "--out", str(tmp / "mesh.ply"), *FAST]) == 0
     report = json.loads((tmp / "mesh_gs2m" / "report.json").read_text())
     notes = {s["name"]: s["note"] for s in report["stages"]}
     assert notes["sfm"].startswith("skipped") and notes["train"].startswith("skipped")
     assert notes["extract"].startswith("skipped")
-    assert any("not yet implemented: materials are ignored" in n for n in report["notices"])
-    assert "materials = true" in (tmp / "mesh_gs2m" / "config.toml").read_text()
-    assert "not yet implemented" in (tmp / "mesh_gs2m" / "report.md").read_text()
+    assert report["training"]["materials"] == "off"  # the fast preset leaves the material stage out
+
+
+@pytest.mark.skipif(SHINY is None, reason="shared/scenes/shiny_courtyard_256 not found")
+def test_materials_give_brdf_maps_the_light_and_a_pbr_coloured_mesh(tmp_path):
+    result = gs2m.reconstruct(SHINY, tmp_path / "m.ply", preset="fast", iterations=24, resolution=32, quiet=True,
+                              materials=True, lambda_ref=0.8, train={"init_points": 2000})
+    wd = tmp_path / "m_gs2m"
+    assert result.report["training"]["materials"].startswith("on (λ_ref 0.8")
+    assert result.trainer.config.materials and result.trainer.config.lambda_ref == pytest.approx(0.8)
+    for name in ("albedo", "roughness", "metallic", "diffuse", "specular", "render"):
+        assert (wd / "maps" / "r_000" / f"{name}.png").is_file(), name
+    assert (wd / "envmap.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    out = result.trainer.render(result.cameras[0])
+    assert out["roughness"].shape == out["alpha"].shape and 0 <= out["roughness"].min() <= out["roughness"].max() <= 1
+    assert out["pbr"].shape == out["color"].shape
+    light = result.trainer.environment(64)
+    assert light.shape == (32, 64, 3) and light.min() >= 0
+    assert len(result.mesh.faces) > 0
+    assert "materials = true" in (wd / "config.toml").read_text() and "lambda_ref = 0.8" in (wd / "config.toml").read_text()
+
+
+def test_lambda_ref_out_of_range_is_refused(tmp_path, capsys):
+    assert main(["reconstruct", str(SAMPLE), "--out", str(tmp_path / "m.ply"), *FAST, "--lambda-ref", "5"]) != 0
+    assert "--lambda-ref must be a number in [0, 2]" in capsys.readouterr().err
+    assert not (tmp_path / "m.ply").exists()
 
 
 @pytest.mark.skipif(SHINY is None, reason="shared/scenes/shiny_courtyard_256 not found")

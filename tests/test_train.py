@@ -22,7 +22,9 @@ def dataset():
 
 
 def _config(iterations: int) -> gs2m.TrainConfig:
-    base = gs2m.TrainConfig(init_points=2000).scaled(iterations)
+    # The material stage (3 renders an iteration) is covered by tests/test_reconstruct.py and the
+    # core's tests; these runs stay in the cheaper "w/o BRDF" variant.
+    base = gs2m.TrainConfig(init_points=2000, materials=False).scaled(iterations)
     return dataclasses.replace(base, densify_every=25, trim_every=100, opacity_reset_every=0, sh_up_every=50)
 
 

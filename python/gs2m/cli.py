@@ -100,8 +100,9 @@ def _add_reconstruct(sub: "argparse._SubParsersAction[argparse.ArgumentParser]")
     rc.add_argument("--masks", default=None, help="folder of masks <image stem>.png, white = object (default: the alpha)")
     rc.add_argument("--voxel-size", type=float, default=None, help="TSDF voxel size in scene units (default: volume / 512)")
     rc.add_argument("--materials", action=argparse.BooleanOptionalAction, default=None,
-                    help="material estimation (not yet implemented: recorded and ignored)")
-    rc.add_argument("--lambda-ref", type=float, default=None, help="reflection weight of the material stage (not yet implemented)")
+                    help="GS-2M materials: albedo/roughness under a learned light (default: on, except --preset fast)")
+    rc.add_argument("--lambda-ref", type=float, default=None,
+                    help="roughness supervision threshold: 0.9-1.1 mirror-like, 0.6-0.9 semi-glossy, >=1 diffuse (default 0.9)")
     rc.add_argument("--seed", type=int, default=None, help="training seed (default 0)")
     rc.add_argument("--adapter", default=None, help="auto, cpu or part of an adapter name (default: $GS2M_ADAPTER or auto)")
     rc.add_argument("--workdir", default=None, help="work directory (default: <out stem>_gs2m next to --out)")

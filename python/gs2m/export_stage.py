@@ -49,12 +49,13 @@ def write_cameras(folder: Union[str, Path], dataset: Dataset) -> Path:
 
 def export_stage(trainer: Trainer, inputs: Inputs, workdir: Union[str, Path], history: list[list[float]],
                  out: Optional[Union[str, Path]] = None) -> dict:
-    """Stage 4: ``splats.ply``, ``cameras/``, ``loss.png`` and the mesh copied to ``out`` (atomically).
+    """Stage 4: ``splats.ply``, ``cameras/``, ``loss.png``, ``envmap.png`` (the learned light, an
+    equirectangular image, with materials) and the mesh copied to ``out`` (atomically).
 
     Returns:
         dict of the output paths.
     """
-    from .report import line_chart, write_png
+    from .report import line_chart, to_uint8, write_png
 
     workdir = Path(workdir)
     outputs = {"work directory": str(workdir)}
@@ -63,6 +64,12 @@ def export_stage(trainer: Trainer, inputs: Inputs, workdir: Union[str, Path], hi
     write_cameras(workdir / "cameras", inputs.dataset)
     outputs["cameras (COLMAP text model)"] = str(workdir / "cameras")
     outputs["per-view maps"] = str(workdir / "maps")
+    light = trainer.environment(512)
+    if light is not None:
+        # The reference compares the linear shading with the sRGB photos directly, so the light is
+        # already in display units: clamp, no tone curve.
+        write_png(workdir / "envmap.png", to_uint8(light))
+        outputs["environment light (equirectangular)"] = str(workdir / "envmap.png")
     if len(history) >= 2:
         h = np.asarray(history, np.float64)
         write_png(workdir / "loss.png", line_chart(h[:, 0].tolist(), [h[:, 1].tolist(), h[:, 2].tolist()]))

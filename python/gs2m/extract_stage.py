@@ -27,7 +27,11 @@ def extract_stage(trainer: Trainer, inputs: Inputs, workdir: Union[str, Path], *
     which carves the silhouettes, and every component of at least 500 faces is kept; without
     masks only the largest connected component is kept (the rest are floaters).
 
-    Writes ``workdir/maps/<view>/{render,depth,normal}.png``, ``workdir/mesh.ply`` and
+    In a material run the colour (of the maps, the PSNR and the mesh) is the PBR image once the
+    material stage has run, as in GS-2M; the SH colour stops training when that stage starts.
+
+    Writes ``workdir/maps/<view>/{render,depth,normal}.png`` (plus ``albedo``, ``roughness``,
+    ``metallic``, ``diffuse`` and ``specular`` with materials), ``workdir/mesh.ply`` and
     ``workdir/preview.png``.
 
     Returns:
@@ -45,6 +49,8 @@ def extract_stage(trainer: Trainer, inputs: Inputs, workdir: Union[str, Path], *
     preview_rows, picks = [], set(np.linspace(0, n - 1, min(4, n)).round().astype(int).tolist())
     mse = []
     maps = workdir / "maps"
+    cfg = trainer.config
+    shaded = cfg.materials and trainer.iteration > cfg.material_from_iter
     bar = run.bar(n, "extract: render", unit="view")
     for i, cam in enumerate(data.cameras):
         out = trainer.render(cam)
@@ -53,7 +59,7 @@ def extract_stage(trainer: Trainer, inputs: Inputs, workdir: Union[str, Path], *
         if data.masks is not None:
             ok &= data.masks[i] > 0.5
             target = target * data.masks[i][..., None]  # composited over the black training background
-        color = np.clip(out["color"], 0.0, 1.0)
+        color = np.clip(out["pbr" if shaded else "color"], 0.0, 1.0)
         mse.append(float(np.mean((color - target) ** 2)))
         depths.append(np.where(ok, out["depth"], 0.0).astype(np.float32))
         colors.append(to_uint8(color))
@@ -65,6 +71,9 @@ def extract_stage(trainer: Trainer, inputs: Inputs, workdir: Union[str, Path], *
         write_png(vdir / "render.png", colors[-1])
         write_png(vdir / "depth.png", dimg)
         write_png(vdir / "normal.png", nimg)
+        for name in ("albedo", "roughness", "metallic", "diffuse", "specular"):
+            if name in out:
+                write_png(vdir / f"{name}.png", to_uint8(out[name]))
         if i in picks:
             preview_rows.append([to_uint8(target), colors[-1], dimg, nimg])
         bar.update(1)

@@ -21,14 +21,17 @@ _FORMATS = ("auto", "images", "colmap", "nerf", "dtu")
 #: Fewest photos structure from motion is tried on (and the default of ``min_registered``).
 MIN_IMAGES = 3
 
-#: Named presets: iterations, working resolution (long side), Gaussian cap, initial points;
+#: Named presets: iterations, working resolution (long side), Gaussian cap, initial points,
+#: materials (``fast`` leaves the material stage out: a quick look at the geometry);
 #: ``train`` holds TrainConfig fields set after the schedule is scaled to ``iterations``: short runs
 #: densify and trim less often and never reset opacities (a reset every few iterations undoes them).
 PRESETS: dict[str, dict[str, Any]] = {
-    "fast": {"iterations": 150, "resolution": 128, "max_gaussians": 100_000, "init_points": 20_000,
+    "fast": {"iterations": 150, "resolution": 128, "max_gaussians": 100_000, "init_points": 20_000, "materials": False,
              "train": {"densify_every": 25, "trim_every": 100, "opacity_reset_every": 0, "sh_up_every": 50}},
-    "default": {"iterations": 7_000, "resolution": 1600, "max_gaussians": 1_000_000, "init_points": 100_000, "train": {}},
-    "quality": {"iterations": 30_000, "resolution": 1600, "max_gaussians": 2_000_000, "init_points": 100_000, "train": {}},
+    "default": {"iterations": 7_000, "resolution": 1600, "max_gaussians": 1_000_000, "init_points": 100_000,
+                "materials": True, "train": {}},
+    "quality": {"iterations": 30_000, "resolution": 1600, "max_gaussians": 2_000_000, "init_points": 100_000,
+                "materials": True, "train": {}},
 }
 #: Runs shorter than this (any preset) get the short-run schedule of ``fast``.
 _SHORT_RUN = 3000
@@ -59,10 +62,14 @@ class ReconstructOptions:
     """Folder of masks named ``<image stem>.png`` (white = object); default: the images' alpha."""
     voxel_size: Optional[float] = None
     """TSDF voxel edge in scene units; default the mesh volume's longest side / 512."""
-    materials: bool = False
-    """Material estimation (GS-2M albedo/roughness). Not implemented yet: recorded and ignored."""
+    materials: Optional[bool] = None
+    """GS-2M's material stage: per-Gaussian albedo and roughness under a learned environment
+    light, shaded by deferred PBR (off: the paper's "w/o BRDF" variant). Default from the preset
+    (on, except ``fast``)."""
     lambda_ref: Optional[float] = None
-    """Weight of the reflection term of the material stage. Not implemented yet: recorded, ignored."""
+    """λ_ref of the multi-view roughness supervision: an NCC error above it marks a surface as
+    view-dependent (glossy). 0.9–1.1 for mirror-like objects, 0.6–0.9 semi-glossy, ≥ 1 treats
+    everything as diffuse. Default 0.9."""
     seed: int = 0
     """Seed of the training (initialisation, view order, densification)."""
     adapter: Optional[str] = None
@@ -86,14 +93,10 @@ class ReconstructOptions:
 
 
 def preset_value(opts: ReconstructOptions, name: str) -> Any:
-    """The option ``name`` (``iterations``, ``resolution``, ``max_gaussians``), else its preset's value."""
+    """The option ``name`` (``iterations``, ``resolution``, ``max_gaussians``, ``materials``), else
+    its preset's value."""
     value = getattr(opts, name)
     return PRESETS[opts.preset][name] if value is None else value
-
-
-def materials_requested(opts: ReconstructOptions) -> bool:
-    """Whether the run asked for the material stage (not implemented yet: recorded and ignored)."""
-    return opts.materials or opts.lambda_ref is not None
 
 
 def train_config(opts: ReconstructOptions, cap: int) -> TrainConfig:
@@ -102,7 +105,10 @@ def train_config(opts: ReconstructOptions, cap: int) -> TrainConfig:
     iterations = opts.iterations or preset["iterations"]
     base = TrainConfig(init_points=preset["init_points"]).scaled(iterations)
     short = PRESETS["fast"]["train"] if iterations < _SHORT_RUN else {}
-    cfg = dataclasses.replace(base, seed=opts.seed, max_gaussians=cap, **{**short, **preset["train"]})
+    materials = {"materials": bool(preset_value(opts, "materials"))}
+    if opts.lambda_ref is not None:
+        materials["lambda_ref"] = opts.lambda_ref
+    cfg = dataclasses.replace(base, seed=opts.seed, max_gaussians=cap, **{**short, **preset["train"], **materials})
     return dataclasses.replace(cfg, **opts.train) if opts.train else cfg
 
 
@@ -123,6 +129,9 @@ def resolve_options(options: dict) -> ReconstructOptions:
             raise InputError(f"--{name.replace('_', '-')} must be an integer >= {low}, got {value!r}")
     if opts.voxel_size is not None and not (opts.voxel_size > 0 and math.isfinite(opts.voxel_size)):
         raise InputError(f"--voxel-size must be a positive number, got {opts.voxel_size!r}")
+    if opts.lambda_ref is not None and not (isinstance(opts.lambda_ref, (int, float)) and 0 <= opts.lambda_ref <= 2):
+        raise InputError(f"--lambda-ref must be a number in [0, 2] (0.9–1.1 mirror-like, 0.6–0.9 semi-glossy), "
+                         f"got {opts.lambda_ref!r}")
     bad_train = sorted(set(opts.train) - _train_fields())
     if bad_train:
         raise InputError(f"train option {bad_train[0]!r} is not a TrainConfig field")

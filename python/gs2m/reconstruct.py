@@ -13,8 +13,10 @@ keeps everything::
       sfm/                 pycolmap database, sparse models, undistorted workspace, masks
       checkpoints/         train.ckpt (parameters + Adam moments) and the loss history
       cameras/             the cameras used, as a COLMAP text model (PINHOLE)
-      maps/<view>/         render.png, depth.png, normal.png per training view
+      maps/<view>/         render.png, depth.png, normal.png per training view (with materials
+                           also albedo, roughness, metallic, diffuse, specular)
       mesh.ply splats.ply  the mesh (vertex colours) and the Gaussians (INRIA layout)
+      envmap.png           the learned environment light, equirectangular (with materials)
       report.md report.json loss.png preview.png
 
 The mesh is in the frame of the cameras: the SfM frame for a photo folder (arbitrary scale and
@@ -54,7 +56,6 @@ from .options import (
     PRESETS,
     ReconstructOptions,
     load_config,
-    materials_requested,
     preset_value,
     resolve_options,
     train_config,
@@ -159,9 +160,6 @@ def _reconstruct(input_path: Path, out: Optional[Union[str, Path]], opts: Recons
         "config": {k: v for k, v in dataclasses.asdict(opts).items() if k not in ("quiet", "log_json")},
     }
     run.event("start", input=str(input_path), input_kind=kind, workdir=str(workdir), adapter=report["adapter"])
-    if materials_requested(opts):
-        run.notice("not yet implemented: materials are ignored (--materials / --lambda-ref are recorded in "
-                   "config.toml; the material stage does not exist yet, so the mesh has vertex colours only)")
     write_config(workdir / "config.toml", opts)
     trained = False
     try:
@@ -286,7 +284,7 @@ def _training_summary(trainer: Trainer, config: TrainConfig, cap: int, history: 
         "gaussians_first": int(h[0, 2]) if len(h) else None, "gaussians_min": int(h[:, 2].min()) if len(h) else None,
         "gaussians_max": int(h[:, 2].max()) if len(h) else None, "curve_from": int(h[0, 0]) if len(h) else None,
         "loss_plot": "loss.png" if len(h) >= 2 else None, "psnr_train": info.get("psnr_train"),
-        "materials": "requested, not yet implemented: ignored" if materials_requested(opts) else "off",
+        "materials": f"on (λ_ref {config.lambda_ref:g}, from iteration {config.material_from_iter})" if config.materials else "off",
         "config": dataclasses.asdict(config),
     }
 

@@ -1,0 +1,144 @@
+"""Materials benchmark (issue 5): the full model vs "w/o BRDF" on a reflective scene at the same
+iteration count — the learned roughness per object, the mesh's Chamfer distance on the gold
+sphere, and the iteration-time ratio (target: sphere roughness < 0.3, cube > 0.5, a lower sphere
+Chamfer with materials, full iteration ≤ 1.6× a w/o-BRDF one).
+
+    python benchmarks/materials.py [--scene ../shared/scenes/shiny_courtyard_256] [--iterations 7000]
+                                   [--downscale 1] [--init-points 100000] [--adapter cpu]
+
+The objects are the connected components of ``gt_mesh.ply`` (the sphere is the roundest); a
+Gaussian belongs to the object whose surface is nearest, within 2 % of the scene's size, and the
+object's roughness is the opacity-weighted median over its Gaussians. Not a test.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import trimesh
+from scipy.spatial import cKDTree
+
+import gs2m
+
+
+def read_splats(path: Path) -> dict[str, np.ndarray]:
+    """The float properties of a gs2m splat PLY, by name."""
+    data = path.read_bytes()
+    end = data.index(b"end_header\n") + len(b"end_header\n")
+    header = data[:end].decode()
+    names = [line.split()[-1] for line in header.splitlines() if line.startswith("property")]
+    count = int(next(line.split()[-1] for line in header.splitlines() if line.startswith("element vertex")))
+    table = np.frombuffer(data[end:], np.float32, count * len(names)).reshape(count, len(names))
+    return {n: table[:, i] for i, n in enumerate(names)}
+
+
+def objects(gt: trimesh.Trimesh) -> dict[str, trimesh.Trimesh]:
+    """The scene's three objects: the roundest component is the sphere, the most box-like the cube."""
+    parts = sorted(gt.split(only_watertight=False), key=lambda m: -len(m.faces))[:3]
+
+    def sphericity(m: trimesh.Trimesh) -> float:
+        r = np.linalg.norm(m.vertices - m.vertices.mean(0), axis=1)
+        return float(r.std() / r.mean())
+
+    def boxiness(m: trimesh.Trimesh) -> float:
+        return float(m.volume / m.bounding_box_oriented.volume) if m.is_watertight else abs(m.area / m.bounding_box_oriented.area)
+
+    sphere = min(parts, key=sphericity)
+    rest = [p for p in parts if p is not sphere]
+    cube = max(rest, key=boxiness)
+    return {"sphere": sphere, "cube": cube, "suzanne": next(p for p in rest if p is not cube)}
+
+
+def per_object_roughness(trainer: gs2m.Trainer, objs: dict[str, trimesh.Trimesh], radius: float) -> dict[str, float]:
+    with tempfile.TemporaryDirectory() as tmp:
+        trainer.export_splats(Path(tmp) / "s.ply")
+        s = read_splats(Path(tmp) / "s.ply")
+    xyz = np.stack([s["x"], s["y"], s["z"]], 1)
+    opacity = 1 / (1 + np.exp(-s["opacity"]))
+    rough = 1 / (1 + np.exp(-s["roughness"]))
+    dists = []
+    for m in objs.values():
+        pts, _ = trimesh.sample.sample_surface(m, 20_000, seed=0)
+        dists.append(cKDTree(pts).query(xyz)[0])
+    d = np.stack(dists, 1)
+    owner = np.where(d.min(1) < radius, d.argmin(1), -1)
+    out = {}
+    for k, name in enumerate(objs):
+        sel = (owner == k) & (opacity > 0.2)
+        if not sel.any():
+            out[name] = float("nan")
+            continue
+        order = np.argsort(rough[sel])
+        w = np.cumsum(opacity[sel][order])
+        out[name] = float(rough[sel][order][np.searchsorted(w, 0.5 * w[-1])])
+    return out
+
+
+def sphere_chamfer(trainer: gs2m.Trainer, sphere: trimesh.Trimesh) -> float:
+    try:
+        mesh = gs2m.extract_mesh(trainer)
+    except gs2m.errors.InputError as err:  # too short a run to have a surface
+        print(f"  no mesh: {err}")
+        return float("nan")
+    lo, hi = sphere.bounds
+    pad = 0.1 * (hi - lo).max()
+    inside = np.all((mesh.vertices > lo - pad) & (mesh.vertices < hi + pad), axis=1)
+    faces = mesh.faces[inside[mesh.faces].all(1)]
+    if len(faces) == 0:
+        return float("nan")
+    crop = trimesh.Trimesh(mesh.vertices, faces, process=False)
+    return float(gs2m.evaluate(crop, sphere, samples=20_000)["chamfer"])
+
+
+def run(data, cfg, adapter) -> tuple[gs2m.Trainer, list[float]]:
+    trainer = gs2m.Trainer(data, cfg, adapter=adapter)
+    times = []
+    while trainer.iteration < cfg.iterations:
+        t0 = time.perf_counter()
+        trainer.step()
+        times.append(time.perf_counter() - t0)
+    return trainer, times
+
+
+def main() -> None:
+    here = Path(__file__).resolve().parent
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--scene", type=Path, default=here.parent.parent / "shared" / "scenes" / "shiny_courtyard_256")
+    p.add_argument("--iterations", type=int, default=7000)
+    p.add_argument("--downscale", type=int, default=1)
+    p.add_argument("--init-points", type=int, default=100_000)
+    p.add_argument("--lambda-ref", type=float, default=0.9)
+    p.add_argument("--adapter", default=None)
+    a = p.parse_args()
+    data = gs2m.load_dataset(a.scene, split="train", downscale=a.downscale)
+    gt = trimesh.load(a.scene / "gt_mesh.ply", process=False)
+    objs = objects(gt)
+    radius = 0.02 * float(np.linalg.norm(gt.bounds[1] - gt.bounds[0]))
+    base = gs2m.TrainConfig(init_points=a.init_points, lambda_ref=a.lambda_ref).scaled(a.iterations)
+    stage = base.material_from_iter
+    print(f"{a.scene.name} at {data.cameras[0].width}×{data.cameras[0].height}, {a.iterations} iterations "
+          f"(geometry and materials from {stage}), {len(data.cameras)} views, adapter {gs2m.adapter_info(a.adapter)['name']}")
+    rows = {}
+    for name, materials in (("w/o BRDF", False), ("full", True)):
+        trainer, times = run(data, dataclasses.replace(base, materials=materials), a.adapter)
+        late = 1e3 * float(np.median(times[stage:])) if len(times) > stage else float("nan")
+        rough = per_object_roughness(trainer, objs, radius) if materials else {}
+        rows[name] = (late, rough, sphere_chamfer(trainer, objs["sphere"]), trainer.num_gaussians)
+        r = ", ".join(f"{k} {v:.3f}" for k, v in rough.items())
+        print(f"{name:9s}: {late:8.1f} ms/it after {stage}, {trainer.num_gaussians} Gaussians, "
+              f"sphere Chamfer {rows[name][2]:.4f}" + (f", roughness {r}" if r else ""), flush=True)
+    ratio = rows["full"][0] / rows["w/o BRDF"][0]
+    print(f"iteration time full / w/o BRDF: {ratio:.2f}× (target ≤ 1.6×)")
+    rough = rows["full"][1]
+    print(f"targets: sphere roughness {rough['sphere']:.3f} < 0.3: {rough['sphere'] < 0.3}; "
+          f"cube {rough['cube']:.3f} > 0.5: {rough['cube'] > 0.5}; "
+          f"sphere Chamfer {rows['full'][2]:.4f} < {rows['w/o BRDF'][2]:.4f}: {rows['full'][2] < rows['w/o BRDF'][2]}")
+
+
+if __name__ == "__main__":
+    main()
