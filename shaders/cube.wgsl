@@ -21,7 +21,7 @@ struct EnvParams {
     width: u32,          // equirect width (equirect kernel only)
     height: u32,
     _pad: u32,
-    lv: array<vec4<u32>, MAX_LEVELS>,   // per level: R_k, first texel, first Ω entry, 0
+    lv: array<vec4<u32>, MAX_LEVELS>,   // per level: R_k, first texel, first Ω entry, source level
     lobe: array<vec4<f32>, MAX_LEVELS>, // per level: cos θ_cut, α², tan of the bounding radius, roughness
 }
 

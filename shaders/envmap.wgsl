@@ -9,10 +9,11 @@
 // over faces, rows, columns), so results are bit-identical run to run, and every backward is a
 // gather (no atomics).
 //
-// Prefilter of level k (N = V = R): out(R) = Σ_L w(L, R)·in(L) / Σ_L w(L, R) over texels with
+// Prefilter of level k (N = V = R): out(R) = Σ_L w(L, R)·in(L) / Σ_L w(L, R) over the texels L
+// of its source level (lv[k].w: itself, or a coarser pooled level for a wide lobe) with
 // L·R ≥ cos θ_cut, w = max(L·R, 0)·D_GGX(α², R·H)·Ω(L)/4, H = normalize(L + R). The cut is
-// symmetric in (L, R), so the transpose gathers over the same cap: in'(L) = Ω(L)/4 ·
-// Σ_R max(L·R, 0)·D(R·H)·out'(R)/W(R).
+// symmetric in (L, R), so the transpose gathers over the same cap, one invocation per source
+// texel: in'(L) += Ω(L)/4 · Σ_R max(L·R, 0)·D(R·H)·out'(R)/W(R).
 // Irradiance (from the coarsest pooled level): E(N) = Σ_L in(L)·clamp(N·L, 0, 0.999)·Ω(L)/π.
 
 const PREFILTER_WG: u32 = 64u;
@@ -112,19 +113,21 @@ fn env_prefilter(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_wor
     let res = lv.x;
     if t >= 6u * res * res { return; }
     let lobe = ep.lobe[k];
+    let src = ep.lv[lv.w];
+    let sres = src.x;
     let r = texel_dir(t / (res * res), t % res, (t / res) % res, res);
     var col = vec3<f32>(0.0);
     var ws = 0.0;
     for (var f = 0u; f < 6u; f++) {
-        let b = cap_bounds(f, r, lobe.x, lobe.z, res);
+        let b = cap_bounds(f, r, lobe.x, lobe.z, sres);
         for (var y = b.y; y <= b.w; y++) {
             for (var x = b.x; x <= b.z; x++) {
-                let l = texel_dir(f, u32(x), u32(y), res);
+                let l = texel_dir(f, u32(x), u32(y), sres);
                 let lr = dot(l, r);
                 if lr < lobe.x { continue; }
                 let h = normalize(l + r);
-                let w = max(lr, 0.0) * ndf_ggx(lobe.y, dot(r, h)) * omega[lv.z + u32(y) * res + u32(x)] * 0.25;
-                col += w * rd3(lv.y + f * res * res + u32(y) * res + u32(x));
+                let w = max(lr, 0.0) * ndf_ggx(lobe.y, dot(r, h)) * omega[src.z + u32(y) * sres + u32(x)] * 0.25;
+                col += w * rd3(src.y + f * sres * sres + u32(y) * sres + u32(x));
                 ws += w;
             }
         }
@@ -143,12 +146,14 @@ fn env_prefilter_backward(@builtin(global_invocation_id) gid: vec3<u32>, @builti
     let k = ep.level;
     let lv = ep.lv[k];
     let res = lv.x;
-    if t >= 6u * res * res { return; }
+    let src = ep.lv[lv.w];
+    let sres = src.x;
+    if t >= 6u * sres * sres { return; }
     let lobe = ep.lobe[k];
-    let fl = t / (res * res);
-    let xl = t % res;
-    let yl = (t / res) % res;
-    let l = texel_dir(fl, xl, yl, res);
+    let fl = t / (sres * sres);
+    let xl = t % sres;
+    let yl = (t / sres) % sres;
+    let l = texel_dir(fl, xl, yl, sres);
     var acc = vec3<f32>(0.0);
     for (var f = 0u; f < 6u; f++) {
         let b = cap_bounds(f, l, lobe.x, lobe.z, res);
@@ -163,11 +168,11 @@ fn env_prefilter_backward(@builtin(global_invocation_id) gid: vec3<u32>, @builti
             }
         }
     }
-    let g = acc * (omega[lv.z + yl * res + xl] * 0.25);
-    let o = lv.y + t;
-    grad_pooled[3u * o] = g.x;
-    grad_pooled[3u * o + 1u] = g.y;
-    grad_pooled[3u * o + 2u] = g.z;
+    let g = acc * (omega[src.z + yl * sres + xl] * 0.25);
+    let o = src.y + t;
+    grad_pooled[3u * o] += g.x;
+    grad_pooled[3u * o + 1u] += g.y;
+    grad_pooled[3u * o + 2u] += g.z;
 }
 
 @compute @workgroup_size(64)

@@ -162,7 +162,8 @@ fn bright_texel_spreads_as_the_ggx_lobe() {
     let ctx = common::gpu();
     let res = 64u32;
     let mut texels = vec![0.0f32; 18 * (res * res) as usize];
-    // One bright texel on +Z near the face centre (level 1 = 32², roughness 0.5, sees its parent).
+    // One bright texel on +Z near the face centre. Level 1 (32², roughness 0.5, a 63° lobe) is
+    // filtered from the 16² level, which sees it as a 1/16 share of texel (8, 7).
     let (x0, y0) = (33usize, 30usize);
     let t0 = 4 * (res * res) as usize + y0 * res as usize + x0;
     texels[3 * t0..3 * t0 + 3].copy_from_slice(&[100.0, 50.0, 25.0]);
@@ -171,11 +172,15 @@ fn bright_texel_spreads_as_the_ggx_lobe() {
     let lr = mips.levels[k] as usize;
     assert!((mips.roughness[k] - 0.5).abs() < 1e-12);
     let off = mips.offsets[k] as usize;
+    let sres = mips.levels[mips.source[k]] as usize;
+    assert_eq!(sres, 16, "the wide lobe reads the coarsest level");
+    let step = res as usize / sres;
     let maps = f64s(&ctx.read::<f32>(&mips.maps, 3 * mips.total_texels as usize).unwrap());
     let wsum = f64s(&ctx.read::<f32>(&mips.wsum, mips.diffuse_offset as usize).unwrap());
-    // The pooled parent: a quarter of the value at texel (16, 15) of +Z at 32².
-    let lp = rs::texel_dir(4, x0 / 2, y0 / 2, lr);
-    let omega = envmap::texel_solid_angle((x0 / 2) as u32, (y0 / 2) as u32, lr as u32);
+    // The pooled ancestor: 1/step² of the value at texel (x0, y0)/step of +Z.
+    let lp = rs::texel_dir(4, x0 / step, y0 / step, sres);
+    let omega = envmap::texel_solid_angle((x0 / step) as u32, (y0 / step) as u32, sres as u32);
+    let share = 25.0 * 4.0 / (step * step) as f64;
     let a2 = 0.5f64.powi(4);
     let (mut worst, mut inside, mut peak) = (0.0f64, 0, (0.0, 0usize));
     for t in 0..6 * lr * lr {
@@ -186,7 +191,7 @@ fn bright_texel_spreads_as_the_ggx_lobe() {
         let want = if lrdot >= mips.cos_cut[k] {
             inside += 1;
             let h = (lp + rdir).normalize();
-            25.0 * lrdot * envmap::ndf_ggx(a2, rdir.dot(h)) * omega / 4.0 / wsum[off + t]
+            share * lrdot * envmap::ndf_ggx(a2, rdir.dot(h)) * omega / 4.0 / wsum[off + t]
         } else {
             0.0
         };
@@ -199,7 +204,10 @@ fn bright_texel_spreads_as_the_ggx_lobe() {
     }
     eprintln!("bright texel: lobe covers {inside} texels, worst rel err {worst:.2e}");
     assert!(inside > 20 && inside < 6 * lr * lr / 2, "lobe size {inside}");
-    assert_eq!(peak.1, 4 * lr * lr + (y0 / 2) * lr + x0 / 2, "the peak sits on the bright texel");
+    let p = peak.1;
+    let pdir = rs::texel_dir(p / (lr * lr), p % lr, (p / lr) % lr, lr);
+    let texel = std::f64::consts::FRAC_PI_2 / lr as f64;
+    assert!(pdir.dot(lp) >= texel.cos(), "the peak sits within a texel of the bright one");
     assert!(worst < 1e-4, "lobe shape: {worst}");
 }
 
@@ -207,13 +215,15 @@ fn bright_texel_spreads_as_the_ggx_lobe() {
 fn mips_match_reference_and_transpose() {
     let ctx = common::gpu();
     let mut rng = SplitMix64::new(11);
-    let res = 32u32;
+    // R = 64: levels 64², 32² (filtered from the 16² level: a source other than itself) and 16².
+    let res = 64u32;
     let texels = random_env(&mut rng, res, 0.0, 2.0);
     let (env, mips) = gpu_mips(&ctx, res, &texels);
+    assert_eq!(mips.source, vec![0, 2, 2]);
     let reference = rs::build_mips(res, &f64s(&texels));
     let maps = f64s(&ctx.read::<f32>(&mips.maps, 3 * mips.total_texels as usize).unwrap());
     let err = max_abs_diff(&maps, &reference.maps) / max_abs(&reference.maps);
-    eprintln!("build_mips R=32 vs f64: max err {err:.2e} (relative to max)");
+    eprintln!("build_mips R=64 vs f64: max err {err:.2e} (relative to max)");
     assert!(err < 1e-5, "build_mips vs reference: {err}");
     // Backward vs the reference transpose, and the adjoint identity ⟨M x, y⟩ = ⟨x, Mᵀ y⟩.
     let g: Vec<f32> = (0..3 * mips.total_texels as usize).map(|_| rng.uniform(-1.0, 1.0) as f32).collect();

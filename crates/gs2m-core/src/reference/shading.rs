@@ -13,7 +13,7 @@ use glam::DVec3;
 
 use super::Camera;
 use crate::shading::envmap::{
-    level_resolutions, level_roughness, lobe_cutoff, ndf_ggx, texel_solid_angle, LIGHT_MIN_RES,
+    level_resolutions, level_roughness, lobe_cutoff, ndf_ggx, source_levels, texel_solid_angle, LIGHT_MIN_RES,
 };
 
 /// Cut-off of the irradiance cosine (as nvdiffrec).
@@ -90,6 +90,8 @@ pub struct Chain {
     pub roughness: Vec<f64>,
     /// cos θ_cut per level.
     pub cos_cut: Vec<f64>,
+    /// The pooled level each level is prefiltered from.
+    pub source: Vec<usize>,
     /// First texel of the irradiance map.
     pub diffuse_offset: usize,
     /// Texels of the maps (levels + irradiance).
@@ -101,7 +103,9 @@ impl Chain {
     pub fn new(resolution: u32) -> Self {
         let levels: Vec<usize> = level_resolutions(resolution).into_iter().map(|r| r as usize).collect();
         let roughness = level_roughness(levels.len());
-        let cos_cut = roughness.iter().map(|&r| lobe_cutoff(r)).collect();
+        let cos_cut: Vec<f64> = roughness.iter().map(|&r| lobe_cutoff(r)).collect();
+        let res: Vec<u32> = levels.iter().map(|&r| r as u32).collect();
+        let source = source_levels(&res, &cos_cut);
         let mut offsets = Vec::new();
         let mut t = 0;
         for &r in &levels {
@@ -109,7 +113,7 @@ impl Chain {
             t += 6 * r * r;
         }
         let ld = LIGHT_MIN_RES as usize;
-        Self { levels, offsets, roughness, cos_cut, diffuse_offset: t, total_texels: t + 6 * ld * ld }
+        Self { levels, offsets, roughness, cos_cut, source, diffuse_offset: t, total_texels: t + 6 * ld * ld }
     }
 }
 
@@ -136,23 +140,24 @@ pub fn prefilter_weight(l: DVec3, r: DVec3, alpha2: f64, cos_cut: f64, omega: f6
     lr.max(0.0) * ndf_ggx(alpha2, r.dot(h)) * omega * 0.25
 }
 
-/// One prefiltered texel t of level k from the pooled chain: (value, Σw).
+/// One prefiltered texel t of level k from the pooled chain (its source level): (value, Σw).
 pub fn prefilter_texel(chain: &Chain, pooled: &[f64], k: usize, t: usize) -> ([f64; 3], f64) {
     let res = chain.levels[k];
+    let (src, sres) = (chain.source[k], chain.levels[chain.source[k]]);
     let a2 = chain.roughness[k].powi(4);
     let r = texel_dir(t / (res * res), t % res, (t / res) % res, res);
     let (mut col, mut ws) = ([0.0; 3], 0.0);
-    for s in 0..6 * res * res {
-        let (x, y) = (s % res, (s / res) % res);
+    for s in 0..6 * sres * sres {
+        let (x, y) = (s % sres, (s / sres) % sres);
         let w = prefilter_weight(
-            texel_dir(s / (res * res), x, y, res),
+            texel_dir(s / (sres * sres), x, y, sres),
             r,
             a2,
             chain.cos_cut[k],
-            texel_solid_angle(x as u32, y as u32, res as u32),
+            texel_solid_angle(x as u32, y as u32, sres as u32),
         );
         if w != 0.0 {
-            let o = chain.offsets[k] + s;
+            let o = chain.offsets[src] + s;
             (0..3).for_each(|c| col[c] += w * pooled[3 * o + c]);
             ws += w;
         }
@@ -211,15 +216,16 @@ pub fn build_mips(resolution: u32, base: &[f64]) -> Mips {
     let mut maps = vec![0.0; 3 * chain.total_texels];
     let mut wsum = vec![0.0; chain.diffuse_offset];
     for k in 0..chain.levels.len() {
-        let res = chain.levels[k];
-        let (dirs, omega) = level_tables(res);
+        let (dirs, _) = level_tables(chain.levels[k]);
+        let (src, sres) = (chain.source[k], chain.levels[chain.source[k]]);
+        let (sdirs, omega) = level_tables(sres);
         let a2 = chain.roughness[k].powi(4);
         for (t, &r) in dirs.iter().enumerate() {
             let (mut col, mut ws) = ([0.0; 3], 0.0);
-            for (s, &l) in dirs.iter().enumerate() {
-                let w = prefilter_weight(l, r, a2, chain.cos_cut[k], omega[s % (res * res)]);
+            for (s, &l) in sdirs.iter().enumerate() {
+                let w = prefilter_weight(l, r, a2, chain.cos_cut[k], omega[s % (sres * sres)]);
                 if w != 0.0 {
-                    let o = chain.offsets[k] + s;
+                    let o = chain.offsets[src] + s;
                     (0..3).for_each(|c| col[c] += w * pooled[3 * o + c]);
                     ws += w;
                 }
@@ -243,15 +249,16 @@ pub fn build_mips_backward(mips: &Mips, grad_maps: &[f64]) -> Vec<f64> {
     let ch = &mips.chain;
     let mut gp = vec![0.0; 3 * ch.diffuse_offset];
     for k in 0..ch.levels.len() {
-        let res = ch.levels[k];
-        let (dirs, omega) = level_tables(res);
+        let (dirs, _) = level_tables(ch.levels[k]);
+        let (src, sres) = (ch.source[k], ch.levels[ch.source[k]]);
+        let (sdirs, omega) = level_tables(sres);
         let a2 = ch.roughness[k].powi(4);
         for (t, &r) in dirs.iter().enumerate() {
             let o = ch.offsets[k] + t;
-            for (s, &l) in dirs.iter().enumerate() {
-                let w = prefilter_weight(l, r, a2, ch.cos_cut[k], omega[s % (res * res)]);
+            for (s, &l) in sdirs.iter().enumerate() {
+                let w = prefilter_weight(l, r, a2, ch.cos_cut[k], omega[s % (sres * sres)]);
                 if w != 0.0 {
-                    (0..3).for_each(|c| gp[3 * (ch.offsets[k] + s) + c] += w / mips.wsum[o] * grad_maps[3 * o + c]);
+                    (0..3).for_each(|c| gp[3 * (ch.offsets[src] + s) + c] += w / mips.wsum[o] * grad_maps[3 * o + c]);
                 }
             }
         }

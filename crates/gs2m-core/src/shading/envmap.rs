@@ -20,7 +20,12 @@
 //! prefilter's lobe cut-off is the reference's (99 % of ∫D dθ over [0, π/2], 10⁶ samples), applied
 //! to L·R, and its texel bounds are a conservative analytic box per face (a geodesic polygon
 //! around the cap), not pre-computed tables. Bilinear lookups clamp inside a face (no seam
-//! filtering).
+//! filtering). A level whose lobe is wide reads a coarser pooled level instead of its own (the
+//! coarsest whose texels still put [`MIN_CAP_TEXELS`] across the cap's radius, see
+//! [`source_levels`]): the cost of a level is its texels × the cap's texels, so the wide lobes of
+//! the rough levels dominated (0.34 s of a 0.43 s rebuild at R = 64 on lavapipe) while a lobe tens
+//! of degrees wide gains nothing from finer input texels. The reference filters every level from
+//! itself.
 
 use bytemuck::{Pod, Zeroable};
 
@@ -43,6 +48,9 @@ pub const LOBE_CUTOFF: f64 = 0.99;
 pub const CUTOFF_SAMPLES: usize = 1_000_000;
 /// Vertices of the geodesic polygon bounding a lobe (mirrors `CAP_SAMPLES` in envmap.wgsl).
 pub const CAP_SAMPLES: u32 = 16;
+/// A level is prefiltered from the coarsest pooled level with at least this many texel widths
+/// (π/2 / resolution) across its lobe's cut-off radius.
+pub const MIN_CAP_TEXELS: f64 = 6.0;
 
 /// `EnvParams` of cube.wgsl, byte for byte.
 #[repr(C)]
@@ -56,7 +64,7 @@ pub(crate) struct EnvParams {
     pub width: u32,
     pub height: u32,
     pub pad: u32,
-    /// Per level: R_k, first texel, first Ω entry, 0.
+    /// Per level: R_k, first texel, first Ω entry, source level.
     pub lv: [[u32; 4]; MAX_LEVELS],
     /// Per level: cos θ_cut, α², tan of the bounding radius, roughness.
     pub lobe: [[f32; 4]; MAX_LEVELS],
@@ -87,6 +95,23 @@ pub fn level_resolutions(resolution: u32) -> Vec<u32> {
         v.push(last / 2);
     }
     v
+}
+
+/// The pooled level each prefiltered level reads: itself, or the coarsest level s ≥ k whose texels
+/// still put [`MIN_CAP_TEXELS`] across the lobe's radius acos(`cos_cut[k]`).
+pub fn source_levels(levels: &[u32], cos_cut: &[f64]) -> Vec<usize> {
+    (0..levels.len())
+        .map(|k| {
+            let theta = cos_cut[k].clamp(-1.0, 1.0).acos();
+            let mut s = k;
+            while s + 1 < levels.len()
+                && theta * f64::from(levels[s + 1]) / std::f64::consts::FRAC_PI_2 >= MIN_CAP_TEXELS
+            {
+                s += 1;
+            }
+            s
+        })
+        .collect()
 }
 
 /// GGX roughness of each of `num_levels` prefiltered levels.
@@ -219,6 +244,8 @@ pub struct EnvMips {
     pub roughness: Vec<f64>,
     /// cos θ_cut of each level's lobe.
     pub cos_cut: Vec<f64>,
+    /// The pooled level each prefiltered level reads ([`source_levels`]).
+    pub source: Vec<usize>,
     /// First texel of the irradiance map in `maps` (after the levels).
     pub diffuse_offset: u32,
     /// Texels in `maps`: every level plus the 6·16² irradiance map.
@@ -246,6 +273,7 @@ impl EnvMips {
         let l = levels.len();
         let roughness = level_roughness(l);
         let cos_cut: Vec<f64> = roughness.iter().map(|&r| lobe_cutoff(r)).collect();
+        let source = source_levels(&levels, &cos_cut);
         let mut p = EnvParams::zeroed();
         let (mut texel, mut om) = (0u32, 0u32);
         let mut offsets = Vec::with_capacity(l);
@@ -253,7 +281,7 @@ impl EnvMips {
         let widen = (std::f64::consts::PI / f64::from(CAP_SAMPLES)).cos();
         for (k, &res) in levels.iter().enumerate() {
             offsets.push(texel);
-            p.lv[k] = [res, texel, om, 0];
+            p.lv[k] = [res, texel, om, source[k] as u32];
             let c = cos_cut[k];
             let tan_b = if c > 1e-6 { (1.0 - c * c).max(0.0).sqrt() / c / widen } else { 1e30 };
             p.lobe[k] = [c as f32, roughness[k].powi(4) as f32, tan_b as f32, roughness[k] as f32];
@@ -284,6 +312,7 @@ impl EnvMips {
             offsets,
             roughness,
             cos_cut,
+            source,
             diffuse_offset,
             total_texels,
             pooled: ctx.buffer_zeroed::<f32>("env pooled", 3 * diffuse_offset as usize)?,
@@ -382,7 +411,8 @@ pub fn build_mips(ctx: &GpuContext, enc: &mut wgpu::CommandEncoder, env: &EnvMap
 /// Records the transpose of [`build_mips`]: `mips.grad_maps` (dL/d prefiltered levels and
 /// irradiance, as left by `shade_backward`) → ADDED into `grad_base` (`[6, R, R, 3]`). Uses the
 /// `wsum` of the last [`build_mips`] (the weights do not depend on the texels) and overwrites
-/// `mips.grad_pooled`. The pooling's adjoint is exact (¼ of the parent's gradient per texel).
+/// `mips.grad_pooled` (every level's transpose adds into its source level, the irradiance's into
+/// the coarsest). The pooling's adjoint is exact (¼ of the parent's gradient per texel).
 pub fn build_mips_backward(
     ctx: &GpuContext,
     enc: &mut wgpu::CommandEncoder,
@@ -398,6 +428,7 @@ pub fn build_mips_backward(
         &[&env.base, &mips.grad_maps, &mips.grad_pooled],
     )?;
     let l = mips.levels.len();
+    enc.clear_buffer(&mips.grad_pooled, 0, None);
     for k in 0..l {
         let b = [
             ("ep", mips.params(k)?),
@@ -406,7 +437,8 @@ pub fn build_mips_backward(
             ("omega", &mips.omega),
             ("grad_pooled", &mips.grad_pooled),
         ];
-        record(ctx, enc, &spec("env_prefilter_backward"), &b, Work::Threads(texels(mips.levels[k])))?;
+        let src = mips.levels[mips.source[k]];
+        record(ctx, enc, &spec("env_prefilter_backward"), &b, Work::Threads(texels(src)))?;
     }
     let b = [
         ("ep", mips.params(l - 1)?),

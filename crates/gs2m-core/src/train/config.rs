@@ -112,9 +112,9 @@ pub struct TrainConfig {
     /// Learning rate of the environment cubemap texels (its own Adam, ε = 1e-8).
     pub lr_envmap: f32,
     /// Face resolution of the environment cubemap (16·2ᵏ). The paper uses 512; 32 keeps the
-    /// per-iteration prefilter of the wide GGX lobes cheap on a CPU adapter (measured on lavapipe:
-    /// 0.9 s per iteration at 64, 0.16 s at 32, for 6·32² mirror-level texels of 2.8°, enough for
-    /// images of a few hundred pixels). Raise it on a GPU for large photos.
+    /// per-iteration rebuild of the prefiltered maps and its transpose cheap on a CPU adapter
+    /// (measured on lavapipe: 0.23 s at 32, 0.64 s at 64, 1.4–2 s at 128), with mirror-level texels
+    /// of 2.8°, enough for images of a few hundred pixels. Raise it on a GPU for large photos.
     pub envmap_resolution: u32,
 }
 
