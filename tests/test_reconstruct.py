@@ -120,6 +120,7 @@ def test_materials_give_brdf_maps_the_light_and_a_pbr_coloured_mesh(tmp_path):
     wd = tmp_path / "m_gs2m"
     assert result.report["training"]["materials"].startswith("on (λ_ref 0.8")
     assert result.trainer.config.materials and result.trainer.config.lambda_ref == pytest.approx(0.8)
+    assert result.trainer.shaded  # the material stage ran: the maps and the mesh show the PBR image
     for name in ("albedo", "roughness", "metallic", "diffuse", "specular", "render"):
         assert (wd / "maps" / "r_000" / f"{name}.png").is_file(), name
     assert (wd / "envmap.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

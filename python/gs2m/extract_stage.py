@@ -49,8 +49,6 @@ def extract_stage(trainer: Trainer, inputs: Inputs, workdir: Union[str, Path], *
     preview_rows, picks = [], set(np.linspace(0, n - 1, min(4, n)).round().astype(int).tolist())
     mse = []
     maps = workdir / "maps"
-    cfg = trainer.config
-    shaded = cfg.materials and trainer.iteration > cfg.material_from_iter
     bar = run.bar(n, "extract: render", unit="view")
     for i, cam in enumerate(data.cameras):
         out = trainer.render(cam)
@@ -59,7 +57,7 @@ def extract_stage(trainer: Trainer, inputs: Inputs, workdir: Union[str, Path], *
         if data.masks is not None:
             ok &= data.masks[i] > 0.5
             target = target * data.masks[i][..., None]  # composited over the black training background
-        color = np.clip(out["pbr" if shaded else "color"], 0.0, 1.0)
+        color = np.clip(out["pbr" if trainer.shaded else "color"], 0.0, 1.0)
         mse.append(float(np.mean((color - target) ** 2)))
         depths.append(np.where(ok, out["depth"], 0.0).astype(np.float32))
         colors.append(to_uint8(color))

@@ -62,7 +62,7 @@ def _render_views(trainer: Any, masks: Any) -> tuple[list, list, list, list]:
         if given is not None:
             ok &= np.asarray(given[i]) > 0.5
         depths.append(out["depth"])
-        colors.append(np.clip(out["color"], 0.0, 1.0))
+        colors.append(np.clip(out["pbr" if trainer.shaded else "color"], 0.0, 1.0))
         valid.append(ok)
     return depths, cams, colors, valid
 

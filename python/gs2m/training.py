@@ -162,6 +162,12 @@ class Trainer:
         """Gaussians in the scene now."""
         return self._core.num_gaussians
 
+    @property
+    def shaded(self) -> bool:
+        """Whether the material stage has run: from then on the PBR image (``render(...)["pbr"]``)
+        is what the training fits, and the SH colour no longer trains."""
+        return bool(self.config.materials and self.iteration > self.config.material_from_iter)
+
     def step(self) -> dict:
         """Run one iteration.
 
