@@ -89,7 +89,7 @@ fn main() {
                 width: size,
                 height: size,
             };
-            let opts = RenderOptions::default();
+            let opts = RenderOptions { observe: false, ..Default::default() }; // as training renders
             let pixels = (size * size) as usize;
             let grads = GBufferGrads { color: vec![1e-3; pixels * 3], depth: vec![1e-4; pixels], ..Default::default() };
             let v = ctx.buffer_from("v", &grads.pack(pixels, 0).unwrap()).unwrap();
@@ -135,11 +135,24 @@ fn main() {
             let evals = isects as f64 * 256.0;
             println!("{n:>7} {:>9} {isects:>9} | {project:>8.2} {sort_bin:>8.2} {raster:>8.2} {fwd:>8.2} | {bwd_raster:>8.2} {bwd_rest:>8.2} {bwd:>8.2} | {:>9.1} {:>6.2}",
                 format!("{size}x{size}"), evals / (raster * 1e-3) / 1e6, bwd / fwd);
+            // The visibility counts (trim renders, `GBuffer::visible`): the same render with the
+            // rasterizer's atomics on, interleaved with it off so that load drift cancels.
+            let (mut on, mut off) = (vec![], vec![]);
+            for _ in 0..REPEATS {
+                for (observe, out) in [(true, &mut on), (false, &mut off)] {
+                    render::render(&ctx, &g, &camera, &RenderOptions { observe, ..Default::default() }).unwrap();
+                    ctx.finish("forward").unwrap();
+                    let r: f64 =
+                        ctx.take_timings().unwrap().iter().filter(|(l, _)| l == "rasterize").map(|x| x.1).sum();
+                    out.push(r);
+                }
+            }
             println!(
-                "{:>29} wall-clock incl. host: forward {:.1} ms, backward {:.1} ms",
+                "{:>29} wall-clock incl. host: forward {:.1} ms, backward {:.1} ms; rasterize with visibility counts {:.2}× without",
                 "",
                 median(wall.0),
-                median(wall.1)
+                median(wall.1),
+                median(on) / median(off)
             );
         }
     }

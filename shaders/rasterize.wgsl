@@ -1,5 +1,6 @@
 // rasterize.wgsl — front-to-back alpha blending of the G-buffer, one 16×16 tile per workgroup.
-// Constants from the composer: NUM_FEATURES (F). Channels blended: the 7 geometry channels from
+// Constants from the composer: NUM_FEATURES (F), OBSERVE (1: count into `observe`, the only
+// global atomics here; 0: leave it untouched). Channels blended: the 7 geometry channels from
 // `project` (colour, camera normal, plane distance) followed by the F per-Gaussian features.
 //
 // G-buffer `gbuffer` [H, W, NUM_CH + 3]: channels (colour incl. background), alpha, unbiased depth,
@@ -98,7 +99,7 @@ fn rasterize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_in
             for (var c = 0u; c < NUM_FEATURES; c++) {
                 feat[c] += features[NUM_FEATURES * g + c] * w;
             }
-            if t > 0.5 {
+            if OBSERVE != 0u && t > 0.5 {
                 atomicAdd(&observe[g], 1u);
             }
             t = next_t;

@@ -491,6 +491,22 @@ fn culled_gaussians_do_not_change_the_image() {
 }
 
 #[test]
+fn skipping_the_visibility_counts_changes_nothing_else() {
+    let ctx = common::gpu();
+    let case = Case::new(71, SIZES[1], 300, 2, None, None);
+    let (g, counted) = case.render(&ctx);
+    let opts = RenderOptions { observe: false, ..case.options() };
+    let skipped = render::render(&ctx, &g, &case.camera(), &opts).unwrap();
+    let (a, b) = (GBuffer::read(&ctx, &counted).unwrap(), GBuffer::read(&ctx, &skipped).unwrap());
+    assert!(a.visible.iter().any(|&v| v > 0), "the scene must have visible Gaussians");
+    assert!(b.visible.iter().all(|&v| v == 0), "observe = false leaves the counts at zero");
+    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    for (x, y) in [(&a.color, &b.color), (&a.depth, &b.depth), (&a.alpha, &b.alpha), (&a.features, &b.features)] {
+        assert_eq!(bits(x), bits(y));
+    }
+}
+
+#[test]
 fn bad_inputs_are_errors_naming_the_argument() {
     let ctx = common::gpu();
     let case = Case::new(80, SIZES[0], 10, 0, None, None);

@@ -52,7 +52,7 @@ fn inputs<'a>(
             num_features,
         },
         camera: camera(k, viewmat, width, height)?,
-        opts: RenderOptions { near, far, background },
+        opts: RenderOptions { near, far, background, observe: true },
     })
 }
 

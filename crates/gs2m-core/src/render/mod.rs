@@ -25,6 +25,10 @@ fn featured(source: &'static str, entry: &'static str, features: u32) -> KernelS
     KernelSpec::new(source, entry).with("NUM_FEATURES", features)
 }
 
+fn rasterize_spec(features: u32, observe: bool) -> KernelSpec {
+    featured(shaders::RASTERIZE, "rasterize", features).with("OBSERVE", u32::from(observe))
+}
+
 /// Every render kernel variant (for validation tests).
 pub fn kernel_specs() -> Vec<KernelSpec> {
     let mut all = vec![
@@ -36,7 +40,9 @@ pub fn kernel_specs() -> Vec<KernelSpec> {
         spec(shaders::BIN, "bin_ranges"),
     ];
     for f in 0..=MAX_FEATURES as u32 {
-        all.push(featured(shaders::RASTERIZE, "rasterize", f));
+        for observe in [false, true] {
+            all.push(rasterize_spec(f, observe));
+        }
         for entry in ["rasterize_backward_prep", "rasterize_backward", "rasterize_backward_gather"] {
             all.push(featured(shaders::RASTERIZE_BACKWARD, entry, f));
         }
@@ -50,7 +56,7 @@ pub struct RenderState {
     pub params: RenderParams,
     /// `[H, W, 7 + F + 3]`: channels, alpha, depth, replay count.
     pub gbuffer: wgpu::Buffer,
-    /// `[N]` pixels each Gaussian was blended into while T > 0.5.
+    /// `[N]` pixels each Gaussian was blended into while T > 0.5 (zeros unless `observe`).
     pub observe: wgpu::Buffer,
     /// `[N, 8]` projected splats (mean2d, conic, opacity, z, radius).
     pub splats: wgpu::Buffer,
@@ -160,7 +166,7 @@ pub fn render(ctx: &GpuContext, scene: &GaussianBuffers, camera: &Camera, opts: 
     record(
         ctx,
         &mut enc,
-        &featured(shaders::RASTERIZE, "rasterize", f),
+        &rasterize_spec(f, opts.observe),
         &[
             ("params", &uniform),
             ("tile_ranges", &tile_ranges),

@@ -50,11 +50,15 @@ pub struct RenderOptions {
     pub far: f32,
     /// Composited into the colour channels only; `None` means none (black).
     pub background: Option<[f32; 3]>,
+    /// Count, per Gaussian, the pixels it is blended into while T > 0.5 (`RenderState::observe`,
+    /// `GBuffer::visible`). Off, the rasterizer skips its only global atomics (training renders
+    /// do not read them).
+    pub observe: bool,
 }
 
 impl Default for RenderOptions {
     fn default() -> Self {
-        Self { near: 0.01, far: 1e10, background: None }
+        Self { near: 0.01, far: 1e10, background: None, observe: true }
     }
 }
 

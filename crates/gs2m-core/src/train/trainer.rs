@@ -243,7 +243,8 @@ impl Trainer {
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         self.params.activate(&ctx, &mut enc)?;
         ctx.queue.submit([enc.finish()]);
-        let opts = RenderOptions { background: Some(background), ..Default::default() };
+        // The step reads no visibility counts (the trim renders its own), so the atomics are skipped.
+        let opts = RenderOptions { background: Some(background), observe: false, ..Default::default() };
         let scene = &self.params.render;
         let state = render::render(&ctx, scene, &camera, &opts)?;
         let render_view = |n: Option<usize>| -> Result<Option<(usize, render::RenderState)>> {
