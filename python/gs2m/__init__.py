@@ -13,7 +13,7 @@ from .datasets import Dataset, load_dataset
 from .devices import adapter_info, list_adapters
 from .errors import AdapterError, DeviceLostError, GpuError, GpuMemoryError, InputError, SfmError
 from .mesh import evaluate, extract_mesh
-from .metrics import evaluate_views
+from .metrics import DtuProtocol, evaluate_views
 from .reconstruct import Result, reconstruct
 from .rendering import render, render_backward
 from .training import TrainConfig, Trainer
@@ -31,6 +31,7 @@ __all__ = [
     "Trainer",
     "extract_mesh",
     "evaluate",
+    "DtuProtocol",
     "evaluate_views",
     "reconstruct",
     "Result",

@@ -2,7 +2,8 @@
 
 ``extract_mesh`` is also a stand-alone RGB-D fusion tool: it takes z-depth maps, optional colours
 and masks, and pinhole cameras (OpenCV axes, world-to-camera ``viewmat``, pixel centres at +0.5).
-``evaluate`` compares a mesh with a reference by symmetric Chamfer distance and F1.
+``evaluate`` compares a mesh with a reference by symmetric Chamfer distance and F1, or with DTU's
+ground-truth points by the DTU MVS 2014 protocol (``dtu=gs2m.DtuProtocol(...)``).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import numpy as np
 
 from . import _core
 from .errors import InputError
+from .metrics import DtuProtocol
 
 __all__ = ["extract_mesh", "evaluate"]
 
@@ -209,28 +211,57 @@ def evaluate(
     threshold: Optional[float] = None,
     samples: int = 200_000,
     seed: int = 0,
+    dtu: Optional[DtuProtocol] = None,
 ) -> dict[str, float]:
-    """Symmetric Chamfer distance and F1 of a mesh against a reference (``gs2m.metrics.chamfer``).
+    """Symmetric Chamfer distance and F1 of a mesh against a reference, or DTU's protocol.
+
+    Plain mode (``dtu=None``, ``gs2m.metrics.chamfer``): ``samples`` points are sampled on each
+    mesh and compared nearest to nearest.
+
+    DTU mode (``dtu=gs2m.DtuProtocol(obs_mask="ObsMask24_10.mat", plane="Plane24.mat")``,
+    ``gs2m.metrics.dtu_chamfer``): the DTU MVS 2014 evaluation as jzhangbs's DTUeval-python
+    ``eval.py`` runs it (the ``eval_dtu`` of NeuS / 2DGS / PGSR): the mesh is sampled densely
+    and thinned to 0.2 mm spacing, the points outside the observation mask are dropped,
+    accuracy is the mean distance to ``gt`` (``stl{scan:03}_total.ply``) below 20 mm,
+    completeness the mean distance of ``gt``'s points above the ground plane to the mesh's
+    points below 20 mm, and overall their mean. The mesh must be in DTU's world frame (mm): map
+    a mesh from the normalised frame of ``cameras_sphere.npz`` back with its ``scale_mat``
+    first. ``samples`` is not used there.
+
+    Example:
+        >>> gs2m.evaluate("mesh_world.ply", "Points/stl/stl024_total.ply",  # doctest: +SKIP
+        ...               dtu=gs2m.DtuProtocol("ObsMask/ObsMask24_10.mat", "ObsMask/Plane24.mat"))["overall"]
 
     Args:
-        mesh: the evaluated mesh: a ``trimesh.Trimesh``, a ``(vertices, faces)`` tuple or a path.
-        gt: the reference mesh, same kinds.
+        mesh: the evaluated mesh: a ``trimesh.Trimesh``, a ``(vertices, faces)`` tuple or a path;
+            with ``dtu`` also a point cloud (``(N, 3)`` array, ``trimesh.PointCloud``, PLY of points).
+        gt: the reference mesh, same kinds; with ``dtu``, DTU's ground-truth points (a path, an
+            ``(N, 3)`` array or anything with ``vertices``).
         threshold: distance for precision / recall / F1; None uses 0.5 % of ``gt``'s bounding-box
             diagonal.
-        samples: points sampled on each mesh (area-weighted).
-        seed: sampling seed (a mesh against itself gives exactly 0).
+        samples: points sampled on each mesh (area-weighted; plain mode only).
+        seed: sampling seed (a mesh against itself gives exactly 0); in DTU mode the seed of the
+            down-sampling shuffle.
+        dtu: a ``gs2m.DtuProtocol`` (the ``ObsMask{scan}_10.mat`` and ``Plane{scan}.mat`` files,
+            and the script's ``downsample_density`` 0.2, ``patch_size`` 60, ``max_dist`` 20).
 
     Returns:
         dict of floats: ``accuracy`` (mean distance mesh → gt), ``completeness`` (gt → mesh),
         ``chamfer`` (their mean), ``precision``, ``recall``, ``f1`` and the ``threshold`` used.
+        DTU mode adds ``overall`` (= ``chamfer``; all distances in mm), ``num_points``,
+        ``num_gt_points``, ``accuracy_outliers`` and ``completeness_outliers`` (the fractions at
+        or beyond ``max_dist``, left out of the means).
 
     Raises:
         InputError: a missing or unreadable file, a mesh without faces, ``samples`` < 1 or
-            ``threshold`` <= 0.
+            ``threshold`` <= 0; in DTU mode a missing or damaged ``.mat`` file (the message names
+            it) or a mesh not in DTU's world frame.
     """
-    from .metrics import chamfer
+    from .metrics import chamfer, dtu_chamfer
 
     for what, m in (("mesh", mesh), ("gt", gt)):
         if isinstance(m, (str, Path)) and not Path(m).is_file():
             raise InputError(f"{what}: mesh file {m} does not exist; check the path")
+    if dtu is not None:
+        return dtu_chamfer(mesh, gt, dtu, threshold=threshold, seed=seed)
     return chamfer(mesh, gt, samples=samples, threshold=threshold, seed=seed)
