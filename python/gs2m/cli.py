@@ -39,14 +39,30 @@ def _evaluate(args: argparse.Namespace) -> int:
 
     from .mesh import evaluate
 
+    from .metrics import DtuProtocol
+
     for what, path in (("mesh", args.mesh), ("--gt", args.gt)):
         if not Path(path).is_file():
             print(f"gs2m: error: {what} file {path} does not exist; check the path", file=sys.stderr)
             return 2
-    r = evaluate(args.mesh, args.gt, threshold=args.threshold, samples=args.samples)
-    print(f"{'metric':<14}{'value':>12}")
-    for key in ("accuracy", "completeness", "chamfer", "precision", "recall", "f1", "threshold"):
-        print(f"{key:<14}{r[key]:>12.6f}")
+    if (args.dtu_obs_mask is None) != (args.dtu_plane is None):
+        print("gs2m: error: the DTU protocol needs both --dtu-obs-mask ObsMask{scan}_10.mat and "
+              "--dtu-plane Plane{scan}.mat", file=sys.stderr)
+        return 2
+    dtu = None if args.dtu_obs_mask is None else DtuProtocol(args.dtu_obs_mask, args.dtu_plane)
+    try:
+        r = evaluate(args.mesh, args.gt, threshold=args.threshold, samples=args.samples, dtu=dtu)
+    except InputError as e:
+        print(f"gs2m: error: {e}", file=sys.stderr)
+        return 2
+    keys = ["accuracy", "completeness", "chamfer", "precision", "recall", "f1", "threshold"]
+    if dtu is not None:
+        keys[2:3] = ["overall"]
+        keys += ["num_points", "num_gt_points", "accuracy_outliers", "completeness_outliers"]
+    print(f"{'metric':<22}{'value':>14}")
+    for key in keys:
+        value = r[key]
+        print(f"{key:<22}{value:>14d}" if isinstance(value, int) else f"{key:<22}{value:>14.6f}")
     return 0
 
 
@@ -122,11 +138,19 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     devices = sub.add_parser("devices", help="list the GPU adapters gs2m can use")
     devices.add_argument("--adapter", default=None, help="auto, cpu or part of an adapter name (default: $GS2M_ADAPTER or auto)")
     devices.set_defaults(run=_devices)
-    ev = sub.add_parser("evaluate", help="Chamfer distance and F1 of a mesh against a reference mesh")
-    ev.add_argument("mesh", help="the evaluated mesh (PLY, OBJ, ...)")
-    ev.add_argument("--gt", required=True, help="the reference mesh")
+    ev = sub.add_parser(
+        "evaluate", help="Chamfer distance and F1 of a mesh against a reference mesh, or DTU's protocol",
+        description="Chamfer distance and F1 of a mesh against a reference mesh. With --dtu-obs-mask and "
+        "--dtu-plane: the DTU MVS 2014 evaluation as DTUeval-python runs it (accuracy, completeness, overall in "
+        "mm; --gt is stl{scan:03}_total.ply and the mesh must be in DTU's world frame).",
+    )
+    ev.add_argument("mesh", help="the evaluated mesh (PLY, OBJ, ...); with the DTU files also a PLY of points")
+    ev.add_argument("--gt", required=True, help="the reference mesh; with the DTU files, Points/stl/stl{scan:03}_total.ply")
+    ev.add_argument("--dtu-obs-mask", default=None, metavar="MAT",
+                    help="DTU's ObsMask/ObsMask{scan}_10.mat: evaluate with the DTU protocol (needs --dtu-plane)")
+    ev.add_argument("--dtu-plane", default=None, metavar="MAT", help="DTU's ObsMask/Plane{scan}.mat (ground plane)")
     ev.add_argument("--threshold", type=float, default=None, help="F1 distance (default: 0.5%% of the reference's bounding-box diagonal)")
-    ev.add_argument("--samples", type=int, default=200_000, help="points sampled on each mesh (default 200000)")
+    ev.add_argument("--samples", type=int, default=200_000, help="points sampled on each mesh (default 200000; not used by the DTU protocol)")
     ev.set_defaults(run=_evaluate)
     _add_reconstruct(sub)
     args = parser.parse_args(argv)
