@@ -1,5 +1,6 @@
 // bin.wgsl — tile binning: depth keys, per-Gaussian tile counts, intersection emission, tile ranges.
-// Count and emit call the same `tile_rect` on the same stored values, so they agree by construction.
+// Count and emit walk the same `tile_rect` and keep the tiles `tile_hit` accepts, on the same
+// stored values, so they agree by construction.
 
 @group(0) @binding(0) var<uniform> params: RenderParams;
 @group(0) @binding(1) var<storage, read> splats: array<f32>;              // [N, SPLAT_STRIDE]
@@ -41,8 +42,18 @@ fn bin_count(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgro
     if k >= params.num_gaussians {
         return;
     }
-    let r = rect_of(gid_from_rank[k]);
-    tile_counts[k] = (r.z - r.x) * (r.w - r.y);
+    let g = gid_from_rank[k];
+    let r = rect_of(g);
+    let o = SPLAT_STRIDE * g;
+    let mean = vec2<f32>(splats[o], splats[o + 1u]);
+    let conic = vec3<f32>(splats[o + 2u], splats[o + 3u], splats[o + 4u]);
+    var count = 0u;
+    for (var ty = r.y; ty < r.w; ty++) {
+        for (var tx = r.x; tx < r.z; tx++) {
+            count += u32(tile_hit(mean, conic, splats[o + 5u], vec2<u32>(tx, ty)));
+        }
+    }
+    tile_counts[k] = count;
 }
 
 // Intersections of rank k occupy offsets[k]..offsets[k+1], in depth order across ranks.
@@ -54,11 +65,14 @@ fn bin_emit(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgrou
     }
     let g = gid_from_rank[k];
     let r = rect_of(g);
+    let o = SPLAT_STRIDE * g;
+    let mean = vec2<f32>(splats[o], splats[o + 1u]);
+    let conic = vec3<f32>(splats[o + 2u], splats[o + 3u], splats[o + 4u]);
     var slot = offsets[k];
     let end = offsets[k + 1u];
     for (var ty = r.y; ty < r.w; ty++) {
         for (var tx = r.x; tx < r.z; tx++) {
-            if slot < end {
+            if slot < end && tile_hit(mean, conic, splats[o + 5u], vec2<u32>(tx, ty)) {
                 tile_keys[slot] = ty * params.tile_count.x + tx;
                 isect_slots[slot] = slot;
                 gid_from_slot[slot] = g;

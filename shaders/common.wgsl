@@ -61,6 +61,34 @@ fn tile_rect(mean2d: vec2<f32>, radius: f32, tiles: vec2<u32>) -> vec4<u32> {
 }
 
 // Camera ray through a pixel centre, z = 1 (unbiased depth divides by its dot with the normal).
+// Slack on the tile test below (in the conic's quadratic form, ≈ 0.5 % of alpha): a tile it
+// keeps although no pixel reaches ALPHA_MIN costs an idle intersection; one it dropped would
+// change the image, so rounding must only ever keep.
+const TILE_HIT_SLACK: f32 = 0.01;
+
+// Whether a splat reaches alpha ≥ ALPHA_MIN at some pixel centre of tile (tx, ty): the minimum of
+// q(d) = A·dx² + 2B·dx·dy + C·dy² over the rectangle of the tile's pixel centres (the mean, when
+// inside; otherwise the best point of the nearest edge) against 2·ln(opacity / ALPHA_MIN). Count
+// and emission call it on the same stored inputs, so they agree by construction.
+fn tile_hit(mean2d: vec2<f32>, conic: vec3<f32>, opacity: f32, tile: vec2<u32>) -> bool {
+    let lo = vec2<f32>(tile * TILE_SIZE) + 0.5 - mean2d;
+    let hi = lo + f32(TILE_SIZE - 1u);
+    let thr = 2.0 * log(opacity / ALPHA_MIN) + TILE_HIT_SLACK;
+    if all(lo <= vec2<f32>(0.0)) && all(hi >= vec2<f32>(0.0)) {
+        return thr >= 0.0;
+    }
+    var q = 1e30;
+    for (var e = 0u; e < 2u; e++) {
+        let x = select(lo.x, hi.x, e == 1u);
+        let y = clamp(-conic.y * x / conic.z, lo.y, hi.y);
+        q = min(q, conic.x * x * x + 2.0 * conic.y * x * y + conic.z * y * y);
+        let y2 = select(lo.y, hi.y, e == 1u);
+        let x2 = clamp(-conic.y * y2 / conic.x, lo.x, hi.x);
+        q = min(q, conic.x * x2 * x2 + 2.0 * conic.y * x2 * y2 + conic.z * y2 * y2);
+    }
+    return q <= thr;
+}
+
 fn pixel_ray(params: RenderParams, pixel: vec2<u32>) -> vec3<f32> {
     let p = (vec2<f32>(pixel) + 0.5 - params.principal) / params.focal;
     return vec3<f32>(p, 1.0);

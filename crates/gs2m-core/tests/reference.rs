@@ -160,8 +160,9 @@ fn gaussians_outside_near_far_or_transparent_are_culled_with_zero_gradients() {
     }
 }
 
+/// A splat wide enough to reach every tile of its rect.
 fn splat(depth: f64, radius: u32, rect: [u32; 4]) -> Projected {
-    Projected { mean2d: [0.0; 2], conic: [1.0, 0.0, 1.0], depth, radius, rect, opacity: 0.5, channels: vec![0.0; 7] }
+    Projected { mean2d: [0.0; 2], conic: [1e-6, 0.0, 1e-6], depth, radius, rect, opacity: 0.5, channels: vec![0.0; 7] }
 }
 
 #[test]
@@ -177,6 +178,46 @@ fn tile_lists_order_by_depth_then_index() {
     ];
     let want: Vec<Vec<u32>> = vec![vec![3, 0, 2], vec![1, 0, 2], vec![1, 2], vec![3, 2], vec![1, 2], vec![5, 1, 2]];
     assert_eq!(r::tile_lists(&p, &cam), want);
+}
+
+/// The tile test against brute force over the tile's 256 pixel centres, on random ellipses.
+#[test]
+fn tile_test_keeps_exactly_the_tiles_a_pixel_can_reach() {
+    let mut rng = r::SplitMix64::new(8);
+    let (mut kept, mut dropped) = (0, 0);
+    for _ in 0..400 {
+        let (sx, sy, angle) = (rng.uniform(0.5, 30.0), rng.uniform(0.5, 4.0), rng.uniform(0.0, std::f64::consts::PI));
+        let (c, s) = (angle.cos(), angle.sin());
+        // Covariance R·diag(sx², sy²)·Rᵀ and its inverse (the conic).
+        let (a, b, d) =
+            (c * c * sx * sx + s * s * sy * sy, c * s * (sx * sx - sy * sy), s * s * sx * sx + c * c * sy * sy);
+        let det = a * d - b * b;
+        let p = Projected {
+            mean2d: [rng.uniform(-20.0, 68.0), rng.uniform(-20.0, 68.0)],
+            conic: [d / det, -b / det, a / det],
+            opacity: rng.uniform(0.01, 1.0),
+            ..splat(1.0, 5, [0, 0, 3, 3])
+        };
+        let thr = 2.0 * (p.opacity / r::ALPHA_MIN).ln() + r::rasterize::TILE_HIT_SLACK;
+        for (tx, ty) in (0..3).flat_map(|y| (0..3).map(move |x| (x, y))) {
+            let margin = r::rasterize::tile_hit_margin(&p, tx, ty);
+            let best = (0..256)
+                .map(|i| {
+                    let dx = (tx * 16 + i % 16) as f64 + 0.5 - p.mean2d[0];
+                    let dy = (ty * 16 + i / 16) as f64 + 0.5 - p.mean2d[1];
+                    p.conic[0] * dx * dx + 2.0 * p.conic[1] * dx * dy + p.conic[2] * dy * dy
+                })
+                .fold(f64::INFINITY, f64::min);
+            // The continuous minimum is at most the pixels' one, and near it within a pixel step.
+            assert!(margin <= best - thr + 1e-9, "the test must never drop a tile a pixel reaches");
+            if best - thr <= 0.0 {
+                kept += 1;
+            } else if margin > 0.0 {
+                dropped += 1;
+            }
+        }
+    }
+    assert!(kept > 300 && dropped > 1000, "kept {kept}, dropped {dropped}: the cases must exercise both");
 }
 
 #[test]

@@ -192,6 +192,7 @@ fn method_constants_match_common_wgsl() {
     assert_eq!(f("SPLAT_STRIDE"), SPLAT_STRIDE as f32);
     assert_eq!(f("GEOM_CHANNELS"), GEOM_CHANNELS as f32);
     assert_eq!(f("V_SPLAT_STRIDE"), V_SPLAT_STRIDE as f32);
+    assert_eq!(f("TILE_HIT_SLACK"), r::rasterize::TILE_HIT_SLACK as f32);
 }
 
 #[test]
@@ -269,9 +270,21 @@ fn bin_and_sort_give_the_reference_tile_lists_exactly() {
         let projected = case.gpu_projected(&ctx, &state);
         let expected = r::tile_lists(&projected, &case.cam);
         let total: usize = expected.iter().map(Vec::len).sum();
-        assert_eq!(state.num_intersections as usize, total, "intersection count");
+        let rects: usize = projected.iter().map(|p| ((p.rect[2] - p.rect[0]) * (p.rect[3] - p.rect[1])) as usize).sum();
         assert!(total > 300, "the scene must produce many intersections");
-        assert_eq!(gpu_tile_lists(&ctx, &state, expected.len()), expected);
+        assert!(total < rects, "the tile test must drop some of the {rects} rectangle tiles (kept {total})");
+        let got = gpu_tile_lists(&ctx, &state, expected.len());
+        assert_eq!(state.num_intersections as usize, got.iter().map(Vec::len).sum::<usize>(), "intersection count");
+        // f32 and f64 may round apart only where the tile test's margin is ≈ 0 (no pixel of the
+        // tile reaches ALPHA_MIN there either way); everything else must match exactly.
+        let (tiles_x, _) = case.cam.tiles();
+        for (t, (g, e)) in got.iter().zip(&expected).enumerate() {
+            let firm = |l: &Vec<u32>| -> Vec<u32> {
+                let m = |id: u32| r::rasterize::tile_hit_margin(&projected[id as usize], t % tiles_x, t / tiles_x);
+                l.iter().copied().filter(|&id| m(id).abs() > 1e-3).collect()
+            };
+            assert_eq!(firm(g), firm(e), "tile {t}");
+        }
     }
 }
 

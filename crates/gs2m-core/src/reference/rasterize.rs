@@ -38,8 +38,35 @@ fn depth_order(p: &[Projected]) -> Vec<u32> {
     ids
 }
 
+/// Slack of [`tile_hit_margin`] in the quadratic form (mirrors `TILE_HIT_SLACK` in common.wgsl).
+pub const TILE_HIT_SLACK: f64 = 0.01;
+
+/// The min over the pixel centres of tile (tx, ty) of q(d) = A·dx² + 2B·dx·dy + C·dy² (d = pixel
+/// centre − mean2d; 0 when the mean lies among them), minus 2·ln(o / ALPHA_MIN) + slack: the
+/// Gaussian can reach α ≥ ALPHA_MIN in the tile iff the margin is ≤ 0. A convex quadratic's
+/// minimum over a rectangle that does not hold its centre lies on an edge.
+pub fn tile_hit_margin(p: &Projected, tx: usize, ty: usize) -> f64 {
+    let [a, b, c] = p.conic;
+    let lo = [(tx * TILE) as f64 + 0.5 - p.mean2d[0], (ty * TILE) as f64 + 0.5 - p.mean2d[1]];
+    let hi = [lo[0] + (TILE - 1) as f64, lo[1] + (TILE - 1) as f64];
+    let thr = 2.0 * (p.opacity / ALPHA_MIN).ln() + TILE_HIT_SLACK;
+    let qf = |x: f64, y: f64| a * x * x + 2.0 * b * x * y + c * y * y;
+    let q = if lo[0] <= 0.0 && lo[1] <= 0.0 && hi[0] >= 0.0 && hi[1] >= 0.0 {
+        0.0
+    } else {
+        [lo[0], hi[0]]
+            .into_iter()
+            .map(|x| qf(x, (-b * x / c).clamp(lo[1], hi[1])))
+            .chain([lo[1], hi[1]].into_iter().map(|y| qf((-b * y / a).clamp(lo[0], hi[0]), y)))
+            .fold(f64::INFINITY, f64::min)
+    };
+    q - thr
+}
+
 /// Spec §2: per tile (row-major, `ty * tiles_x + tx`), the ids of the Gaussians whose rect contains
-/// it, ordered by depth ascending and then by index. The GPU bin + sort must reproduce this exactly.
+/// it and which can reach α ≥ ALPHA_MIN at one of its pixels ([`tile_hit_margin`] ≤ 0), ordered by
+/// depth ascending and then by index. The GPU bin + sort must reproduce this (up to rounding at
+/// margin ≈ 0, where no pixel reaches ALPHA_MIN either way).
 pub fn tile_lists(p: &[Projected], cam: &Camera) -> Vec<Vec<u32>> {
     let (tiles_x, tiles_y) = cam.tiles();
     let mut lists = vec![Vec::new(); tiles_x * tiles_y];
@@ -47,7 +74,9 @@ pub fn tile_lists(p: &[Projected], cam: &Camera) -> Vec<Vec<u32>> {
         let [x0, y0, x1, y1] = p[id as usize].rect;
         for ty in y0 as usize..(y1 as usize).min(tiles_y) {
             for tx in x0 as usize..(x1 as usize).min(tiles_x) {
-                lists[ty * tiles_x + tx].push(id);
+                if tile_hit_margin(&p[id as usize], tx, ty) <= 0.0 {
+                    lists[ty * tiles_x + tx].push(id);
+                }
             }
         }
     }
