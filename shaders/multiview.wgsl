@@ -323,7 +323,9 @@ fn mv_ref_grad(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workg
         g_n = rows_mul(mp.ref_rot, normalize_vjp(g.nrw, gc * nn_hat));
         let g_nn = rows_mul(mp.nb_rot, normalize_vjp(g.nnw, gc * nr_hat));
         // e = |p' − u|, p' = K_r X'_r, X'_r = Mᵀ(X' − t), X' = X_n · D_n / z.
-        let g_xp = rows_mul(mp.rel, project_k_vjp(mp.ref_k, g.xpr, ge * (g.pp - g.u) / g.e));
+        // ge = 0 where e = 0 (an exact round trip), but 0·(0/0) is NaN: guard the direction.
+        let dir = select(vec2<f32>(0.0), (g.pp - g.u) / g.e, g.e > 0.0);
+        let g_xp = rows_mul(mp.rel, project_k_vjp(mp.ref_k, g.xpr, ge * dir));
         let z = g.xn.z;
         let dn = g.smp.x;
         let gk = dot(g.xn, g_xp);
