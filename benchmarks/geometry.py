@@ -4,6 +4,11 @@ time ≤ 2.2×). Ground truth: the scene's EXR ``Depth`` pass, which is z-depth 
 
     python benchmarks/geometry.py [--scene ../shared/scenes/shiny_courtyard_256] [--iterations 7000]
                                   [--downscale 1] [--adapter cpu] [--init-points 100000]
+                                  [--set lambda_plane=0 ...] [--only on|off]
+
+``--set`` overrides TrainConfig fields of the geometry-on run (ablations: ``lambda_dn=0``,
+``lambda_mv=0``, ``lambda_plane=0``, ``geometry_from_iter=...`` after scaling); ``--only`` runs
+one side.
 
 Needs ``pip install OpenEXR`` (benchmark only). Not a test.
 """
@@ -59,17 +64,36 @@ def main() -> None:
     p.add_argument("--downscale", type=int, default=1)
     p.add_argument("--adapter", default=None)
     p.add_argument("--init-points", type=int, default=100_000)
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="override a TrainConfig field of the geometry-on run (after scaling)")
+    p.add_argument("--only", choices=["on", "off"], default=None)
     a = p.parse_args()
     train = gs2m.load_dataset(a.scene, split="train", downscale=a.downscale)
     test = gs2m.load_dataset(a.scene, split="test", downscale=a.downscale)
     print(f"geometry benchmark — {a.scene.name} at {train.cameras[0].width}², {a.iterations} iterations, "
           f"adapter {gs2m.adapter_info(a.adapter)['name']}")
     base = gs2m.TrainConfig(init_points=a.init_points).scaled(a.iterations)
-    on = run(train, test, a.scene, base, a.adapter, a.downscale)
-    off = run(train, test, a.scene, dataclasses.replace(base, geometry=False), a.adapter, a.downscale)
-    print(json.dumps({"geometry_on": {"median_depth_error": on[0], "ms_per_it": on[1], "gaussians": on[2]},
-                      "geometry_off": {"median_depth_error": off[0], "ms_per_it": off[1], "gaussians": off[2]}}, indent=1))
-    print(f"depth error on/off = {on[0] / off[0]:.3f} (target ≤ 0.5); iteration time on/off = {on[1] / off[1]:.2f} (target ≤ 2.2)")
+    fields = {f.name: f.type for f in dataclasses.fields(base)}
+    overrides = {}
+    for kv in a.set:
+        k, v = kv.split("=", 1)
+        if k not in fields:
+            p.error(f"--set {kv}: TrainConfig has no field {k!r}")
+        overrides[k] = type(getattr(base, k))(float(v) if isinstance(getattr(base, k), (int, float)) else v)
+    cfg_on = dataclasses.replace(base, **overrides)
+    if overrides:
+        print(f"geometry-on overrides: {overrides}")
+    res = {}
+    if a.only != "off":
+        res["geometry_on"] = run(train, test, a.scene, cfg_on, a.adapter, a.downscale)
+    if a.only != "on":
+        res["geometry_off"] = run(train, test, a.scene, dataclasses.replace(base, geometry=False), a.adapter, a.downscale)
+    print(json.dumps({k: {"median_depth_error": v[0], "ms_per_it": v[1], "gaussians": v[2]} for k, v in res.items()},
+                     indent=1))
+    if len(res) == 2:
+        on, off = res["geometry_on"], res["geometry_off"]
+        print(f"depth error on/off = {on[0] / off[0]:.3f} (target ≤ 0.5); "
+              f"iteration time on/off = {on[1] / off[1]:.2f} (target ≤ 2.2)")
 
 
 if __name__ == "__main__":
