@@ -72,7 +72,8 @@ def main() -> None:
     test = gs2m.load_dataset(a.scene, split="test", downscale=a.downscale)
     print(f"geometry benchmark — {a.scene.name} at {train.cameras[0].width}², {a.iterations} iterations, "
           f"adapter {gs2m.adapter_info(a.adapter)['name']}")
-    base = gs2m.TrainConfig(init_points=a.init_points).scaled(a.iterations)
+    # The "w/o BRDF" variant on both sides: this measures the geometric terms alone.
+    base = gs2m.TrainConfig(init_points=a.init_points, materials=False).scaled(a.iterations)
     fields = {f.name: f.type for f in dataclasses.fields(base)}
     overrides = {}
     for kv in a.set:
