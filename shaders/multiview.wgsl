@@ -39,6 +39,7 @@ struct MvParams {
     geo: f32, ncc: f32, occlusion: f32, angle_factor: f32,
     max_pixel_error: f32, max_angle: f32, decay: f32, ncc_max: f32,
     min_z: f32, nb_pixels: u32, gray_stride: u32, gray_offset: u32,
+    rough_weight: u32, _p0: u32, _p1: u32, _p2: u32,  // 1: NCC weight × clamp(R, 0, 1)², R = feature 3
 }
 
 @group(0) @binding(0) var<uniform> mp: MvParams;
@@ -226,11 +227,15 @@ fn mv_ncc(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invocati
     var sums = vec4<f32>(0.0);
     if i < mp.ref_size.x * mp.ref_size.y {
         var grad = vec4<f32>(0.0);
-        let w = geo_in[i];
+        let w_geo = geo_in[i];
         let o = ref_base(i);
         let n = vec3<f32>(ref_gbuf[o + 3u], ref_gbuf[o + 4u], ref_gbuf[o + 5u]);
         let d = ref_gbuf[o + 6u];
-        if i % mp.sample_stride == 0u && w > 0.0 && d != 0.0 {
+        // GS-2M's material stage trusts the photometric term less on smooth (view-dependent)
+        // surfaces; the pixel still counts in the mean.
+        let rough = clamp(ref_gbuf[o + GEOM_CHANNELS + 3u], 0.0, 1.0);
+        let w = select(w_geo, w_geo * rough * rough, mp.rough_weight != 0u);
+        if i % mp.sample_stride == 0u && w_geo > 0.0 && d != 0.0 {
             let x = i32(i % mp.ref_size.x);
             let y = i32(i / mp.ref_size.x);
             let h = i32(mp.patch_half);

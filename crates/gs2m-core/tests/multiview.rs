@@ -78,6 +78,8 @@ struct View {
     normal: Vec<f64>,
     distance: Vec<f64>,
     gray: Vec<f64>,
+    /// Feature 3 of the G-buffer (the roughness L_mv may weight the NCC with).
+    roughness: Vec<f64>,
 }
 
 fn cast(cam: r::Camera, prims: &[Prim]) -> View {
@@ -88,6 +90,7 @@ fn cast(cam: r::Camera, prims: &[Prim]) -> View {
         normal: vec![0.0; 3 * w * h],
         distance: vec![0.0; w * h],
         gray: vec![0.0; w * h],
+        roughness: (0..w * h).map(|p| 0.1 + 0.8 * ((p as f64 * 0.13).sin() * 0.5 + 0.5)).collect(),
         cam: cam.clone(),
     };
     for p in 0..w * h {
@@ -110,13 +113,20 @@ fn cast(cam: r::Camera, prims: &[Prim]) -> View {
 
 impl View {
     fn round(&mut self) {
-        for m in [&mut self.depth, &mut self.normal, &mut self.distance, &mut self.gray] {
+        for m in [&mut self.depth, &mut self.normal, &mut self.distance, &mut self.gray, &mut self.roughness] {
             m.iter_mut().for_each(|x| *x = *x as f32 as f64);
         }
     }
 
     fn mv(&self) -> MvView<'_> {
-        MvView { cam: &self.cam, depth: &self.depth, normal: &self.normal, distance: &self.distance, gray: &self.gray }
+        MvView {
+            cam: &self.cam,
+            depth: &self.depth,
+            normal: &self.normal,
+            distance: &self.distance,
+            gray: &self.gray,
+            roughness: None,
+        }
     }
 
     /// G-buffer [H, W, 10 + F]: colour, normal, distance, features, alpha, depth, replay.
@@ -126,6 +136,9 @@ impl View {
         for p in 0..self.depth.len() {
             (0..3).for_each(|c| g[p * s + 3 + c] = self.normal[3 * p + c] as f32);
             g[p * s + 6] = self.distance[p] as f32;
+            if f >= 4 {
+                g[p * s + 7 + 3] = self.roughness[p] as f32;
+            }
             g[p * s + 7 + f] = 1.0;
             g[p * s + 8 + f] = self.depth[p] as f32;
         }
@@ -142,7 +155,7 @@ struct Gpu {
     raw: (Vec<f32>, Vec<f32>),
 }
 
-const F: usize = 2;
+const F: usize = 4;
 
 fn gpu(ctx: &GpuContext, rv: &View, nv: &View, w: &MultiViewWeights) -> Gpu {
     let vs = 9 + F;
@@ -353,6 +366,19 @@ fn multiview_matches_the_reference_on_a_smooth_scene() {
     let pix = want.pixels.iter().filter(|p| p.pix_ok).count();
     assert!(pix > 2000, "too few pix_ok pixels ({pix}) for a meaningful test");
     assert_terms("smooth sphere", &gpu(&ctx, &rv, &nv, &w).terms, &want.terms, 1e-5);
+}
+
+#[test]
+fn the_material_stage_weights_the_ncc_by_roughness_squared() {
+    let ctx = common::gpu();
+    let (rv, nv) = smooth_pair((77, 53), (64, 48));
+    let w = MultiViewWeights { roughness_weighted: true, ..Default::default() };
+    let weighted = MvView { roughness: Some(&rv.roughness), ..rv.mv() };
+    let want = rm::multiview(&weighted, &nv.mv(), &MvWeights::from(&w));
+    let plain = rm::multiview(&rv.mv(), &nv.mv(), &MvWeights::from(&w));
+    assert!(want.terms[2] < 0.8 * plain.terms[2], "R² < 1 must lower L_ncc: {:?} vs {:?}", want.terms, plain.terms);
+    assert_eq!(want.terms[..2], plain.terms[..2], "the geometric terms do not change");
+    assert_terms("roughness-weighted", &gpu(&ctx, &rv, &nv, &w).terms, &want.terms, 1e-5);
 }
 
 #[test]

@@ -61,6 +61,9 @@ pub struct MultiViewWeights {
     pub patch_half: u32,
     /// NCC terms at or above this are dropped.
     pub ncc_max: f32,
+    /// Multiply the NCC weight by clamp(R, 0, 1)², R the reference render's roughness (feature 3;
+    /// needs F ≥ 4): GS-2M's material stage, where smooth surfaces are view-dependent.
+    pub roughness_weighted: bool,
 }
 
 impl Default for MultiViewWeights {
@@ -75,6 +78,7 @@ impl Default for MultiViewWeights {
             decay: 3.0,
             patch_half: 3,
             ncc_max: 0.9,
+            roughness_weighted: false,
         }
     }
 }
@@ -129,6 +133,8 @@ pub struct MvParams {
     nb_pixels: u32,
     gray_stride: u32,
     gray_offset: u32,
+    rough_weight: u32,
+    pad: [u32; 3],
 }
 
 /// The kernel variants of this module (for validation tests).
@@ -243,6 +249,12 @@ pub fn multiview_loss(
     let n = pixel_count("multiview_loss ref_cam", ref_cam)?;
     let nb = pixel_count("multiview_loss nb_cam", nb_cam)?;
     let ch = 9 + num_features;
+    if w.roughness_weighted && num_features < 4 {
+        return Err(Error::bad_input(
+            "multiview_loss roughness_weighted",
+            format!("needs the roughness (feature 3), but the G-buffer has {num_features} features"),
+        ));
+    }
     check_view("multiview_loss ref_gbuffer", &ref_gbuffer, ch, n)?;
     check_view("multiview_loss nb_gbuffer", &nb_gbuffer, ch, nb)?;
     check_view("multiview_loss v_ref", &v_ref, ch, n)?;
@@ -293,6 +305,8 @@ pub fn multiview_loss(
         nb_pixels: nb,
         gray_stride: 0,
         gray_offset: 0,
+        rough_weight: u32::from(w.roughness_weighted),
+        pad: [0; 3],
     };
     let mp = ctx.uniform("multiview_loss params", &p);
     let nu = n as usize;

@@ -49,6 +49,9 @@ pub struct MvView<'a> {
     pub distance: &'a [f64],
     /// GT gray `[H, W]`.
     pub gray: &'a [f64],
+    /// Blended roughness `[H, W]`: when given (the reference view in GS-2M's material stage), the
+    /// NCC weight is multiplied by clamp(R, 0, 1)².
+    pub roughness: Option<&'a [f64]>,
 }
 
 /// What L_mv decided at one reference pixel.
@@ -242,7 +245,8 @@ pub fn multiview_detached(r: &MvView, nb: &MvView, wt: &MvWeights, frozen: Optio
                 let v = ncc_at(r, nb, wt, x, y);
                 px.ncc = Some(v);
                 if v < wt.ncc_max {
-                    nc = (nc.0 + px.w * v, nc.1 + 1);
+                    let rough = r.roughness.map_or(1.0, |m| m[p].clamp(0.0, 1.0).powi(2));
+                    nc = (nc.0 + px.w * rough * v, nc.1 + 1);
                 }
             }
             pixels.push(px);

@@ -323,8 +323,12 @@ impl Trainer {
         }
         if let Some((n, nb)) = &nb_state {
             enc.clear_buffer(&s.v_neighbour, 0, None);
-            let weights =
-                MultiViewWeights { geo: cfg.lambda_mv * 2e-3, ncc: cfg.lambda_mv * 0.15, ..Default::default() };
+            let weights = MultiViewWeights {
+                geo: cfg.lambda_mv * 2e-3,
+                ncc: cfg.lambda_mv * 0.15,
+                roughness_weighted: material_stage,
+                ..Default::default()
+            };
             let nb_view = ImageView { buffer: &nb.gbuffer, stride, offset: 0 };
             let nb_cam = &self.data.views[*n].camera;
             multiview_loss(
