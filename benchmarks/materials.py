@@ -114,6 +114,7 @@ def main() -> None:
     p.add_argument("--init-points", type=int, default=100_000)
     p.add_argument("--lambda-ref", type=float, default=0.9)
     p.add_argument("--adapter", default=None)
+    p.add_argument("--only", choices=("full", "w/o BRDF"), default=None, help="run one variant (no ratio)")
     a = p.parse_args()
     data = gs2m.load_dataset(a.scene, split="train", downscale=a.downscale)
     gt = trimesh.load(a.scene / "gt_mesh.ply", process=False)
@@ -125,6 +126,8 @@ def main() -> None:
           f"(geometry and materials from {stage}), {len(data.cameras)} views, adapter {gs2m.adapter_info(a.adapter)['name']}")
     rows = {}
     for name, materials in (("w/o BRDF", False), ("full", True)):
+        if a.only not in (None, name):
+            continue
         trainer, times = run(data, dataclasses.replace(base, materials=materials), a.adapter)
         late = 1e3 * float(np.median(times[stage:])) if len(times) > stage else float("nan")
         rough = per_object_roughness(trainer, objs, radius) if materials else {}
@@ -132,6 +135,8 @@ def main() -> None:
         r = ", ".join(f"{k} {v:.3f}" for k, v in rough.items())
         print(f"{name:9s}: {late:8.1f} ms/it after {stage}, {trainer.num_gaussians} Gaussians, "
               f"sphere Chamfer {rows[name][2]:.4f}" + (f", roughness {r}" if r else ""), flush=True)
+    if a.only:
+        return
     ratio = rows["full"][0] / rows["w/o BRDF"][0]
     print(f"iteration time full / w/o BRDF: {ratio:.2f}× (target ≤ 1.6×)")
     rough = rows["full"][1]
