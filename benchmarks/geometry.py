@@ -18,12 +18,12 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import time
 from pathlib import Path
 
 import numpy as np
 
 import gs2m
+from timing import timed_training
 
 
 def gt_depth(scene: Path, name: str, downscale: int) -> np.ndarray:
@@ -39,12 +39,7 @@ def gt_depth(scene: Path, name: str, downscale: int) -> np.ndarray:
 
 
 def run(train, test, scene, cfg, adapter, downscale):
-    trainer = gs2m.Trainer(train, cfg, adapter=adapter)
-    times = []
-    while trainer.iteration < cfg.iterations:
-        t0 = time.perf_counter()
-        trainer.step()
-        times.append(time.perf_counter() - t0)
+    trainer, times = timed_training(train, cfg, adapter)
     errors = []
     for cam, mask in zip(test.cameras, test.masks):
         depth = trainer.render(cam)["depth"]

@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +23,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 import gs2m
+from timing import timed_training
 
 
 def read_splats(path: Path) -> dict[str, np.ndarray]:
@@ -95,16 +95,6 @@ def sphere_chamfer(trainer: gs2m.Trainer, sphere: trimesh.Trimesh) -> float:
     return float(gs2m.evaluate(crop, sphere, samples=20_000)["chamfer"])
 
 
-def run(data, cfg, adapter) -> tuple[gs2m.Trainer, list[float]]:
-    trainer = gs2m.Trainer(data, cfg, adapter=adapter)
-    times = []
-    while trainer.iteration < cfg.iterations:
-        t0 = time.perf_counter()
-        trainer.step()
-        times.append(time.perf_counter() - t0)
-    return trainer, times
-
-
 def main() -> None:
     here = Path(__file__).resolve().parent
     p = argparse.ArgumentParser(description=__doc__)
@@ -128,7 +118,7 @@ def main() -> None:
     for name, materials in (("w/o BRDF", False), ("full", True)):
         if a.only not in (None, name):
             continue
-        trainer, times = run(data, dataclasses.replace(base, materials=materials), a.adapter)
+        trainer, times = timed_training(data, dataclasses.replace(base, materials=materials), a.adapter)
         late = 1e3 * float(np.median(times[stage:])) if len(times) > stage else float("nan")
         rough = per_object_roughness(trainer, objs, radius) if materials else {}
         rows[name] = (late, rough, sphere_chamfer(trainer, objs["sphere"]), trainer.num_gaussians)
