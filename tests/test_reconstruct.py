@@ -73,7 +73,8 @@ def test_end_to_end_mesh_outputs_and_report(e2e):
     events = [json.loads(line) for line in (tmp / "log.jsonl").read_text().splitlines()]
     ends = [e["stage"] for e in events if e["event"] == "stage_end"]
     assert ends == ["sfm", "train", "extract", "export"]
-    assert any(e["event"] == "progress" and e["iteration"] == 30 for e in events)
+    last = [e for e in events if e["event"] == "progress" and e["iteration"] == 30]
+    assert len(last) == 1 and 5.0 < last[0]["psnr"] < 60.0, last  # the training bar's running PSNR
     assert events[-1]["event"] == "summary"
 
 
@@ -131,6 +132,13 @@ def test_materials_give_brdf_maps_the_light_and_a_pbr_coloured_mesh(tmp_path):
     assert light.shape == (32, 64, 3) and light.min() >= 0
     assert len(result.mesh.faces) > 0
     assert "materials = true" in (wd / "config.toml").read_text() and "lambda_ref = 0.8" in (wd / "config.toml").read_text()
+
+
+def test_an_unwritable_log_json_is_refused_before_anything_runs(tmp_path, capsys):
+    out = tmp_path / "m.ply"
+    assert main(["reconstruct", str(SAMPLE), "--out", str(out), *FAST, "--log-json", str(tmp_path / "no" / "log.jsonl")]) != 0
+    assert "--log-json" in capsys.readouterr().err
+    assert not out.exists() and not (tmp_path / "m_gs2m").exists()
 
 
 def test_lambda_ref_out_of_range_is_refused(tmp_path, capsys):

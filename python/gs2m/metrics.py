@@ -592,17 +592,10 @@ def evaluate_views(trainer: Any, dataset: Any, *, background: Optional[Sequence[
     """
     if not dataset.cameras:
         raise InputError("evaluate_views: the dataset has no views")
-    if background is None:
-        background = (1.0, 1.0, 1.0) if getattr(trainer.config, "background", "black") == "white" else (0.0, 0.0, 0.0)
-    bg = tuple(float(v) for v in background)
     masks = dataset.masks if dataset.masks is not None else [None] * len(dataset.cameras)
     views = []
     for cam, image, mask in zip(dataset.cameras, dataset.images, masks):
-        target = np.asarray(image, np.float64)
-        if mask is not None:
-            m = np.asarray(mask, np.float64)[..., None]
-            target = target * m + np.asarray(bg) * (1.0 - m)
-        color = np.clip(np.asarray(trainer.render(cam, bg)["color"], np.float64), 0.0, 1.0)
+        color, target = _render_and_target(trainer, cam, image, mask, background)
         views.append({"name": cam.name, "psnr": psnr(color, target), "ssim": ssim(color, target)})
     return {
         "psnr": float(np.mean([v["psnr"] for v in views])),
@@ -610,6 +603,29 @@ def evaluate_views(trainer: Any, dataset: Any, *, background: Optional[Sequence[
         "num_views": len(views),
         "views": views,
     }
+
+
+def view_psnr(trainer: Any, camera: Any, image: np.ndarray, mask: Optional[np.ndarray] = None,
+              background: Optional[Sequence[float]] = None) -> float:
+    """PSNR of one view's render against its image, composited as :func:`evaluate_views` does
+    (the training bar's running PSNR, one training view at a time)."""
+    return psnr(*_render_and_target(trainer, camera, image, mask, background))
+
+
+def _render_and_target(trainer: Any, camera: Any, image: np.ndarray, mask: Optional[np.ndarray],
+                       background: Optional[Sequence[float]]) -> tuple[np.ndarray, np.ndarray]:
+    """The render (the PBR image once the material stage ran) clipped to [0, 1], and the image
+    composited over the background where it has a mask."""
+    if background is None:
+        background = (1.0, 1.0, 1.0) if getattr(trainer.config, "background", "black") == "white" else (0.0, 0.0, 0.0)
+    bg = tuple(float(v) for v in background)
+    target = np.asarray(image, np.float64)
+    if mask is not None:
+        m = np.asarray(mask, np.float64)[..., None]
+        target = target * m + np.asarray(bg) * (1.0 - m)
+    out = trainer.render(camera, bg)
+    color = np.clip(np.asarray(out["pbr" if getattr(trainer, "shaded", False) else "color"], np.float64), 0.0, 1.0)
+    return color, target
 
 
 def _pair(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

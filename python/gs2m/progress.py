@@ -9,6 +9,8 @@ import time
 from contextlib import contextmanager
 from typing import Any, Iterator, Optional
 
+from .errors import InputError
+
 logger = logging.getLogger("gs2m")
 
 
@@ -26,8 +28,14 @@ class Run:
         self.stages: list[dict] = []
         self.start = time.perf_counter()
         self._json = None
-        if log_json:
-            self._json = sys.stdout if log_json == "-" else open(log_json, "w", buffering=1)
+        if log_json == "-":
+            self._json = sys.stdout
+        elif log_json:
+            try:
+                self._json = open(log_json, "w", buffering=1)
+            except OSError as err:
+                raise InputError(f"--log-json {log_json}: {err.strerror}; give a file in an existing, writable folder "
+                                 "(or - for standard output)") from err
 
     def event(self, event_name: str, **data: Any) -> None:
         if self._json is not None:

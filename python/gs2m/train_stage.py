@@ -9,6 +9,7 @@ from typing import Optional, Union
 
 from .errors import GpuMemoryError, InputError
 from .inputs import Inputs
+from .metrics import view_psnr
 from .progress import Run
 from .training import TrainConfig, Trainer
 from .workdir import fingerprint, write_atomic, write_state
@@ -70,6 +71,7 @@ def train_stage(inputs: Inputs, workdir: Union[str, Path], config: TrainConfig, 
     write_state(workdir, state)
     every = checkpoint_every or max(50, config.iterations // 10)
     last_saved = trainer.iteration if note else 0
+    psnr = float("nan")
 
     def save() -> None:
         trainer.save_checkpoint(ckpt)
@@ -93,10 +95,13 @@ def train_stage(inputs: Inputs, workdir: Union[str, Path], config: TrainConfig, 
                                      "lower --max-gaussians or --resolution") from err
             history.append([s["iteration"], round(float(s["loss"]), 6), s["num_gaussians"]])
             bar.update(1)
-            bar.set_postfix(loss=f"{s['loss']:.4f}", gaussians=s["num_gaussians"], refresh=False)
             if s["iteration"] % 10 == 0 or s["iteration"] == config.iterations:
+                # A running PSNR: one training view every 10 iterations, in turn (one extra render).
+                k = (s["iteration"] // 10) % len(data.cameras)
+                psnr = view_psnr(trainer, data.cameras[k], data.images[k], None if data.masks is None else data.masks[k])
                 run.event("progress", stage="train", iteration=s["iteration"], total=config.iterations,
-                          loss=s["loss"], num_gaussians=s["num_gaussians"])
+                          loss=s["loss"], psnr=psnr, num_gaussians=s["num_gaussians"])
+            bar.set_postfix(loss=f"{s['loss']:.4f}", psnr=f"{psnr:.2f}", gaussians=s["num_gaussians"], refresh=False)
             if trainer.iteration % every == 0 and trainer.iteration < config.iterations:
                 save()
                 last_saved = trainer.iteration
