@@ -56,7 +56,7 @@ pub struct GeoParams {
     pub vg_offset: u32,
     /// F.
     pub num_features: u32,
-    /// 1: terms[0] = sum / denominator; 0: sum / count.
+    /// 1: terms\[0\] = sum / denominator; 0: sum / count.
     pub fixed_denominator: u32,
     /// Loss weight (scales the gradient only).
     pub weight: f32,

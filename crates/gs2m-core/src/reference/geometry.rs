@@ -12,7 +12,7 @@ use super::{pixel_ray, Camera};
 /// F.normalize's floor under the length.
 pub const NORMALIZE_EPS: f64 = 1e-12;
 
-/// L_plane: the mean over visible Gaussians (radius > 0) of min_k exp(log_scales[i][k]); 0 when
+/// L_plane: the mean over visible Gaussians (radius > 0) of min_k exp(log_scales\[i\]\[k\]); 0 when
 /// none is visible.
 pub fn plane_loss(log_scales: &[[f64; 3]], radii: &[f64]) -> f64 {
     let mins: Vec<f64> = log_scales
