@@ -1,6 +1,7 @@
 //! Physically based deferred shading (method §4): the learnable environment cubemap and its
-//! prefiltered mip chain ([`envmap`]), the split-sum BRDF lookup table ([`brdf_lut`](mod@brdf_lut)) and the
-//! Cook–Torrance shading of the G-buffer with its backward ([`shade`](mod@shade)).
+//! prefiltered mip chain ([`envmap`]), the split-sum BRDF lookup table
+//! ([`brdf_lut`](mod@brdf_lut)) and the Cook–Torrance shading of the G-buffer with its backward
+//! ([`shade`](mod@shade)).
 //!
 //! Everything is recorded into the caller's encoder (except the one-off LUT and the export),
 //! gradients are ADDED into the caller's buffers, and every reduction has a fixed order: results
