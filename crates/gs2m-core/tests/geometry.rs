@@ -10,7 +10,6 @@ use gs2m_core::gpu::{kernel, GpuContext};
 use gs2m_core::loss::geometry::{depth_normal_loss, kernel_specs, plane_loss, GeoParams};
 use gs2m_core::loss::{multiview, ImageView};
 use gs2m_core::reference::{self as r, geometry as rg, SplitMix64};
-use gs2m_core::render::Camera;
 use gs2m_core::Error;
 
 /// f32 kernels vs f64 sums of a few thousand terms.
@@ -20,21 +19,10 @@ const GRAD_RTOL: f64 = 2e-3;
 /// Relative step of the central differences (f64).
 const FD_STEP: f64 = 1e-6;
 
-fn f32_camera(c: &r::Camera) -> Camera {
-    Camera {
-        viewmat: c.viewmat.map(|row| row.map(|v| v as f32)),
-        k: c.k.map(|row| row.map(|v| v as f32)),
-        width: c.width as u32,
-        height: c.height as u32,
-    }
-}
+use common::f32_camera;
 
-/// A camera whose entries are exactly f32 values (so both sides see the same camera).
 fn camera(eye: [f64; 3], target: [f64; 3], w: usize, h: usize) -> r::Camera {
-    let mut c = r::look_at_camera(eye, target, w, h, 0.9 * w as f64);
-    c.viewmat.iter_mut().flatten().for_each(|v| *v = *v as f32 as f64);
-    c.k.iter_mut().flatten().for_each(|v| *v = *v as f32 as f64);
-    c
+    common::exact_camera(eye, target, w, h, 0.9)
 }
 
 fn round(v: &mut [f64]) {

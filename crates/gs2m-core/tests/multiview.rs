@@ -19,20 +19,10 @@ const TERM_RTOL: f64 = 2e-3;
 /// GPU (f32) gradients vs f64 central differences.
 const GRAD_RTOL: f64 = 5e-3;
 
-fn f32_camera(c: &r::Camera) -> Camera {
-    Camera {
-        viewmat: c.viewmat.map(|row| row.map(|v| v as f32)),
-        k: c.k.map(|row| row.map(|v| v as f32)),
-        width: c.width as u32,
-        height: c.height as u32,
-    }
-}
+use common::f32_camera;
 
 fn camera(eye: [f64; 3], target: [f64; 3], w: usize, h: usize) -> r::Camera {
-    let mut c = r::look_at_camera(eye, target, w, h, 1.2 * w as f64);
-    c.viewmat.iter_mut().flatten().for_each(|v| *v = *v as f32 as f64);
-    c.k.iter_mut().flatten().for_each(|v| *v = *v as f32 as f64);
-    c
+    common::exact_camera(eye, target, w, h, 1.2)
 }
 
 /// Scene primitives: a sphere, an infinite plane n·X + d = 0, or a rectangle of that plane with

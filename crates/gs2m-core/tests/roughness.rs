@@ -18,15 +18,8 @@ const F: usize = 4;
 const STRIDE: usize = 7 + F + 3;
 
 fn cameras(eye: [f64; 3], target: [f64; 3], w: usize, h: usize) -> (r::Camera, Camera) {
-    let mut c = r::look_at_camera(eye, target, w, h, 0.95 * w as f64);
-    c.viewmat = c.viewmat.map(|row| row.map(|v| v as f32 as f64));
-    c.k = c.k.map(|row| row.map(|v| v as f32 as f64));
-    let g = Camera {
-        viewmat: c.viewmat.map(|row| row.map(|v| v as f32)),
-        k: c.k.map(|row| row.map(|v| v as f32)),
-        width: w as u32,
-        height: h as u32,
-    };
+    let c = common::exact_camera(eye, target, w, h, 0.95);
+    let g = common::f32_camera(&c);
     (c, g)
 }
 

@@ -32,15 +32,8 @@ fn max_abs(a: &[f64]) -> f64 {
 
 /// A camera looking at the origin, rounded to f32 on both sides.
 fn cameras(eye: [f64; 3], w: usize, h: usize) -> (r::Camera, Camera) {
-    let mut c = r::look_at_camera(eye, [0.0, 0.0, 0.0], w, h, 0.9 * w as f64);
-    c.viewmat = c.viewmat.map(|row| row.map(|v| v as f32 as f64));
-    c.k = c.k.map(|row| row.map(|v| v as f32 as f64));
-    let g = Camera {
-        viewmat: c.viewmat.map(|row| row.map(|v| v as f32)),
-        k: c.k.map(|row| row.map(|v| v as f32)),
-        width: w as u32,
-        height: h as u32,
-    };
+    let c = common::exact_camera(eye, [0.0; 3], w, h, 0.9);
+    let g = common::f32_camera(&c);
     (c, g)
 }
 

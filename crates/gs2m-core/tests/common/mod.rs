@@ -13,3 +13,28 @@ pub fn gpu() -> Arc<GpuContext> {
     REPORT.call_once(|| eprintln!("gs2m tests on {:?}", ctx.report));
     ctx
 }
+
+/// The f32 camera of a reference camera.
+pub fn f32_camera(c: &gs2m_core::reference::Camera) -> gs2m_core::render::Camera {
+    gs2m_core::render::Camera {
+        viewmat: c.viewmat.map(|row| row.map(|v| v as f32)),
+        k: c.k.map(|row| row.map(|v| v as f32)),
+        width: c.width as u32,
+        height: c.height as u32,
+    }
+}
+
+/// A look-at camera with focal `focal_factor × width` whose entries are exactly f32 values (so the
+/// f64 reference and the GPU see the same camera).
+pub fn exact_camera(
+    eye: [f64; 3],
+    target: [f64; 3],
+    w: usize,
+    h: usize,
+    focal_factor: f64,
+) -> gs2m_core::reference::Camera {
+    let mut c = gs2m_core::reference::look_at_camera(eye, target, w, h, focal_factor * w as f64);
+    c.viewmat.iter_mut().flatten().for_each(|v| *v = *v as f32 as f64);
+    c.k.iter_mut().flatten().for_each(|v| *v = *v as f32 as f64);
+    c
+}
