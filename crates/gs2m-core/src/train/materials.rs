@@ -33,6 +33,9 @@ const ENV_SEED: u64 = 0x5eed_0e17;
 /// The G-buffer stride of a material-stage render (channels, alpha, depth, replay count).
 const STRIDE: u32 = GEOM_CHANNELS as u32 + MATERIAL_FEATURES + 3;
 
+/// Floats [`Materials::copy_terms`] writes.
+pub const MATERIAL_TERMS: usize = 6;
+
 /// The unweighted material-stage terms of one iteration.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct MaterialTerms {
@@ -48,6 +51,14 @@ pub struct MaterialTerms {
     pub rough_tv: f32,
     /// TV¹ of the albedo.
     pub albedo_tv: f32,
+}
+
+impl MaterialTerms {
+    /// The terms from what [`Materials::copy_terms`] copied; L_ro only when a nearby view ran.
+    pub fn from_floats(t: &[f32], with_nearby: bool) -> Self {
+        let ro = if with_nearby { t[2] } else { 0.0 };
+        Self { l1: t[0], ssim: t[1], ro, normal_tv: t[3], rough_tv: t[4], albedo_tv: t[5] }
+    }
 }
 
 /// Per-pixel maps of the material model for one view, row-major.
@@ -207,13 +218,15 @@ impl Materials {
         self.env.step(ctx, enc, &p)
     }
 
-    /// Reads the terms of the last [`Materials::record_losses`] back (after submission).
-    pub fn read_terms(&self, ctx: &GpuContext, with_nearby: bool) -> Result<MaterialTerms> {
-        let t: Vec<f32> = ctx.read(&self.terms[0], 2)?;
-        let ro = if with_nearby { ctx.read::<f32>(&self.terms[1], 1)?[0] } else { 0.0 };
-        let n: Vec<f32> = ctx.read(&self.terms[2], 1)?;
-        let s: Vec<f32> = ctx.read(&self.terms[3], 2)?;
-        Ok(MaterialTerms { l1: t[0], ssim: t[1], ro, normal_tv: n[0], rough_tv: s[0], albedo_tv: s[1] })
+    /// Records a copy of the terms of [`Materials::record_losses`] into `dst` from float `at` on:
+    /// [`MATERIAL_TERMS`] floats that [`MaterialTerms::from_floats`] reads (the trainer reads
+    /// every term of a step back at once).
+    pub fn copy_terms(&self, enc: &mut wgpu::CommandEncoder, dst: &wgpu::Buffer, at: u64) {
+        let mut at = 4 * at;
+        for (buffer, floats) in self.terms.iter().zip([2u64, 1, 1, 2]) {
+            enc.copy_buffer_to_buffer(buffer, 0, dst, at, Some(4 * floats));
+            at += 4 * floats;
+        }
     }
 
     /// Shades a material render (F = 4) already read back into `g`, for output.

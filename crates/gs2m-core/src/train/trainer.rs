@@ -14,7 +14,7 @@ use super::config::{Background, TrainConfig};
 use super::dataset::{self, Dataset, GpuView};
 use super::densify;
 use super::init;
-use super::materials::{MaterialInputs, MaterialMaps, MaterialTerms, Materials};
+use super::materials::{MaterialInputs, MaterialMaps, MaterialTerms, Materials, MATERIAL_TERMS};
 use super::params::{composite_target, HostParams, ParamBuffers, GROUPS, MATERIAL_FEATURES};
 use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
@@ -70,6 +70,21 @@ struct Scratch {
     plane_terms: wgpu::Buffer,
     dn_terms: wgpu::Buffer,
     mv_terms: wgpu::Buffer,
+    /// Every term of a step, copied together for one read-back (layout: [`Readback`]).
+    readback: wgpu::Buffer,
+}
+
+/// Float offsets in `Scratch::readback`.
+struct Readback;
+
+impl Readback {
+    const RGB: u64 = 0;
+    const BCE: u64 = 2;
+    const PLANE: u64 = 3;
+    const DN: u64 = 4;
+    const MV: u64 = 5;
+    const MATERIAL: u64 = 8;
+    const LEN: usize = Self::MATERIAL as usize + MATERIAL_TERMS;
 }
 
 /// A Gaussian scene being optimised against a dataset.
@@ -212,6 +227,7 @@ impl Trainer {
                 plane_terms: ctx.buffer_zeroed::<f32>("plane term", 4)?,
                 dn_terms: ctx.buffer_zeroed::<f32>("depth-normal term", 4)?,
                 mv_terms: ctx.buffer_zeroed::<f32>("multi-view terms", 4)?,
+                readback: ctx.buffer_zeroed::<f32>("step terms", Readback::LEN)?,
             })),
         }
     }
@@ -265,6 +281,7 @@ impl Trainer {
             plane_terms: s.plane_terms.clone(),
             dn_terms: s.dn_terms.clone(),
             mv_terms: s.mv_terms.clone(),
+            readback: s.readback.clone(),
         };
         let stride = GEOM_CHANNELS as u32 + f + 3;
         let grad_view = |b| ImageView { buffer: b, stride: stride - 1, offset: 0 };
@@ -388,27 +405,37 @@ impl Trainer {
                 &p,
             )?;
         }
-        if let Some(m) = self.materials.as_ref().filter(|_| material_stage) {
+        let materials = self.materials.as_ref().filter(|_| material_stage);
+        if let Some(m) = materials {
             m.record_env_step(&ctx, &mut enc, &cfg, it - cfg.material_from_iter)?;
         }
-        ctx.queue.submit([enc.finish()]);
-        let read1 =
-            |b: &wgpu::Buffer, on: bool| -> Result<f32> { Ok(if on { ctx.read::<f32>(b, 1)?[0] } else { 0.0 }) };
-        let mt = match self.materials.as_ref().filter(|_| material_stage) {
-            Some(m) => m.read_terms(&ctx, nearby_state.is_some())?,
-            None => {
-                let t: Vec<f32> = ctx.read(&s.terms, 2)?;
-                MaterialTerms { l1: t[0], ssim: t[1], ..Default::default() }
+        // One read-back per step: the terms of the losses that ran, copied side by side.
+        let mut copy = |src: &wgpu::Buffer, at: u64, floats: u64, on: bool| {
+            if on {
+                enc.copy_buffer_to_buffer(src, 0, &s.readback, 4 * at, Some(4 * floats));
             }
         };
-        let alpha_bce = read1(&s.bce_terms, masked)?;
-        let plane = read1(&s.plane_terms, cfg.geometry)?;
-        let depth_normal = read1(&s.dn_terms, geometry_stage)?;
+        copy(&s.terms, Readback::RGB, 2, materials.is_none());
+        copy(&s.bce_terms, Readback::BCE, 1, masked);
+        copy(&s.plane_terms, Readback::PLANE, 1, cfg.geometry);
+        copy(&s.dn_terms, Readback::DN, 1, geometry_stage);
+        copy(&s.mv_terms, Readback::MV, 3, nb_state.is_some());
+        if let Some(m) = materials {
+            m.copy_terms(&mut enc, &s.readback, Readback::MATERIAL);
+        }
+        ctx.queue.submit([enc.finish()]);
+        let t: Vec<f32> = ctx.read(&s.readback, Readback::LEN)?;
+        let at = |k: u64, on: bool| if on { t[k as usize] } else { 0.0 };
+        let mt = match materials {
+            Some(_) => MaterialTerms::from_floats(&t[Readback::MATERIAL as usize..], nearby_state.is_some()),
+            None => MaterialTerms { l1: t[0], ssim: t[1], ..Default::default() },
+        };
+        let alpha_bce = at(Readback::BCE, masked);
+        let plane = at(Readback::PLANE, cfg.geometry);
+        let depth_normal = at(Readback::DN, geometry_stage);
+        let m = &t[Readback::MV as usize..];
         let multiview = match nb_state {
-            Some(_) => {
-                let m: Vec<f32> = ctx.read(&s.mv_terms, 3)?;
-                cfg.lambda_mv * (2e-3 * (m[0] + m[1]) + 0.15 * m[2])
-            }
+            Some(_) => cfg.lambda_mv * (2e-3 * (m[0] + m[1]) + 0.15 * m[2]),
             None => 0.0,
         };
         self.iteration = it;
