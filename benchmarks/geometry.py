@@ -57,13 +57,14 @@ def main() -> None:
     p.add_argument("--scene", type=Path, default=here.parent.parent / "shared" / "scenes" / "shiny_courtyard_256")
     p.add_argument("--iterations", type=int, default=7000)
     p.add_argument("--downscale", type=int, default=1)
+    p.add_argument("--ncc-scale", type=int, default=None, help="NCC gray images' scale (default: load_dataset's)")
     p.add_argument("--adapter", default=None)
     p.add_argument("--init-points", type=int, default=100_000)
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                    help="override a TrainConfig field of the geometry-on run (after scaling)")
     p.add_argument("--only", choices=["on", "off"], default=None)
     a = p.parse_args()
-    train = gs2m.load_dataset(a.scene, split="train", downscale=a.downscale)
+    train = gs2m.load_dataset(a.scene, split="train", downscale=a.downscale, ncc_scale=a.ncc_scale)
     test = gs2m.load_dataset(a.scene, split="test", downscale=a.downscale)
     print(f"geometry benchmark — {a.scene.name} at {train.cameras[0].width}², {a.iterations} iterations, "
           f"adapter {gs2m.adapter_info(a.adapter)['name']}")

@@ -39,7 +39,9 @@ struct MvParams {
     geo: f32, ncc: f32, occlusion: f32, angle_factor: f32,
     max_pixel_error: f32, max_angle: f32, decay: f32, ncc_max: f32,
     min_z: f32, nb_pixels: u32, gray_stride: u32, gray_offset: u32,
-    rough_weight: u32, _p0: u32, _p1: u32, _p2: u32,  // 1: NCC weight × clamp(R, 0, 1)², R = feature 3
+    rough_weight: u32,  // 1: NCC weight × clamp(R, 0, 1)², R = feature 3
+    gray_scale: u32,    // s: the gray images are [s·H, s·W]
+    _p1: u32, _p2: u32,
 }
 
 @group(0) @binding(0) var<uniform> mp: MvParams;
@@ -49,8 +51,8 @@ struct MvParams {
 @group(0) @binding(4) var<storage, read> geo_in: array<f32>;
 @group(0) @binding(5) var<storage, read_write> partials_out: array<vec4<f32>>;
 @group(0) @binding(6) var<storage, read> partials_in: array<vec4<f32>>;
-@group(0) @binding(7) var<storage, read> ref_gray: array<f32>;               // [H, W]
-@group(0) @binding(8) var<storage, read> nb_gray: array<f32>;                // [H_n, W_n]
+@group(0) @binding(7) var<storage, read> ref_gray: array<f32>;               // [s·H, s·W]
+@group(0) @binding(8) var<storage, read> nb_gray: array<f32>;                // [s·H_n, s·W_n]
 @group(0) @binding(9) var<storage, read_write> ncc_out: array<vec4<f32>>;    // [H·W] d(w·ncc)/d(n, d)
 @group(0) @binding(10) var<storage, read> ncc_in: array<vec4<f32>>;
 @group(0) @binding(11) var<storage, read> ncc_partials_in: array<vec4<f32>>;
@@ -196,9 +198,10 @@ fn mv_geometry(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_inv
     }
 }
 
-// Zero-padded bilinear sample of the neighbour gray image at index coordinates s, and d/ds.
+// Zero-padded bilinear sample of the neighbour gray image at gray index coordinates s, and d/ds.
 fn nb_gray_sample(s: vec2<f32>) -> vec3<f32> {
-    let size = vec2<f32>(mp.nb_size);
+    let width = mp.nb_size.x * mp.gray_scale;
+    let size = vec2<f32>(mp.nb_size * mp.gray_scale);
     if !(s.x > -1.0 && s.y > -1.0 && s.x < size.x && s.y < size.y) { return vec3<f32>(0.0); }
     let b = floor(s);
     let f = s - b;
@@ -206,16 +209,17 @@ fn nb_gray_sample(s: vec2<f32>) -> vec3<f32> {
     for (var k = 0u; k < 4u; k++) {
         let t = b + vec2<f32>(f32(k & 1u), f32(k >> 1u));
         if t.x >= 0.0 && t.y >= 0.0 && t.x < size.x && t.y < size.y {
-            v[k] = nb_gray[u32(t.y) * mp.nb_size.x + u32(t.x)];
+            v[k] = nb_gray[u32(t.y) * width + u32(t.x)];
         }
     }
     let val = mix(mix(v[0], v[1], f.x), mix(v[2], v[3], f.x), f.y);
     return vec3<f32>(val, mix(v[1] - v[0], v[3] - v[2], f.y), mix(v[2] - v[0], v[3] - v[1], f.x));
 }
 
-fn ref_gray_at(x: i32, y: i32) -> f32 {
-    if x < 0 || y < 0 || x >= i32(mp.ref_size.x) || y >= i32(mp.ref_size.y) { return 0.0; }
-    return ref_gray[u32(y) * mp.ref_size.x + u32(x)];
+fn ref_gray_at(t: vec2<i32>) -> f32 {
+    let size = vec2<i32>(mp.ref_size * mp.gray_scale);
+    if t.x < 0 || t.y < 0 || t.x >= size.x || t.y >= size.y { return 0.0; }
+    return ref_gray[u32(t.y * size.x + t.x)];
 }
 
 @compute @workgroup_size(256)
@@ -236,8 +240,8 @@ fn mv_ncc(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invocati
         let rough = clamp(ref_gbuf[o + GEOM_CHANNELS + 3u], 0.0, 1.0);
         let w = select(w_geo, w_geo * rough * rough, mp.rough_weight != 0u);
         if i % mp.sample_stride == 0u && w_geo > 0.0 && d != 0.0 {
-            let x = i32(i % mp.ref_size.x);
-            let y = i32(i / mp.ref_size.x);
+            let sc = i32(mp.gray_scale);
+            let centre = vec2<i32>(i32(i % mp.ref_size.x), i32(i / mp.ref_size.x)) * sc + sc / 2;
             let h = i32(mp.patch_half);
             let count = f32((2 * h + 1) * (2 * h + 1));
             var s = array<f32, 5>(0.0, 0.0, 0.0, 0.0, 0.0); // Σa, Σb, Σa², Σb², Σab
@@ -256,21 +260,24 @@ fn mv_ncc(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invocati
                 }
                 for (var oy = -h; oy <= h; oy++) {
                     for (var ox = -h; ox <= h; ox++) {
-                        let a = ref_gray_at(x + ox, y + oy);
-                        let m = vec3<f32>((vec2<f32>(f32(x + ox), f32(y + oy)) + 0.5 - mp.ref_k.zw) / mp.ref_k.xy, 1.0);
+                        // Each tap is a gray pixel, its ray through that pixel's centre.
+                        let t = centre + vec2<i32>(ox, oy);
+                        let a = ref_gray_at(t);
+                        let u = (vec2<f32>(t) + 0.5) / f32(sc);
+                        let m = vec3<f32>((u - mp.ref_k.zw) / mp.ref_k.xy, 1.0);
                         let alpha = dot(n, m) / d;
                         let v = rows_mul(mp.rel, m) - t_rel() * alpha;
                         let ht = vec3<f32>(mp.nb_k.xy * v.xy + mp.nb_k.zw * v.z, v.z);
                         let hz = ht.z + WARP_EPS;
                         let hw = ht.xy / hz;
-                        let b = nb_gray_sample(hw - 0.5);
+                        let b = nb_gray_sample(hw * f32(sc) - 0.5);
                         if stage == 0u {
                             s = array<f32, 5>(s[0] + a, s[1] + b.x, s[2] + a * a, s[3] + b.x * b.x, s[4] + a * b.x);
                         } else {
                             let d_cross = a - s[0] / count;
                             let d_vb = 2.0 * (b.x - s[1] / count);
                             let g_b = -w * (2.0 * cross_ * d_cross / den - cross_ * cross_ * va * d_vb / (den * den));
-                            let g_h = g_b * b.yz;
+                            let g_h = g_b * b.yz * f32(sc);
                             let g_ht = vec3<f32>(g_h / hz, -dot(g_h, hw) / hz);
                             let g_v = vec3<f32>(mp.nb_k.xy * g_ht.xy, dot(mp.nb_k.zw, g_ht.xy) + g_ht.z);
                             let g_alpha = -dot(t_rel(), g_v);

@@ -8,7 +8,8 @@
 //     X_n.z − D_n(q) ≤ 5e-4 (bilinear neighbour depth, border clamp): the occlusion test.
 //  2. (2h+1)² GT gray taps around p (zero outside) and their warps by the plane homography
 //     H = K_n (R_rel − t_rel nᵀ/d) K_r⁻¹ (n, d: the blended camera normal and distance at p),
-//     sampled bilinearly with zero padding.
+//     sampled bilinearly with zero padding. The gray images are s = gray_scale times finer than
+//     the renders: the taps are gray pixels around s·p + ⌊s/2⌋, each warped from its own centre.
 //  3. NCC error L = clamp(1 − cross²/(var_a·var_b + 1e-8), 0, 2) (sums over the taps); where the
 //     reference patch is textureless (√var_a < 0.01, var_a the unnormalised sum) the same on the
 //     Sobel magnitudes √(gx² + gy² + 1e-6) of both patches (3×3 Sobel, zero padded in the patch).
@@ -34,7 +35,7 @@ struct RoParams {
     nb_focal: vec2<f32>, nb_principal: vec2<f32>,
     ref_w: u32, ref_h: u32, nb_w: u32, nb_h: u32,
     gb_stride: u32, gb_offset: u32, nb_stride: u32, nb_offset: u32,
-    vg_stride: u32, vg_offset: u32, num_partials: u32, _p0: u32,
+    vg_stride: u32, vg_offset: u32, num_partials: u32, gray_scale: u32,
     lambda_ref: f32, k_ro: f32, weight: f32, _p1: f32,
 }
 
@@ -83,16 +84,18 @@ fn nb_depth(s: vec2<f32>) -> f32 {
     return mix(mix(d00, d10, f.x), mix(d01, d11, f.x), f.y);
 }
 
-// Bilinear neighbour gray at index coordinates s, zero outside the image (per tap).
+// Bilinear neighbour gray at gray index coordinates s, zero outside the image (per tap).
 fn nb_sample(s: vec2<f32>) -> f32 {
+    let gw = rp.nb_w * rp.gray_scale;
+    let gh = rp.nb_h * rp.gray_scale;
     let i0 = floor(s);
     let f = s - i0;
     var v = 0.0;
     for (var j = 0; j < 4; j++) {
         let t = i0 + vec2<f32>(f32(j & 1), f32(j >> 1u));
         let w = select(1.0 - f.x, f.x, (j & 1) == 1) * select(1.0 - f.y, f.y, (j >> 1u) == 1);
-        if t.x >= 0.0 && t.y >= 0.0 && t.x <= f32(rp.nb_w - 1u) && t.y <= f32(rp.nb_h - 1u) {
-            v += w * nb_gray[u32(t.y) * rp.nb_w + u32(t.x)];
+        if t.x >= 0.0 && t.y >= 0.0 && t.x <= f32(gw - 1u) && t.y <= f32(gh - 1u) {
+            v += w * nb_gray[u32(t.y) * gw + u32(t.x)];
         }
     }
     return v;
@@ -165,20 +168,24 @@ fn ro_error(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invoca
             var pa: array<f32, PATCH_N>;
             var pb: array<f32, PATCH_N>;
             let h = i32(PATCH_RADIUS);
+            let s = i32(rp.gray_scale);
+            let gs = vec2<i32>(i32(rp.ref_w), i32(rp.ref_h)) * s;
+            let centre = xy * s + s / 2;
             for (var j = -h; j <= h; j++) {
                 for (var i = -h; i <= h; i++) {
                     let k = u32((j + h) * PATCH_W + (i + h));
-                    let t = xy + vec2<i32>(i, j);
+                    let t = centre + vec2<i32>(i, j);
                     var a = 0.0;
-                    if t.x >= 0 && t.y >= 0 && t.x < i32(rp.ref_w) && t.y < i32(rp.ref_h) {
-                        a = ref_gray[u32(t.y) * rp.ref_w + u32(t.x)];
+                    if t.x >= 0 && t.y >= 0 && t.x < gs.x && t.y < gs.y {
+                        a = ref_gray[u32(t.y * gs.x + t.x)];
                     }
                     pa[k] = a;
-                    let x = vec3<f32>((vec2<f32>(t) + 0.5 - rp.ref_principal) / rp.ref_focal, 1.0);
+                    let u = (vec2<f32>(t) + 0.5) / f32(s);
+                    let x = vec3<f32>((u - rp.ref_principal) / rp.ref_focal, 1.0);
                     // (R_rel − t_rel nᵀ/d)·x, then K_n, divided by z + 1e-10.
                     let y = vec3<f32>(dot(rp.rel[0].xyz, x), dot(rp.rel[1].xyz, x), dot(rp.rel[2].xyz, x)) - rp.t_rel.xyz * dot(nd, x);
                     let qh = vec2<f32>(rp.nb_focal * y.xy + rp.nb_principal * y.z) / (y.z + 1e-10);
-                    pb[k] = nb_sample(qh - 0.5);
+                    pb[k] = nb_sample(qh * f32(s) - 0.5);
                 }
             }
             var l = ncc(&pa, &pb);

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 import shutil
 from pathlib import Path
 
@@ -263,6 +264,41 @@ def test_downscale_scales_intrinsics_and_pixels(factor: int) -> None:
     np.testing.assert_allclose(small.images[5], blocks, atol=1e-6)
     assert small.images[5].shape == (size, size, 3)
     assert small.masks[5].shape == (size, size)
+
+
+@needs_scene
+@pytest.mark.parametrize(("factor", "scale"), [(2, None), (4, 4), (4, 2), (3, None)])
+def test_ncc_images_are_finer_block_means_of_the_masked_luma(factor: int, scale) -> None:
+    """The NCC gray images: luma × mask of (f/s)×(f/s) blocks, s = 2 for even f by default."""
+    full = load_dataset(SCENE, read_image=read_png_cached)
+    small = load_dataset(SCENE, downscale=factor, ncc_scale=scale, read_image=read_png_cached)
+    s = scale or (2 if factor % 2 == 0 else 1)
+    assert small.ncc_scale == s
+    if s == 1:
+        assert small.ncc_images is None
+        return
+    size, fine = 256 // factor, factor // s
+    crop = slice(0, size * factor)
+    luma = full.images[5][crop, crop] @ np.array([0.299, 0.587, 0.114], np.float32)
+    blocks = lambda a: a.reshape(size * s, fine, size * s, fine).mean(axis=(1, 3))  # noqa: E731
+    want = blocks(luma) * blocks(full.masks[5][crop, crop])
+    assert small.ncc_images[5].shape == (size * s, size * s)
+    np.testing.assert_allclose(small.ncc_images[5], want, atol=1e-5)
+
+
+@needs_scene
+def test_a_crop_is_logged_once_per_dataset(caplog) -> None:
+    with caplog.at_level(logging.WARNING, logger="gs2m.datasets"):
+        load_dataset(SCENE, downscale=3, read_image=read_png_cached)  # 256 = 3·85 + 1
+    crops = [r.getMessage() for r in caplog.records if "not divisible" in r.getMessage()]
+    assert len(crops) == 1 and "1 columns and 1 rows of every image" in crops[0], crops
+
+
+@needs_scene
+@pytest.mark.parametrize("scale", [0, 3, 5, True, 1.5])
+def test_bad_ncc_scale_is_an_input_error(scale) -> None:
+    with pytest.raises(InputError, match="ncc_scale"):
+        load_dataset(SCENE, downscale=4, ncc_scale=scale, read_image=read_png_cached)
 
 
 def test_camera_scaled_keeps_pixel_centres() -> None:

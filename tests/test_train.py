@@ -106,7 +106,15 @@ def test_unknown_config_field_is_rejected(dataset):
     from gs2m.training import _views
 
     with pytest.raises(ValueError, match="not_a_field"):
-        _core.Trainer(_views(dataset), None, None, {"not_a_field": 1})
+        _core.Trainer(_views(dataset), None, None, {"not_a_field": 1}, ncc_scale=dataset.ncc_scale)
+
+
+def test_ncc_images_of_the_wrong_size_are_an_input_error(dataset):
+    assert dataset.ncc_scale == 2  # downscale 8: NCC at twice the training size
+    bad = list(dataset.ncc_images)
+    bad[3] = bad[3][:-2]
+    with pytest.raises(gs2m.InputError, match=dataset.cameras[3].name):
+        gs2m.Trainer(dataclasses.replace(dataset, ncc_images=bad), _config(10))
 
 
 def test_a_corrupt_checkpoint_is_an_input_error(dataset, tmp_path):

@@ -69,6 +69,7 @@ class Trainer:
         config: dict,
         adapter: Optional[str] = None,
         checkpoint: Optional[Path] = None,
+        ncc_scale: int = 1,
     ) -> "Trainer": ...
     def step(self) -> dict:
         """One iteration; a dict of loss terms."""

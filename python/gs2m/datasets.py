@@ -27,7 +27,11 @@ Downscaling by an integer factor ``f`` averages ``f × f`` pixel blocks. When
 the size is not divisible by ``f`` the last ``W mod f`` columns and
 ``H mod f`` rows are dropped first (a warning is logged); since the crop is at
 the right/bottom edge, ``K' = K`` with its first two rows divided by ``f``
-stays exact.
+stays exact. The multi-view NCC terms compare gray patches of the finer
+originals, as GS-2M samples them at the original resolution of its ``-r 2``
+runs: with ``ncc_scale = s`` (default 2 when ``f`` is even, else 1) the
+dataset keeps a gray image at ``s`` times the training size, averaged from
+``f/s × f/s`` blocks.
 """
 
 from __future__ import annotations
@@ -36,7 +40,7 @@ import json
 import logging
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -85,6 +89,10 @@ class Dataset:
         to_world: (4, 4) float64 transform from the returned coordinates to
             the dataset's own world frame; identity except for a DTU dataset
             loaded with ``normalize=True`` (then it is ``scale_mat``).
+        ncc_scale: how much finer ``ncc_images`` are than ``images``.
+        ncc_images: (s·H, s·W) float32 luma (ITU-R 601) of the masked finer
+            image per view for the NCC terms, or None at ``ncc_scale`` 1
+            (gs2m computes it from ``images``).
     """
 
     cameras: list[Camera]
@@ -96,6 +104,8 @@ class Dataset:
     extent: float
     format: str
     to_world: np.ndarray = field(default_factory=lambda: np.eye(4))
+    ncc_scale: int = 1
+    ncc_images: list[np.ndarray] | None = None
 
 
 @dataclass
@@ -132,6 +142,7 @@ def load_dataset(
     format: str | None = None,
     test_every: int = 0,
     normalize: bool = False,
+    ncc_scale: int | None = None,
 ) -> Dataset:
     """Load the cameras and images of a dataset folder.
 
@@ -151,6 +162,9 @@ def load_dataset(
             ``world_mat`` (the dataset's world); True multiplies by
             ``scale_mat`` so the object lies in the unit sphere and sets
             ``Dataset.to_world = scale_mat``.
+        ncc_scale: resolution of the NCC gray images relative to the
+            training images, a divisor of ``downscale`` up to 4; default 2
+            when ``downscale`` is even, else 1 (see module doc).
 
     Returns:
         The dataset.
@@ -164,6 +178,7 @@ def load_dataset(
     if split not in _SPLITS:
         raise InputError(f"split must be one of {_SPLITS}, got {split!r}")
     factor = _check_downscale(downscale)
+    fine = _check_ncc_scale(ncc_scale, factor)
     fmt = _resolve_format(root, format)
     if normalize and fmt != "dtu":
         raise InputError(f"{root}: normalize=True only applies to DTU datasets, this is {fmt!r}")
@@ -177,7 +192,7 @@ def load_dataset(
         raise InputError(f"{root}: split {split!r} has no images; check the split name")
     reader = read_image if read_image is not None else _default_reader()
     mask_dir = _resolve_mask_dir(masks, root) if masks is not None else None
-    cameras, images, mask_list = _read_views(layout.frames, reader, mask_dir, factor)
+    cameras, images, mask_list, grays = _read_views(layout.frames, reader, mask_dir, factor, fine)
     return Dataset(
         cameras=cameras,
         image_paths=[f.image_path for f in layout.frames],
@@ -188,6 +203,8 @@ def load_dataset(
         extent=camera_extent(cameras),
         format=fmt,
         to_world=layout.to_world,
+        ncc_scale=fine,
+        ncc_images=grays,
     )
 
 
@@ -663,10 +680,10 @@ def _resolve_mask_dir(masks: str | Path, root: Path) -> Path:
 
 
 def _read_views(
-    frames: list[_Frame], reader: ImageReader, mask_dir: Path | None, factor: int
-) -> tuple[list[Camera], list[np.ndarray], list[np.ndarray] | None]:
-    """Decode, check sizes, build cameras, extract masks and downscale."""
-    cameras, images, masks = [], [], []
+    frames: list[_Frame], reader: ImageReader, mask_dir: Path | None, factor: int, ncc_scale: int
+) -> tuple[list[Camera], list[np.ndarray], list[np.ndarray] | None, list[np.ndarray] | None]:
+    """Decode, check sizes, build cameras, extract masks, downscale, and the NCC gray images."""
+    cameras, images, masks, grays = [], [], [], []
     first: tuple[Path, tuple[int, int]] | None = None
     for frame in frames:
         raw = _decode(reader, frame.image_path)
@@ -682,9 +699,70 @@ def _read_views(
         camera = frame.camera(*size)
         cameras.append(camera.scaled(1.0 / factor) if factor > 1 else camera)
         mask = _frame_mask(frame, raw, reader, mask_dir)
-        images.append(_downscale(_rgb(raw).astype(np.float32) / 255.0, factor, frame.image_path))
-        masks.append(None if mask is None else _downscale(mask, factor, frame.image_path))
-    return cameras, images, _fill_masks(masks, images)
+        rgb = _rgb(raw).astype(np.float32) / 255.0
+        image, small, gray = _scaled_view(rgb, mask, factor, ncc_scale, frame.image_path, not images)
+        images.append(image)
+        masks.append(small)
+        grays.append(gray)
+    return cameras, images, _fill_masks(masks, images), None if ncc_scale == 1 else grays
+
+
+def default_ncc_scale(factor: int) -> int:
+    """The NCC gray images' scale for a downscale factor: 2 when it is even, else 1."""
+    return 2 if factor % 2 == 0 else 1
+
+
+def _check_ncc_scale(ncc_scale: int | None, factor: int) -> int:
+    """Validate ``ncc_scale`` against the downscale factor (None: the default)."""
+    if ncc_scale is None:
+        return default_ncc_scale(factor)
+    if isinstance(ncc_scale, bool) or not isinstance(ncc_scale, (int, np.integer)) or not 1 <= ncc_scale <= 4 \
+            or factor % ncc_scale:
+        raise InputError(f"ncc_scale must be 1..4 and divide downscale {factor}, got {ncc_scale!r}")
+    return int(ncc_scale)
+
+
+def _scaled_view(
+    rgb: np.ndarray, mask: np.ndarray | None, factor: int, ncc_scale: int, path: Path, warn: bool
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """Image and mask downscaled by ``factor``, and the gray image ``ncc_scale`` times finer
+    (luma × mask, from ``factor / ncc_scale`` blocks; None at scale 1). ``warn``: log the crop
+    (once per dataset: its images share one size)."""
+    image = _downscale(rgb, factor, path)
+    rows, cols = image.shape[0] * factor, image.shape[1] * factor
+    if warn and (rows, cols) != rgb.shape[:2]:
+        logger.warning(
+            "%s: %dx%d is not divisible by %d; dropping the right/bottom %d columns and %d rows of every image",
+            path, rgb.shape[1], rgb.shape[0], factor, rgb.shape[1] - cols, rgb.shape[0] - rows,
+        )
+    small = None if mask is None else _downscale(mask, factor, path)
+    if ncc_scale == 1:
+        return image, small, None
+    fine = factor // ncc_scale
+    gray = _downscale(rgb[:rows, :cols] @ _LUMA, fine, path)
+    if mask is not None:
+        gray *= _downscale(mask[:rows, :cols], fine, path)
+    return image, small, gray
+
+
+def downscale_dataset(data: Dataset, factor: int) -> Dataset:
+    """A full-resolution dataset downscaled by ``factor``, with NCC gray images at the default scale."""
+    if factor == 1:
+        return data
+    fine = default_ncc_scale(factor)
+    masks = data.masks or [None] * len(data.images)
+    views = [_scaled_view(im, m, factor, fine, p, i == 0)
+             for i, (im, m, p) in enumerate(zip(data.images, masks, data.image_paths))]
+    cams = [c.scaled(1.0 / factor) for c in data.cameras]
+    return replace(
+        data,
+        cameras=cams,
+        images=[v[0] for v in views],
+        masks=None if data.masks is None else [v[1] for v in views],
+        extent=camera_extent(cams),
+        ncc_scale=fine,
+        ncc_images=None if fine == 1 else [v[2] for v in views],
+    )
 
 
 def _decode(reader: ImageReader, path: Path) -> np.ndarray:
@@ -705,12 +783,15 @@ def _rgb(raw: np.ndarray) -> np.ndarray:
     return np.repeat(raw, 3, axis=2) if raw.shape[2] == 1 else raw[:, :, :3]
 
 
+#: ITU-R 601 luma weights (gs2m's NCC gray, as the reference's).
+_LUMA = np.array([0.299, 0.587, 0.114], np.float32)
+
+
 def _luma(raw: np.ndarray) -> np.ndarray:
     """(H, W) float32 in [0, 1]: grey as is, RGB(A) as ITU-R 601 luma (PIL "L")."""
     if raw.shape[2] == 1:
         return raw[:, :, 0].astype(np.float32) / 255.0
-    rgb = raw[:, :, :3].astype(np.float32)
-    return (rgb @ np.array([0.299, 0.587, 0.114], np.float32)) / 255.0
+    return (raw[:, :, :3].astype(np.float32) @ _LUMA) / 255.0
 
 
 def _frame_mask(
@@ -754,16 +835,6 @@ def _downscale(image: np.ndarray, factor: int, path: Path) -> np.ndarray:
     if height == 0 or width == 0:
         raise InputError(
             f"{path}: image {image.shape[1]}x{image.shape[0]} is smaller than downscale {factor}"
-        )
-    if (height * factor, width * factor) != image.shape[:2]:
-        logger.warning(
-            "%s: %dx%d is not divisible by %d; dropping the right/bottom %d columns and %d rows",
-            path,
-            image.shape[1],
-            image.shape[0],
-            factor,
-            image.shape[1] - width * factor,
-            image.shape[0] - height * factor,
         )
     crop = image[: height * factor, : width * factor]
     blocks = crop.reshape(height, factor, width, factor, *image.shape[2:])

@@ -7,7 +7,6 @@ workspace with distorted cameras is undistorted first). Both end at the working 
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import math
 import shutil
@@ -17,7 +16,7 @@ from typing import Callable, Optional, Union
 
 import numpy as np
 
-from .datasets import Dataset, detect_format, load_dataset
+from .datasets import Dataset, detect_format, downscale_dataset, load_dataset
 from .errors import InputError
 from .options import MIN_IMAGES, ReconstructOptions, preset_value
 
@@ -176,17 +175,6 @@ def _undistort_masks(sfm_dir: Path, image_dir: Path, names: list[str], masks: Op
     return final
 
 
-def _downscale_dataset(data: Dataset, factor: int) -> Dataset:
-    from .datasets import _downscale, camera_extent
-
-    if factor == 1:
-        return data
-    cams = [c.scaled(1.0 / factor) for c in data.cameras]
-    images = [_downscale(im, factor, p) for im, p in zip(data.images, data.image_paths)]
-    masks = None if data.masks is None else [_downscale(m, factor, p) for m, p in zip(data.masks, data.image_paths)]
-    return dataclasses.replace(data, cameras=cams, images=images, masks=masks, extent=camera_extent(cams))
-
-
 def _factor(width: int, height: int, resolution: int) -> int:
     long_side = max(width, height)
     return 1 if resolution == 0 or long_side <= resolution else math.ceil(long_side / resolution)
@@ -249,7 +237,7 @@ def prepare_inputs(path: Union[str, Path], workdir: Union[str, Path], options: O
             raise InputError(f"{path}: the images have different sizes; gs2m trains on one size — resize them to one")
     factor = _factor(width, height, resolution)
     if factor > 1:
-        data = _downscale_dataset(data, factor)
+        data = downscale_dataset(data, factor)
         notice(f"photos are {width}x{height}: training at {data.cameras[0].width}x{data.cameras[0].height} "
                f"(downscale x{factor}, long side <= {resolution}); set --resolution 0 to keep the full size")
     return Inputs(data, kind, path, names, sorted(registered), sorted(rejected), factor, mask_note, model_dir)
@@ -282,7 +270,7 @@ def reload_sfm(path: Path, workdir: Path, prev: dict, notice: Callable[[str], No
     masks = workdir / "sfm" / "masks"
     data = load_dataset(workdir / "sfm" / "undistorted", masks=masks if prev.get("masks") else None)
     factor = int(prev.get("downscale", 1))
-    data = _downscale_dataset(data, factor)
+    data = downscale_dataset(data, factor)
     notice(f"structure from motion finished in a previous run ({len(prev['registered'])} of {len(prev['names'])} "
            f"images registered): reusing {workdir / 'sfm'}")
     return Inputs(data, "images", path, prev["names"], prev["registered"], prev["rejected"], factor, prev.get("masks"),
@@ -297,4 +285,4 @@ def load_test_split(inputs: Inputs) -> Optional[Dataset]:
     """
     if inputs.format != "nerf" or not (inputs.path / "transforms_test.json").is_file():
         return None
-    return load_dataset(inputs.path, split="test", downscale=inputs.downscale, format="nerf")
+    return load_dataset(inputs.path, split="test", downscale=inputs.downscale, format="nerf", ncc_scale=1)

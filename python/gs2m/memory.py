@@ -27,7 +27,7 @@ def estimate_memory(dataset: Dataset, max_gaussians: int) -> dict:
         or one view's image) and **images_bytes**.
     """
     pixels = [c.width * c.height for c in dataset.cameras]
-    images = sum(pixels) * 4 * 4
+    images = sum(pixels) * (4 * 4 + 4 * dataset.ncc_scale**2)  # image, mask, NCC gray
     scratch = max(pixels) * _BYTES_PER_PIXEL_SCRATCH
     return {
         "total_bytes": max_gaussians * _BYTES_PER_GAUSSIAN + images + scratch,

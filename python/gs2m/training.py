@@ -100,7 +100,8 @@ class TrainConfig:
 def _views(dataset: Dataset) -> list:
     views = []
     masks = dataset.masks or [None] * len(dataset.cameras)
-    for cam, image, mask in zip(dataset.cameras, dataset.images, masks):
+    grays = dataset.ncc_images or [None] * len(dataset.cameras)
+    for cam, image, mask, gray in zip(dataset.cameras, dataset.images, masks, grays):
         views.append((
             np.ascontiguousarray(cam.K, np.float32),
             np.ascontiguousarray(cam.viewmat, np.float32),
@@ -109,6 +110,7 @@ def _views(dataset: Dataset) -> list:
             cam.name,
             np.ascontiguousarray(image, np.float32),
             None if mask is None else np.ascontiguousarray(mask, np.float32),
+            None if gray is None else np.ascontiguousarray(gray, np.float32),
         ))
     return views
 
@@ -144,7 +146,7 @@ class Trainer:
         self.config = config or TrainConfig()
         points, colors = _points(dataset)
         self._core = _core.Trainer(_views(dataset), points, colors, dataclasses.asdict(self.config), adapter,
-                                   None if _checkpoint is None else Path(_checkpoint))
+                                   None if _checkpoint is None else Path(_checkpoint), dataset.ncc_scale)
 
     @classmethod
     def resume(cls, path: Union[str, Path], dataset: Dataset, config: Optional[TrainConfig] = None,

@@ -11,7 +11,7 @@ mod common;
 use gs2m_core::gpu::GpuContext;
 use gs2m_core::loss::geometry::depth_normal_loss;
 use gs2m_core::loss::multiview::{multiview_loss, MultiViewWeights};
-use gs2m_core::loss::ImageView;
+use gs2m_core::loss::{Gray, ImageView};
 use gs2m_core::render::params::GEOM_CHANNELS;
 use gs2m_core::render::{self, Camera, GBuffer, GaussianBuffers, RenderOptions, Splats};
 
@@ -172,10 +172,10 @@ fn a_multiview_step_pulls_a_shifted_plane_back() {
             &ctx,
             &mut enc,
             ImageView { buffer: &rs.gbuffer, stride: STRIDE, offset: 0 },
-            &ref_gray,
+            Gray { buffer: &ref_gray, scale: 1 },
             &rc,
             ImageView { buffer: &ns.gbuffer, stride: STRIDE, offset: 0 },
-            &nb_gray,
+            Gray { buffer: &nb_gray, scale: 1 },
             &nc,
             0,
             &MultiViewWeights::default(),

@@ -9,7 +9,7 @@ mod common;
 use glam::{DVec2, DVec3};
 use gs2m_core::gpu::GpuContext;
 use gs2m_core::loss::multiview::{multiview_loss, neighbours, to_gray, MultiViewWeights};
-use gs2m_core::loss::ImageView;
+use gs2m_core::loss::{Gray, ImageView};
 use gs2m_core::reference::multiview::{self as rm, MvView, MvWeights};
 use gs2m_core::reference::{self as r, SplitMix64};
 use gs2m_core::render::Camera;
@@ -67,35 +67,52 @@ struct View {
     depth: Vec<f64>,
     normal: Vec<f64>,
     distance: Vec<f64>,
+    /// `[s·H, s·W]` with s = `gray_scale`.
     gray: Vec<f64>,
+    gray_scale: usize,
     /// Feature 3 of the G-buffer (the roughness L_mv may weight the NCC with).
     roughness: Vec<f64>,
 }
 
 fn cast(cam: r::Camera, prims: &[Prim]) -> View {
-    let (w, h) = (cam.width, cam.height);
+    cast_scaled(cam, prims, 1)
+}
+
+/// The nearest hit along the ray through `ray` (camera coordinates): (t, camera normal facing the camera).
+fn nearest(cam: &r::Camera, prims: &[Prim], ray: DVec3) -> Option<(f64, DVec3)> {
     let rot = cam.rotation();
+    let (o, dir) = (cam.centre(), rot.transpose() * ray);
+    let (t, nw) = prims.iter().filter_map(|&q| hit(q, o, dir)).min_by(|a, b| a.0.total_cmp(&b.0))?;
+    let nc = rot * nw;
+    Some((t, if nc.dot(ray) > 0.0 { -nc } else { nc }))
+}
+
+/// [`cast`] with the gray image `s` times finer than the maps, each gray pixel cast through its centre.
+fn cast_scaled(cam: r::Camera, prims: &[Prim], s: usize) -> View {
+    let (w, h) = (cam.width, cam.height);
     let mut v = View {
         depth: vec![0.0; w * h],
         normal: vec![0.0; 3 * w * h],
         distance: vec![0.0; w * h],
-        gray: vec![0.0; w * h],
+        gray: vec![0.0; s * s * w * h],
+        gray_scale: s,
         roughness: (0..w * h).map(|p| 0.1 + 0.8 * ((p as f64 * 0.13).sin() * 0.5 + 0.5)).collect(),
         cam: cam.clone(),
     };
     for p in 0..w * h {
         let ray = DVec3::from_array(r::pixel_ray(&cam, p % w, p / w));
-        let (o, dir) = (cam.centre(), rot.transpose() * ray);
-        let best = prims.iter().filter_map(|&q| hit(q, o, dir)).min_by(|a, b| a.0.total_cmp(&b.0));
-        let Some((t, nw)) = best else { continue };
-        let mut nc = rot * nw;
-        if nc.dot(ray) > 0.0 {
-            nc = -nc;
-        }
+        let Some((t, nc)) = nearest(&cam, prims, ray) else { continue };
         v.depth[p] = t;
         v.normal[3 * p..3 * p + 3].copy_from_slice(&nc.to_array());
         v.distance[p] = -nc.dot(ray * t);
-        v.gray[p] = texture(o + dir * t);
+    }
+    let sf = s as f64;
+    for g in 0..s * s * w * h {
+        let u = [((g % (s * w)) as f64 + 0.5) / sf, ((g / (s * w)) as f64 + 0.5) / sf];
+        let ray = DVec3::new((u[0] - cam.cx()) / cam.fx(), (u[1] - cam.cy()) / cam.fy(), 1.0);
+        if let Some((t, _)) = nearest(&cam, prims, ray) {
+            v.gray[g] = texture(cam.centre() + cam.rotation().transpose() * ray * t);
+        }
     }
     v.round();
     v
@@ -115,6 +132,7 @@ impl View {
             normal: &self.normal,
             distance: &self.distance,
             gray: &self.gray,
+            gray_scale: self.gray_scale,
             roughness: None,
         }
     }
@@ -164,10 +182,10 @@ fn gpu(ctx: &GpuContext, rv: &View, nv: &View, w: &MultiViewWeights) -> Gpu {
         ctx,
         &mut enc,
         view(&rg, 10 + F),
-        &rgray,
+        Gray { buffer: &rgray, scale: rv.gray_scale as u32 },
         &rc,
         view(&ng, 10 + F),
-        &ngray,
+        Gray { buffer: &ngray, scale: nv.gray_scale as u32 },
         &nc,
         F as u32,
         w,
@@ -328,10 +346,10 @@ fn the_occlusion_filter_drops_points_the_neighbour_cannot_see() {
 /// masks' thresholds: the neighbour's depth lies 0.025–0.055 behind the surface (e ≈ 0.2–0.5 px, far
 /// from the occlusion threshold), its normals are tilted (θ ≈ 5–15°), the reference normals too
 /// (so the homography misregisters and the NCC is neither 0 nor near 0.9 everywhere).
-fn smooth_pair(rs: (usize, usize), ns: (usize, usize)) -> (View, View) {
+fn smooth_pair(rs: (usize, usize), ns: (usize, usize), gray_scale: usize) -> (View, View) {
     let ball = [Prim::Sphere(DVec3::new(0.0, 0.0, 5.0), 2.5)];
-    let mut rv = cast(camera([0.0, 0.0, 0.0], [0.0, 0.0, 5.0], rs.0, rs.1), &ball);
-    let mut nv = cast(camera([0.7, 0.15, 0.0], [0.0, 0.0, 5.0], ns.0, ns.1), &ball);
+    let mut rv = cast_scaled(camera([0.0, 0.0, 0.0], [0.0, 0.0, 5.0], rs.0, rs.1), &ball, gray_scale);
+    let mut nv = cast_scaled(camera([0.7, 0.15, 0.0], [0.0, 0.0, 5.0], ns.0, ns.1), &ball, gray_scale);
     for (p, z) in nv.depth.iter_mut().enumerate() {
         *z += 0.04 + 0.015 * (p as f64 * 0.37).sin();
     }
@@ -339,8 +357,9 @@ fn smooth_pair(rs: (usize, usize), ns: (usize, usize)) -> (View, View) {
         c[0] += 0.15 + 0.05 * (p as f64 * 0.11).cos();
         c[1] -= 0.1;
     }
+    // Finer gray patches span fewer render pixels: tilt more (measured: s³) so they still misregister.
     for (p, c) in rv.normal.chunks_exact_mut(3).enumerate() {
-        c[1] += 0.015 * (p as f64 * 0.23).sin();
+        c[1] += 0.015 * gray_scale.pow(3) as f64 * (p as f64 * 0.23).sin();
     }
     rv.round();
     nv.round();
@@ -350,18 +369,41 @@ fn smooth_pair(rs: (usize, usize), ns: (usize, usize)) -> (View, View) {
 #[test]
 fn multiview_matches_the_reference_on_a_smooth_scene() {
     let ctx = common::gpu();
-    let (rv, nv) = smooth_pair((77, 53), (64, 48));
+    for s in [1, 2] {
+        let (rv, nv) = smooth_pair((77, 53), (64, 48), s);
+        let w = MultiViewWeights::default();
+        let want = rm::multiview(&rv.mv(), &nv.mv(), &MvWeights::from(&w));
+        let pix = want.pixels.iter().filter(|p| p.pix_ok).count();
+        assert!(pix > 2000, "too few pix_ok pixels ({pix}) for a meaningful test");
+        assert_terms(&format!("smooth sphere, gray scale {s}"), &gpu(&ctx, &rv, &nv, &w).terms, &want.terms, 1e-5);
+    }
+}
+
+#[test]
+fn finer_gray_images_register_through_the_true_plane() {
+    let ctx = common::gpu();
+    let (n, d) = plane_world();
+    let prims = [Prim::Plane(n, d)];
     let w = MultiViewWeights::default();
-    let want = rm::multiview(&rv.mv(), &nv.mv(), &MvWeights::from(&w));
-    let pix = want.pixels.iter().filter(|p| p.pix_ok).count();
-    assert!(pix > 2000, "too few pix_ok pixels ({pix}) for a meaningful test");
-    assert_terms("smooth sphere", &gpu(&ctx, &rv, &nv, &w).terms, &want.terms, 1e-5);
+    for s in [2, 3] {
+        let rv = cast_scaled(camera([0.0, 0.0, 0.0], [0.1, 0.0, 5.0], 45, 31), &prims, s);
+        let nv = cast_scaled(camera([0.6, 0.2, 0.1], [0.0, 0.0, 5.0], 38, 29), &prims, s);
+        let want = rm::multiview(&rv.mv(), &nv.mv(), &MvWeights::from(&w));
+        let true_ncc = median_ncc(&want);
+        assert!(true_ncc < 1e-3, "gray scale {s}: the true plane must register the fine textures: {true_ncc}");
+        // The same image one render pixel off does not register (the check can fail).
+        let mut shifted = rv.clone();
+        shifted.gray.rotate_left(s / 2 + 1);
+        let off = median_ncc(&rm::multiview(&shifted.mv(), &nv.mv(), &MvWeights::from(&w)));
+        assert!(off > 10.0 * true_ncc.max(1e-5), "gray scale {s}: a shifted image must not register: {off}");
+        assert_terms(&format!("true plane, gray scale {s}"), &gpu(&ctx, &rv, &nv, &w).terms, &want.terms, 2e-3);
+    }
 }
 
 #[test]
 fn the_material_stage_weights_the_ncc_by_roughness_squared() {
     let ctx = common::gpu();
-    let (rv, nv) = smooth_pair((77, 53), (64, 48));
+    let (rv, nv) = smooth_pair((77, 53), (64, 48), 1);
     let w = MultiViewWeights { roughness_weighted: true, ..Default::default() };
     let weighted = MvView { roughness: Some(&rv.roughness), ..rv.mv() };
     let want = rm::multiview(&weighted, &nv.mv(), &MvWeights::from(&w));
@@ -374,21 +416,26 @@ fn the_material_stage_weights_the_ncc_by_roughness_squared() {
 #[test]
 fn multiview_gradients_match_finite_differences() {
     let ctx = common::gpu();
-    let (rv, nv) = smooth_pair((40, 30), (36, 28));
-    for (geo, ncc) in [(1.0, 0.0), (0.0, 1.0)] {
+    for (geo, ncc, s) in [(1.0, 0.0, 1), (0.0, 1.0, 1), (0.0, 1.0, 2)] {
+        let (rv, nv) = smooth_pair((40, 30), (36, 28), s);
         let w = MultiViewWeights { geo, ncc, ..Default::default() };
         let rw = MvWeights::from(&w);
         let g = gpu(&ctx, &rv, &nv, &w);
         // w is detached: differentiate with the confidences of the unperturbed maps.
-        let frozen: Vec<f64> = rm::multiview(&rv.mv(), &nv.mv(), &rw).pixels.iter().map(|p| p.w).collect();
+        let base = rm::multiview(&rv.mv(), &nv.mv(), &rw).pixels;
+        let frozen: Vec<f64> = base.iter().map(|p| p.w).collect();
         let total = |a: &View, b: &View| rm::multiview_detached(&a.mv(), &b.mv(), &rw, Some(&frozen)).total;
         let mut rng = SplitMix64::new(9);
         let mut checked = 0;
-        for _ in 0..60 {
+        for _ in 0..200 {
             let on_ref = rng.next_f64() < 0.6;
             let v = if on_ref { &rv } else { &nv };
             let p = rng.below(v.depth.len());
             let ch = rng.below(if on_ref { 5 } else { 4 });
+            // Near-perfect matches: f32 sums cannot resolve 1 − ρ² < 1e-3 to this tolerance.
+            if on_ref && ncc > 0.0 && base[p].ncc.is_some_and(|v| v < 1e-3) {
+                continue;
+            }
             let gpu_g = if on_ref { g.g_ref[p][ch] } else { g.g_nb[p][ch] };
             let h = 1e-6;
             let eval = |delta: f64| {
@@ -409,11 +456,11 @@ fn multiview_gradients_match_finite_differences() {
             // 5e-6 absolute: the f32 rounding of the pre-filled base values the gradient is added to.
             assert!(
                 (gpu_g - fd).abs() <= GRAD_RTOL * fd.abs() + 5e-6,
-                "geo {geo} ncc {ncc}: {} pixel {p} channel {ch}: GPU {gpu_g} vs finite differences {fd}",
+                "geo {geo} ncc {ncc} gray scale {s}: {} pixel {p} channel {ch}: GPU {gpu_g} vs finite differences {fd}",
                 if on_ref { "reference" } else { "neighbour" }
             );
         }
-        assert!(checked > 20, "too few entries with a gradient ({checked})");
+        assert!(checked > 20, "geo {geo} ncc {ncc} gray scale {s}: too few entries with a gradient ({checked})");
         // And along one random direction through every input of both renders at once.
         let dir = |v: &View, rng: &mut SplitMix64| -> Vec<[f64; 5]> {
             (0..v.depth.len()).map(|_| [0; 5].map(|_| rng.uniform(-1.0, 1.0))).collect()
@@ -440,7 +487,7 @@ fn multiview_gradients_match_finite_differences() {
         let analytic = dot(&g.g_ref, &dr) + dot(&g.g_nb, &dn);
         assert!(
             (analytic - fd).abs() <= GRAD_RTOL * fd.abs().max(1e-3),
-            "geo {geo} ncc {ncc}: directional derivative {analytic} vs {fd}"
+            "geo {geo} ncc {ncc} gray scale {s}: directional derivative {analytic} vs {fd}"
         );
     }
 }
@@ -448,7 +495,7 @@ fn multiview_gradients_match_finite_differences() {
 #[test]
 fn multiview_loss_is_deterministic() {
     let ctx = common::gpu();
-    let (rv, nv) = smooth_pair((77, 53), (64, 48));
+    let (rv, nv) = smooth_pair((77, 53), (64, 48), 1);
     let w = MultiViewWeights::default();
     let (a, b) = (gpu(&ctx, &rv, &nv, &w), gpu(&ctx, &rv, &nv, &w));
     let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();

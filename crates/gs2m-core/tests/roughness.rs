@@ -8,7 +8,7 @@ mod common;
 
 use glam::DVec3;
 use gs2m_core::gpu::{kernel, GpuContext};
-use gs2m_core::loss::{roughness, smoothness, ImageView};
+use gs2m_core::loss::{roughness, smoothness, Gray, ImageView};
 use gs2m_core::reference as r;
 use gs2m_core::reference::shading::losses as rl;
 use gs2m_core::render::Camera;
@@ -30,8 +30,13 @@ enum Surface {
 }
 
 /// The plane z = 0 seen by `cam`: its G-buffer `[P, STRIDE]` (alpha 1, roughness from `rough`)
-/// and its GT gray image.
-fn plane_view(cam: &r::Camera, surface: Surface, rough: &mut dyn FnMut() -> f64) -> (Vec<f32>, Vec<f32>) {
+/// and its GT gray image, `gray_scale` times finer (each gray pixel cast through its centre).
+fn plane_view(
+    cam: &r::Camera,
+    surface: Surface,
+    rough: &mut dyn FnMut() -> f64,
+    gray_scale: usize,
+) -> (Vec<f32>, Vec<f32>) {
     let rot = cam.rotation();
     let t = cam.translation();
     let c = cam.centre();
@@ -41,10 +46,9 @@ fn plane_view(cam: &r::Camera, surface: Surface, rough: &mut dyn FnMut() -> f64)
         n = -n; // face the camera: n·X = −dist on the plane
     }
     let dist = n.dot(t).abs();
-    let (mut gb, mut gray) = (vec![0.0f32; cam.width * cam.height * STRIDE], vec![0.0f32; cam.width * cam.height]);
-    for p in 0..cam.width * cam.height {
-        let (x, y) = ((p % cam.width) as f64, (p / cam.width) as f64);
-        let ray = DVec3::new((x + 0.5 - cam.cx()) / cam.fx(), (y + 0.5 - cam.cy()) / cam.fy(), 1.0);
+    // Depth along the ray through pixel coordinates u, and the gray the surface shows there.
+    let trace = |u: [f64; 2]| -> (f64, f64) {
+        let ray = DVec3::new((u[0] - cam.cx()) / cam.fx(), (u[1] - cam.cy()) / cam.fy(), 1.0);
         let s = -dist / n.dot(ray);
         let xw = rot.transpose() * (s * ray - t);
         let v = (xw - c).normalize();
@@ -57,12 +61,20 @@ fn plane_view(cam: &r::Camera, surface: Surface, rough: &mut dyn FnMut() -> f64)
                 0.5 + 0.4 * (30.0 * rf.x).sin() * (30.0 * rf.y).cos()
             }
         };
-        gray[p] = g as f32;
+        (s, g)
+    };
+    let mut gb = vec![0.0f32; cam.width * cam.height * STRIDE];
+    for p in 0..cam.width * cam.height {
+        let (s, g) = trace([(p % cam.width) as f64 + 0.5, (p / cam.width) as f64 + 0.5]);
         let vals = [g, g, g, n.x, n.y, n.z, dist, 0.5, 0.5, 0.5, rough(), 1.0, s];
         for (k, v) in vals.iter().enumerate() {
             gb[p * STRIDE + k] = *v as f32;
         }
     }
+    let (gw, sf) = (gray_scale * cam.width, gray_scale as f64);
+    let gray = (0..gw * gray_scale * cam.height)
+        .map(|q| trace([((q % gw) as f64 + 0.5) / sf, ((q / gw) as f64 + 0.5) / sf]).1 as f32)
+        .collect();
     (gb, gray)
 }
 
@@ -79,19 +91,33 @@ struct Pair {
     gray: Vec<f32>,
     nb_gb: Vec<f32>,
     nb_gray: Vec<f32>,
+    gray_scale: usize,
 }
 
-fn pair(surface: Surface, seed: u64, (w, h): (usize, usize)) -> Pair {
+fn pair(surface: Surface, seed: u64, (w, h): (usize, usize), gray_scale: usize) -> Pair {
     let mut rng = SplitMix64::new(seed);
     let (rc, rg) = cameras([0.3, -0.2, 2.0], [0.0, 0.0, 0.0], w, h);
     let (nc, ng) = cameras([-0.05, 0.15, 2.1], [0.02, 0.01, 0.0], w + 5, h - 3);
-    let (gb, gray) = plane_view(&rc, surface, &mut || rng.next_f64());
-    let (nb_gb, nb_gray) = plane_view(&nc, surface, &mut || 0.5);
-    Pair { rc, rg, nc, ng, gb, gray, nb_gb, nb_gray }
+    let (gb, gray) = plane_view(&rc, surface, &mut || rng.next_f64(), gray_scale);
+    let (nb_gb, nb_gray) = plane_view(&nc, surface, &mut || 0.5, gray_scale);
+    Pair { rc, rg, nc, ng, gb, gray, nb_gb, nb_gray, gray_scale }
 }
 
 /// GPU L_ro: (terms, v_gbuffer − its initial value).
 fn gpu_ro(ctx: &GpuContext, s: &Pair, lambda_ref: f32, radius: u32, v_init: &[f32]) -> ([f32; 4], Vec<f32>) {
+    let scale = s.gray_scale as u32;
+    try_ro(ctx, s, lambda_ref, radius, v_init, (scale, scale)).unwrap()
+}
+
+/// [`gpu_ro`] with the gray images' scales given (reference, nearby).
+fn try_ro(
+    ctx: &GpuContext,
+    s: &Pair,
+    lambda_ref: f32,
+    radius: u32,
+    v_init: &[f32],
+    scales: (u32, u32),
+) -> gs2m_core::error::Result<([f32; 4], Vec<f32>)> {
     let gb = ctx.buffer_from("gb", &s.gb).unwrap();
     let nb = ctx.buffer_from("nb", &s.nb_gb).unwrap();
     let gray = ctx.buffer_from("gray", &s.gray).unwrap();
@@ -104,10 +130,10 @@ fn gpu_ro(ctx: &GpuContext, s: &Pair, lambda_ref: f32, radius: u32, v_init: &[f3
         ctx,
         &mut enc,
         ImageView { buffer: &gb, stride: STRIDE as u32, offset: 0 },
-        &gray,
+        Gray { buffer: &gray, scale: scales.0 },
         &s.rg,
         ImageView { buffer: &nb, stride: STRIDE as u32, offset: 0 },
-        &nb_gray,
+        Gray { buffer: &nb_gray, scale: scales.1 },
         &s.ng,
         F as u32,
         lambda_ref,
@@ -116,12 +142,23 @@ fn gpu_ro(ctx: &GpuContext, s: &Pair, lambda_ref: f32, radius: u32, v_init: &[f3
         ImageView { buffer: &vg, stride: vs, offset: 0 },
         &terms,
         radius,
-    )
-    .unwrap();
+    )?;
     ctx.queue.submit([enc.finish()]);
-    let t: Vec<f32> = ctx.read(&terms, 4).unwrap();
-    let v: Vec<f32> = ctx.read(&vg, v_init.len()).unwrap();
-    ([t[0], t[1], t[2], t[3]], v.iter().zip(v_init).map(|(a, b)| a - b).collect())
+    let t: Vec<f32> = ctx.read(&terms, 4)?;
+    let v: Vec<f32> = ctx.read(&vg, v_init.len())?;
+    Ok(([t[0], t[1], t[2], t[3]], v.iter().zip(v_init).map(|(a, b)| a - b).collect()))
+}
+
+#[test]
+fn gray_images_must_fit_their_scale_and_share_it() {
+    let ctx = common::gpu();
+    let s = pair(Surface::Lambertian, 3, (21, 17), 2);
+    let v = vec![0.0; (7 + F + 2) * 21 * 17];
+    let err = |scales| try_ro(&ctx, &s, 0.6, 3, &v, scales).unwrap_err().to_string();
+    assert!(err((2, 1)).contains("must match"), "{}", err((2, 1)));
+    assert!(err((3, 3)).contains("holds"), "{}", err((3, 3)));
+    assert!(err((5, 5)).contains("use 1..=4"), "{}", err((5, 5)));
+    assert!(try_ro(&ctx, &s, 0.6, 3, &v, (2, 2)).is_ok());
 }
 
 fn ref_ro(s: &Pair, lambda_ref: f64, radius: usize) -> rl::RoOut {
@@ -138,6 +175,7 @@ fn ref_ro(s: &Pair, lambda_ref: f64, radius: usize) -> rl::RoOut {
         lambda_ref,
         8.0,
         radius,
+        s.gray_scale,
     )
 }
 
@@ -154,16 +192,16 @@ fn kernels_validate() {
 fn lambertian_pushes_roughness_up_mirror_pushes_it_down() {
     let ctx = common::gpu();
     let vs = 7 + F + 2;
-    for radius in [1u32, 3] {
+    for (radius, scale) in [(1u32, 1), (3, 1), (3, 2)] {
         let mut means = Vec::new();
         for surface in [Surface::Lambertian, Surface::Mirror] {
-            let s = pair(surface, 5, (64, 48));
+            let s = pair(surface, 5, (64, 48), scale);
             let n = 64 * 48;
             let (terms, grad) = gpu_ro(&ctx, &s, 0.6, radius, &vec![0.0; vs * n]);
             let want = ref_ro(&s, 0.6, radius as usize);
             let valid = (0..n).filter(|&p| want.ncc[p].is_finite()).count();
             eprintln!(
-                "{}×{} {}: valid {} kept {} mean L_NCC {:.3} (reference {:.3}), L_ro {:.3}",
+                "{}×{} at gray scale {scale} {}: valid {} kept {} mean L_NCC {:.3} (reference {:.3}), L_ro {:.3}",
                 2 * radius + 1,
                 2 * radius + 1,
                 if surface == Surface::Mirror { "mirror" } else { "Lambertian" },
@@ -201,7 +239,7 @@ fn lambertian_pushes_roughness_up_mirror_pushes_it_down() {
             means.push(terms[3]);
         }
         eprintln!(
-            "{0}×{0}: separation of mean L_NCC mirror − Lambertian = {1:.3}",
+            "{0}×{0} at gray scale {scale}: separation of mean L_NCC mirror − Lambertian = {1:.3}",
             2 * radius + 1,
             means[1] - means[0]
         );
@@ -212,8 +250,10 @@ fn lambertian_pushes_roughness_up_mirror_pushes_it_down() {
 fn roughness_loss_matches_reference_and_is_deterministic() {
     let ctx = common::gpu();
     let vs = 7 + F + 2;
-    for (surface, size) in [(Surface::Lambertian, (53usize, 41usize)), (Surface::Mirror, (37, 29))] {
-        let s = pair(surface, 9, size);
+    let cases =
+        [(Surface::Lambertian, (53usize, 41usize), 1), (Surface::Mirror, (37, 29), 1), (Surface::Mirror, (29, 23), 2)];
+    for (surface, size, scale) in cases {
+        let s = pair(surface, 9, size, scale);
         let n = size.0 * size.1;
         let mut rng = SplitMix64::new(1);
         let v_init: Vec<f32> = (0..vs * n).map(|_| rng.uniform(-1.0, 1.0) as f32).collect();
@@ -235,7 +275,9 @@ fn roughness_loss_matches_reference_and_is_deterministic() {
             let w = 2.0 * want.e[p] / want.terms[1];
             worst = worst.max((g - w).abs() * want.terms[1] / 2.0);
         }
-        eprintln!("L_ro {size:?}: |ΔL| {err_l:.2e}, |Δ mean NCC| {err_ncc:.2e}, worst |Δe| {worst:.2e}");
+        eprintln!(
+            "L_ro {size:?} at gray scale {scale}: |ΔL| {err_l:.2e}, |Δ mean NCC| {err_ncc:.2e}, worst |Δe| {worst:.2e}"
+        );
         assert!(err_ncc < 1e-3 && err_l < 1e-3, "terms vs reference");
         assert!(worst < 2e-2, "per-pixel e vs reference: {worst}");
     }

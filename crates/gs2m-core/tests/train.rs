@@ -56,10 +56,10 @@ fn dataset(views: usize) -> Dataset {
             let cam = camera(i, views);
             let out = render::GBuffer::read(&ctx, &render::render(&ctx, &g, &cam, &RenderOptions::default()).unwrap())
                 .unwrap();
-            View { camera: cam, name: format!("v{i}"), image: out.color, mask: Some(out.alpha) }
+            View { camera: cam, name: format!("v{i}"), image: out.color, mask: Some(out.alpha), gray: None }
         })
         .collect();
-    Dataset { views, points: vec![], point_colors: vec![] }
+    Dataset { views, ..Default::default() }
 }
 
 fn config(iterations: u32) -> TrainConfig {

@@ -86,20 +86,25 @@ fn config(d: &Bound<'_, PyDict>) -> PyResult<TrainConfig> {
     Ok(c)
 }
 
-/// Builds the core dataset from per-view tuples (K, viewmat, width, height, name, image, mask).
-#[allow(clippy::type_complexity)]
+/// One view as Python passes it: (K, viewmat, width, height, name, image, mask, gray).
+type ViewTuple<'py> = (Arr<'py>, Arr<'py>, u32, u32, String, Arr<'py>, Option<Arr<'py>>, Option<Arr<'py>>);
+
+/// Builds the core dataset from per-view tuples; `gray` is at `ncc_scale` times the image size.
 fn dataset(
-    views: Vec<(Arr<'_>, Arr<'_>, u32, u32, String, Arr<'_>, Option<Arr<'_>>)>,
+    views: Vec<ViewTuple<'_>>,
     points: Option<Arr<'_>>,
     colors: Option<Arr<'_>>,
+    ncc_scale: u32,
 ) -> PyResult<Dataset> {
-    let mut data = Dataset::default();
-    for (k, viewmat, w, h, name, image, mask) in views {
+    let mut data = Dataset { ncc_scale, ..Default::default() };
+    for (k, viewmat, w, h, name, image, mask, gray) in views {
         let pixels = (w * h) as usize;
         data.views.push(View {
             camera: camera(&k, &viewmat, w, h)?,
             image: floats(&format!("image of view '{name}'"), &image, Some(3 * pixels))?,
             mask: mask.map(|m| floats(&format!("mask of view '{name}'"), &m, Some(pixels))).transpose()?,
+            // Sized by Dataset::validate, whose error names the view and the scale.
+            gray: gray.map(|g| floats(&format!("gray image of view '{name}'"), &g, None)).transpose()?,
             name,
         });
     }
@@ -121,18 +126,19 @@ pub struct PyTrainer {
 impl PyTrainer {
     /// Starts a run (or resumes one when `checkpoint` is given).
     #[new]
-    #[pyo3(signature = (views, points, point_colors, config, adapter=None, checkpoint=None))]
-    #[allow(clippy::type_complexity)]
+    #[pyo3(signature = (views, points, point_colors, config, adapter=None, checkpoint=None, ncc_scale=1))]
+    #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
-        views: Vec<(Arr<'_>, Arr<'_>, u32, u32, String, Arr<'_>, Option<Arr<'_>>)>,
+        views: Vec<ViewTuple<'_>>,
         points: Option<Arr<'_>>,
         point_colors: Option<Arr<'_>>,
         config: Bound<'_, PyDict>,
         adapter: Option<&str>,
         checkpoint: Option<PathBuf>,
+        ncc_scale: u32,
     ) -> PyResult<Self> {
-        let data = dataset(views, points, point_colors)?;
+        let data = dataset(views, points, point_colors, ncc_scale)?;
         let cfg = self::config(&config)?;
         let choice = AdapterChoice::resolve(adapter);
         let inner = py

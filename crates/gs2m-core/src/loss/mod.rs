@@ -15,6 +15,46 @@ pub mod smoothness;
 
 pub use image::{bce, l1_dssim, ImageView};
 
+/// Largest [`Gray::scale`]: the reference computes NCC at the original resolution of its `-r 2`
+/// runs; 4× covers the benchmarks' downscaled runs at a 16× memory cost per gray image.
+pub const MAX_GRAY_SCALE: u32 = 4;
+
+/// A GT gray image of the NCC terms (Y = 0.299R + 0.587G + 0.114B): `[s·H, s·W]` for a camera of
+/// `W × H`, with `scale` = s. Pixel (x, y) of the camera covers gray pixels s·x .. s·x + s − 1;
+/// patches are centred on gray pixel s·x + ⌊s/2⌋ and their taps are one gray pixel apart.
+#[derive(Clone, Copy, Debug)]
+pub struct Gray<'a> {
+    /// The `[s·H, s·W]` values.
+    pub buffer: &'a wgpu::Buffer,
+    /// s, 1..=[`MAX_GRAY_SCALE`].
+    pub scale: u32,
+}
+
+impl Gray<'_> {
+    /// Checks the scale and that the buffer holds the image of `camera`.
+    fn check(&self, what: &str, camera: &Camera) -> Result<()> {
+        if !(1..=MAX_GRAY_SCALE).contains(&self.scale) {
+            return Err(Error::bad_input(what, format!("scale is {}; use 1..={MAX_GRAY_SCALE}", self.scale)));
+        }
+        let s = u64::from(self.scale);
+        check_floats(what, self.buffer, s * s * u64::from(camera.width) * u64::from(camera.height))
+    }
+}
+
+/// Checks a reference and a neighbour gray image (`what` names the loss) and returns their
+/// common scale.
+pub(crate) fn check_grays(what: &str, (r, r_cam): (&Gray, &Camera), (n, n_cam): (&Gray, &Camera)) -> Result<u32> {
+    r.check(&format!("{what} ref_gray"), r_cam)?;
+    n.check(&format!("{what} nb_gray"), n_cam)?;
+    if r.scale != n.scale {
+        return Err(Error::bad_input(
+            format!("{what} nb_gray"),
+            format!("has scale {}, the reference's has {}; they must match", n.scale, r.scale),
+        ));
+    }
+    Ok(r.scale)
+}
+
 use crate::error::{Error, Result};
 use crate::render::Camera;
 

@@ -25,7 +25,7 @@ use bytemuck::{Pod, Zeroable};
 use glam::DVec3;
 
 use super::image::ImageView;
-use super::{check_floats, check_view, rotation_rows};
+use super::{check_floats, check_grays, check_view, rotation_rows, Gray};
 use crate::error::{Error, Result};
 use crate::gpu::{record, shaders, sort, GpuContext, KernelSpec, Work};
 use crate::reference::multiview::MvWeights;
@@ -134,7 +134,8 @@ pub struct MvParams {
     gray_stride: u32,
     gray_offset: u32,
     rough_weight: u32,
-    pad: [u32; 3],
+    gray_scale: u32,
+    pad: [u32; 2],
 }
 
 /// The kernel variants of this module (for validation tests).
@@ -228,17 +229,19 @@ pub fn to_gray(
 ///
 /// Gradients (ADDED): into `v_ref` depth (8 + F), normal (3..6) and distance (6); into `v_nb`
 /// depth and normal at the bilinear taps. `terms` (4 f32) = [L_pix, L_ang (with angle_factor),
-/// L_ncc, valid fraction of the reference pixels], unweighted. Gray images are `[H, W]` of each
-/// camera's size (see [`to_gray`]). Nothing runs until the caller submits `enc`.
+/// L_ncc, valid fraction of the reference pixels], unweighted. The gray images ([`Gray`], both at
+/// one scale s; [`to_gray`] makes them at s = 1) may be finer than the renders: the NCC taps are
+/// then gray pixels around s·p + ⌊s/2⌋, each warped from its own centre, with the plane of p.
+/// Nothing runs until the caller submits `enc`.
 #[allow(clippy::too_many_arguments)]
 pub fn multiview_loss(
     ctx: &GpuContext,
     enc: &mut wgpu::CommandEncoder,
     ref_gbuffer: ImageView,
-    ref_gray: &wgpu::Buffer,
+    ref_gray: Gray,
     ref_cam: &Camera,
     nb_gbuffer: ImageView,
-    nb_gray: &wgpu::Buffer,
+    nb_gray: Gray,
     nb_cam: &Camera,
     num_features: u32,
     w: &MultiViewWeights,
@@ -259,8 +262,8 @@ pub fn multiview_loss(
     check_view("multiview_loss nb_gbuffer", &nb_gbuffer, ch, nb)?;
     check_view("multiview_loss v_ref", &v_ref, ch, n)?;
     check_view("multiview_loss v_nb", &v_nb, ch, nb)?;
-    check_floats("multiview_loss ref_gray", ref_gray, u64::from(n))?;
-    check_floats("multiview_loss nb_gray", nb_gray, u64::from(nb))?;
+    let gray_scale = check_grays("multiview_loss", (&ref_gray, ref_cam), (&nb_gray, nb_cam))?;
+    let (ref_gray, nb_gray) = (ref_gray.buffer, nb_gray.buffer);
     check_floats("multiview_loss terms", terms, 4)?;
     let inputs = [ref_gbuffer.buffer, nb_gbuffer.buffer, ref_gray, nb_gray, terms];
     if v_ref.buffer == v_nb.buffer || inputs.iter().any(|b| *b == v_ref.buffer || *b == v_nb.buffer) {
@@ -306,7 +309,8 @@ pub fn multiview_loss(
         gray_stride: 0,
         gray_offset: 0,
         rough_weight: u32::from(w.roughness_weighted),
-        pad: [0; 3],
+        gray_scale,
+        pad: [0; 2],
     };
     let mp = ctx.uniform("multiview_loss params", &p);
     let nu = n as usize;

@@ -9,7 +9,9 @@
 //! weight·e/kept into the roughness slot of `v_gbuffer`). Deterministic; no atomics.
 //!
 //! Choices: every valid reference pixel is used (no random subsampling to 102 400; a caller that
-//! wants it can pass fewer pixels); the gray images are at the render resolution; pixel centres
+//! wants it can pass fewer pixels); the gray images may be finer than the renders ([`Gray`]: the
+//! reference samples NCC at the original resolution), each tap's ray through its own gray pixel
+//! centre and the plane taken at the render pixel; pixel centres
 //! are at +0.5 for the rays, the patches and the projection alike (the reference code's multi-view
 //! part uses integer pixels). Patches are 7×7 ([`RO_PATCH_RADIUS`] = 3, the code's size; the paper
 //! says 3×3): measured on the synthetic Lambertian/mirror pair of tests/roughness.rs, both sizes
@@ -20,7 +22,7 @@ use bytemuck::{Pod, Zeroable};
 
 use crate::error::{Error, Result};
 use crate::gpu::{record, shaders, GpuContext, KernelSpec, Work};
-use crate::loss::ImageView;
+use crate::loss::{check_grays, Gray, ImageView};
 use crate::render::params::{GEOM_CHANNELS, MAX_FEATURES};
 use crate::render::Camera;
 use crate::shading::{check_distinct, check_floats, check_view};
@@ -54,7 +56,7 @@ struct RoParams {
     vg_stride: u32,
     vg_offset: u32,
     num_partials: u32,
-    pad0: u32,
+    gray_scale: u32,
     lambda_ref: f32,
     k_ro: f32,
     weight: f32,
@@ -96,8 +98,8 @@ fn relative_pose(r: &Camera, n: &Camera) -> ([[f32; 4]; 3], [f32; 4]) {
 
 /// Records L_ro = mean over kept pixels of e·R (method §2.8) for the reference render
 /// `ref_gbuffer` (a view whose `offset` is channel 0 of the G-buffer layout; roughness = feature 3,
-/// so F ≥ 4) with its GT gray image `ref_gray` (`[H, W]`, Y = 0.299R + 0.587G + 0.114B) against a
-/// nearby view (`nb_gbuffer` for its depth in the occlusion test, `nb_gray`), with patches of
+/// so F ≥ 4) with its GT gray image `ref_gray` against a
+/// nearby view (`nb_gbuffer` for its depth in the occlusion test, `nb_gray` at the same scale), with patches of
 /// half-size `patch_radius` (1 = 3×3 as the paper, 3 = 7×7 as the code; gs2m uses
 /// [`RO_PATCH_RADIUS`]). ADDS weight·e/kept into
 /// the roughness slot (7 + 3) of `v_gbuffer` (gradient layout, `offset` = its channel 0) and writes
@@ -108,10 +110,10 @@ pub fn roughness_loss(
     ctx: &GpuContext,
     enc: &mut wgpu::CommandEncoder,
     ref_gbuffer: ImageView,
-    ref_gray: &wgpu::Buffer,
+    ref_gray: Gray,
     ref_cam: &Camera,
     nb_gbuffer: ImageView,
-    nb_gray: &wgpu::Buffer,
+    nb_gray: Gray,
     nb_cam: &Camera,
     num_features: u32,
     lambda_ref: f32,
@@ -147,8 +149,8 @@ pub fn roughness_loss(
     check_view("roughness_loss ref_gbuffer", &ref_gbuffer, channels, rp_pixels)?;
     check_view("roughness_loss nb_gbuffer", &nb_gbuffer, channels, nb_pixels)?;
     check_view("roughness_loss v_gbuffer", &v_gbuffer, channels, rp_pixels)?;
-    check_floats("roughness_loss ref_gray", ref_gray, u64::from(rp_pixels))?;
-    check_floats("roughness_loss nb_gray", nb_gray, u64::from(nb_pixels))?;
+    let gray_scale = check_grays("roughness_loss", (&ref_gray, ref_cam), (&nb_gray, nb_cam))?;
+    let (ref_gray, nb_gray) = (ref_gray.buffer, nb_gray.buffer);
     check_floats("roughness_loss terms", terms, u64::from(RO_TERMS))?;
     let inputs = [ref_gbuffer.buffer, ref_gray, nb_gbuffer.buffer, nb_gray];
     check_distinct("roughness_loss v_gbuffer", v_gbuffer.buffer, &inputs)?;
@@ -177,7 +179,7 @@ pub fn roughness_loss(
         vg_stride: v_gbuffer.stride,
         vg_offset: v_gbuffer.offset,
         num_partials,
-        pad0: 0,
+        gray_scale,
         lambda_ref,
         k_ro,
         weight,

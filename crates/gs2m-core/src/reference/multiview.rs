@@ -47,8 +47,10 @@ pub struct MvView<'a> {
     pub normal: &'a [f64],
     /// Blended plane distance `[H, W]`.
     pub distance: &'a [f64],
-    /// GT gray `[H, W]`.
+    /// GT gray `[s·H, s·W]` (`loss::Gray`).
     pub gray: &'a [f64],
+    /// s: how much finer the gray image is than the camera.
+    pub gray_scale: usize,
     /// Blended roughness `[H, W]`: when given (the reference view in GS-2M's material stage), the
     /// NCC weight is multiplied by clamp(R, 0, 1)².
     pub roughness: Option<&'a [f64]>,
@@ -200,14 +202,18 @@ fn ncc_at(r: &MvView, nb: &MvView, wt: &MvWeights, x: usize, y: usize) -> f64 {
     let p = y * rc.width + x;
     let hm = homography(rc, nc, [r.normal[3 * p], r.normal[3 * p + 1], r.normal[3 * p + 2]], r.distance[p]);
     let h = wt.patch_half as i64;
+    let s = r.gray_scale as i64;
+    let sf = s as f64;
+    let gr = (rc.width * r.gray_scale, rc.height * r.gray_scale);
+    let gn = (nc.width * nb.gray_scale, nc.height * nb.gray_scale);
+    let centre = [x as i64 * s + s / 2, y as i64 * s + s / 2];
     let (mut a, mut b) = (Vec::new(), Vec::new());
     for oy in -h..=h {
         for ox in -h..=h {
-            let u = [x as f64 + ox as f64 + 0.5, y as f64 + oy as f64 + 0.5];
-            let at = DVec2::new(u[0] - 0.5, u[1] - 0.5);
-            a.push(bilinear(r.gray, 1, (rc.width, rc.height), at, false)[0]);
-            let q = warp(&hm, u);
-            b.push(bilinear(nb.gray, 1, (nc.width, nc.height), DVec2::new(q[0] - 0.5, q[1] - 0.5), false)[0]);
+            let t = [(centre[0] + ox) as f64, (centre[1] + oy) as f64];
+            a.push(bilinear(r.gray, 1, gr, DVec2::new(t[0], t[1]), false)[0]);
+            let q = warp(&hm, [(t[0] + 0.5) / sf, (t[1] + 0.5) / sf]);
+            b.push(bilinear(nb.gray, 1, gn, DVec2::new(q[0] * sf - 0.5, q[1] * sf - 0.5), false)[0]);
         }
     }
     ncc(&a, &b)

@@ -2,6 +2,7 @@
 
 use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
+use crate::loss::{Gray, MAX_GRAY_SCALE};
 use crate::render::Camera;
 
 /// One training view.
@@ -15,10 +16,13 @@ pub struct View {
     pub image: Vec<f32>,
     /// `[H, W]` object mask in [0, 1], if any.
     pub mask: Option<Vec<f32>>,
+    /// `[s·H, s·W]` gray image of the NCC terms at s = [`Dataset::ncc_scale`] (luma of the masked
+    /// image, from the finer original); `None` at s = 1 computes it from `image`.
+    pub gray: Option<Vec<f32>>,
 }
 
 /// Posed images, optional sparse points and the scene extent.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug)]
 pub struct Dataset {
     /// Training views.
     pub views: Vec<View>,
@@ -26,6 +30,15 @@ pub struct Dataset {
     pub points: Vec<[f32; 3]>,
     /// `[P, 3]` their colours in [0, 1].
     pub point_colors: Vec<[f32; 3]>,
+    /// How much finer the views' gray images are than their images (1..=[`MAX_GRAY_SCALE`]): the
+    /// reference samples NCC patches at the original resolution of its downscaled runs.
+    pub ncc_scale: u32,
+}
+
+impl Default for Dataset {
+    fn default() -> Self {
+        Self { views: vec![], points: vec![], point_colors: vec![], ncc_scale: 1 }
+    }
 }
 
 impl Dataset {
@@ -33,6 +46,9 @@ impl Dataset {
     pub fn validate(&self) -> Result<()> {
         if self.views.is_empty() {
             return Err(Error::bad_input("dataset", "no training views"));
+        }
+        if !(1..=MAX_GRAY_SCALE).contains(&self.ncc_scale) {
+            return Err(Error::bad_input("ncc_scale", format!("is {}; use 1..={MAX_GRAY_SCALE}", self.ncc_scale)));
         }
         for v in &self.views {
             v.camera.validate().map_err(|e| Error::bad_input(format!("view '{}'", v.name), e.to_string()))?;
@@ -53,6 +69,27 @@ impl Dataset {
                         format!("mask has {} values, expected {pixels}", m.len()),
                     ));
                 }
+            }
+            let s = self.ncc_scale as usize;
+            match &v.gray {
+                None if s > 1 => {
+                    return Err(Error::bad_input(
+                        format!("view '{}'", v.name),
+                        format!("has no gray image, which ncc_scale {s} needs"),
+                    ))
+                }
+                Some(g) if g.len() != s * s * pixels || g.iter().any(|x| !x.is_finite()) => {
+                    return Err(Error::bad_input(
+                        format!("view '{}'", v.name),
+                        format!(
+                            "gray image has {} values, expected {}x{} finite ones (ncc_scale {s})",
+                            g.len(),
+                            s * v.camera.height as usize,
+                            s * v.camera.width as usize
+                        ),
+                    ))
+                }
+                _ => {}
             }
         }
         if self.points.len() != self.point_colors.len() {
@@ -91,8 +128,17 @@ pub struct GpuView {
     pub image: wgpu::Buffer,
     /// `[H, W]`.
     pub mask: wgpu::Buffer,
-    /// `[H, W]` luma of the image (Y = 0.299 R + 0.587 G + 0.114 B), for the NCC terms.
+    /// The gray image of the NCC terms, `[s·H, s·W]` (Y = 0.299 R + 0.587 G + 0.114 B).
     pub gray: wgpu::Buffer,
+    /// Its scale s.
+    pub gray_scale: u32,
+}
+
+impl GpuView {
+    /// The gray image as the NCC terms take it.
+    pub fn gray(&self) -> Gray<'_> {
+        Gray { buffer: &self.gray, scale: self.gray_scale }
+    }
 }
 
 /// Uploads every view once.
@@ -103,16 +149,19 @@ pub fn upload(ctx: &GpuContext, data: &Dataset) -> Result<Vec<GpuView>> {
             let pixels = v.image.len() / 3;
             let mask = v.mask.clone().unwrap_or_else(|| vec![1.0; pixels]);
             let image: Vec<f32> = v.image.iter().enumerate().map(|(i, x)| x * mask[i / 3]).collect();
-            let gpu = GpuView {
-                image: ctx.buffer_from("image", &image)?,
-                mask: ctx.buffer_from("mask", &mask)?,
-                gray: ctx.buffer_zeroed::<f32>("gray", pixels)?,
+            let image = ctx.buffer_from("image", &image)?;
+            let gray = match &v.gray {
+                Some(g) => ctx.buffer_from("gray", g)?,
+                None => {
+                    let gray = ctx.buffer_zeroed::<f32>("gray", pixels)?;
+                    let mut enc = ctx.device.create_command_encoder(&Default::default());
+                    let view = crate::loss::ImageView { buffer: &image, stride: 3, offset: 0 };
+                    crate::loss::multiview::to_gray(ctx, &mut enc, view, v.camera.width, v.camera.height, &gray)?;
+                    ctx.queue.submit([enc.finish()]);
+                    gray
+                }
             };
-            let mut enc = ctx.device.create_command_encoder(&Default::default());
-            let view = crate::loss::ImageView { buffer: &gpu.image, stride: 3, offset: 0 };
-            crate::loss::multiview::to_gray(ctx, &mut enc, view, v.camera.width, v.camera.height, &gpu.gray)?;
-            ctx.queue.submit([enc.finish()]);
-            Ok(gpu)
+            Ok(GpuView { image, mask: ctx.buffer_from("mask", &mask)?, gray, gray_scale: data.ncc_scale })
         })
         .collect()
 }

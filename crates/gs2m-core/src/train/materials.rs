@@ -16,7 +16,7 @@ use crate::gpu::GpuContext;
 use crate::loss::image::l1_dssim;
 use crate::loss::roughness::{roughness_loss, RO_PATCH_RADIUS, RO_TERMS};
 use crate::loss::smoothness::{brdf_smoothness, normal_tv};
-use crate::loss::ImageView;
+use crate::loss::{Gray, ImageView};
 use crate::render::params::GEOM_CHANNELS;
 use crate::render::{Camera, GBuffer, RenderState};
 use crate::shading::shade::SHADE_STRIDE;
@@ -87,9 +87,9 @@ pub struct MaterialInputs<'a> {
     /// The composited training target, `[H, W, 3]`.
     pub target: &'a wgpu::Buffer,
     /// The reference view's gray image.
-    pub gray: &'a wgpu::Buffer,
+    pub gray: Gray<'a>,
     /// A nearby view for L_ro: its render (F = 4), gray image and camera.
-    pub nearby: Option<(&'a RenderState, &'a wgpu::Buffer, &'a Camera)>,
+    pub nearby: Option<(&'a RenderState, Gray<'a>, &'a Camera)>,
     /// The background the PBR image shows where nothing is rendered.
     pub background: [f32; 3],
     /// The reference render's upstream gradient (`[H, W, 7 + F + 2]`), ADDED into.

@@ -21,6 +21,7 @@ use crate::gpu::GpuContext;
 use crate::loss::geometry::{depth_normal_loss, plane_loss};
 use crate::loss::image::{bce, l1_dssim, ImageView};
 use crate::loss::multiview::{self, multiview_loss, MultiViewWeights};
+use crate::loss::Gray;
 use crate::render::params::GEOM_CHANNELS;
 use crate::render::{self, Camera, GBuffer, RenderOptions};
 use crate::rng::SplitMix64;
@@ -271,6 +272,7 @@ impl Trainer {
 
         let view = &self.views[vi];
         let (image, mask, gray) = (view.image.clone(), view.mask.clone(), view.gray.clone());
+        let gray = Gray { buffer: &gray, scale: view.gray_scale };
         let s = self.scratch(w, h)?;
         let s = Scratch {
             v_gbuffer: s.v_gbuffer.clone(),
@@ -296,10 +298,10 @@ impl Trainer {
                     state: &state,
                     camera: &camera,
                     target: &s.target,
-                    gray: &gray,
+                    gray,
                     nearby: nearby_state
                         .as_ref()
-                        .map(|(n, st)| (st, &self.views[*n].gray, &self.data.views[*n].camera)),
+                        .map(|(n, st)| (st, self.views[*n].gray(), &self.data.views[*n].camera)),
                     background,
                     v_gbuffer: &s.v_gbuffer,
                 };
@@ -352,10 +354,10 @@ impl Trainer {
                 &ctx,
                 &mut enc,
                 pred,
-                &gray,
+                gray,
                 &camera,
                 nb_view,
-                &self.views[*n].gray,
+                self.views[*n].gray(),
                 nb_cam,
                 f,
                 &weights,

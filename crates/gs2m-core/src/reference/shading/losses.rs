@@ -72,7 +72,8 @@ fn bilinear(img: &dyn Fn(usize, usize) -> f64, w: usize, h: usize, s: [f64; 2], 
     v
 }
 
-/// The reference L_ro with patch half-size `radius`.
+/// The reference L_ro with patch half-size `radius`; `gray` and `nb_gray` are `gray_scale` times
+/// finer than the cameras (`loss::Gray`).
 #[allow(clippy::too_many_arguments)]
 pub fn roughness_loss(
     gb: &[f64],
@@ -87,6 +88,7 @@ pub fn roughness_loss(
     lambda_ref: f64,
     k_ro: f64,
     radius: usize,
+    gray_scale: usize,
 ) -> RoOut {
     let rel: DMat3 = nb_cam.rotation() * cam.rotation().transpose();
     let t_rel = nb_cam.translation() - rel * cam.translation();
@@ -96,7 +98,9 @@ pub fn roughness_loss(
     let mut out = RoOut { terms: [0.0; 4], e: vec![0.0; w * h], ncc: vec![f64::NAN; w * h] };
     let (mut er, mut kept, mut valid, mut nsum) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
     let nb_depth = |x: usize, y: usize| nb_gb[(y * nw + x) * nb_stride + nb_offset + 8 + f];
-    let nb_g = |x: usize, y: usize| nb_gray[y * nw + x];
+    let sc = gray_scale as i64;
+    let (gw, gh, ngw, ngh) = (w * gray_scale, h * gray_scale, nw * gray_scale, nh * gray_scale);
+    let nb_g = |x: usize, y: usize| nb_gray[y * ngw + x];
     for p in 0..w * h {
         let b = p * stride + offset;
         let depth = gb[b + 8 + f];
@@ -116,18 +120,18 @@ pub fn roughness_loss(
         for j in -r..=r {
             for i in -r..=r {
                 let k = ((j + r) * pw as i64 + (i + r)) as usize;
-                let (tx, ty) = ((p % w) as i64 + i, (p / w) as i64 + j);
-                if tx >= 0 && ty >= 0 && tx < w as i64 && ty < h as i64 {
-                    pa[k] = gray[ty as usize * w + tx as usize];
+                let (tx, ty) = ((p % w) as i64 * sc + sc / 2 + i, (p / w) as i64 * sc + sc / 2 + j);
+                if tx >= 0 && ty >= 0 && tx < gw as i64 && ty < gh as i64 {
+                    pa[k] = gray[ty as usize * gw + tx as usize];
                 }
-                let xr =
-                    DVec3::new((tx as f64 + 0.5 - cam.cx()) / cam.fx(), (ty as f64 + 0.5 - cam.cy()) / cam.fy(), 1.0);
+                let (ux, uy) = ((tx as f64 + 0.5) / sc as f64, (ty as f64 + 0.5) / sc as f64);
+                let xr = DVec3::new((ux - cam.cx()) / cam.fx(), (uy - cam.cy()) / cam.fy(), 1.0);
                 let yv = rel * xr - t_rel * nd.dot(xr);
                 let qh = [
-                    (nb_cam.fx() * yv.x + nb_cam.cx() * yv.z) / (yv.z + 1e-10) - 0.5,
-                    (nb_cam.fy() * yv.y + nb_cam.cy() * yv.z) / (yv.z + 1e-10) - 0.5,
+                    (nb_cam.fx() * yv.x + nb_cam.cx() * yv.z) / (yv.z + 1e-10) * sc as f64 - 0.5,
+                    (nb_cam.fy() * yv.y + nb_cam.cy() * yv.z) / (yv.z + 1e-10) * sc as f64 - 0.5,
                 ];
-                pb[k] = bilinear(&nb_g, nw, nh, qh, true);
+                pb[k] = bilinear(&nb_g, ngw, ngh, qh, true);
             }
         }
         let (mut l, var_a) = ncc(&pa, &pb);
