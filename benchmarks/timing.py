@@ -1,10 +1,57 @@
-"""What the training benchmarks share: a run with the wall time of every iteration."""
+"""What the training benchmarks share: a run with the wall time of every iteration, and the
+per-stage split of a profiled step."""
 
 from __future__ import annotations
 
 import time
 
+import numpy as np
+
 import gs2m
+
+# Kernel name prefixes of each stage of a step (Trainer.last_profile labels), first match wins.
+STAGES: dict[str, tuple[str, ...]] = {
+    "project": ("project",),
+    "sort+bin": ("bin_", "sort_pairs", "exclusive_scan"),
+    "rasterize": ("rasterize",),
+    "rasterize backward": ("rasterize_backward",),
+    "losses": ("ssim_", "bce", "loss_reduce", "composite_target", "plane_", "geo_reduce", "dn_"),
+    "multiview": ("mv_", "to_gray"),
+    "materials/shading": ("shade", "env_", "ro_", "normal_tv", "brdf_", "sm_reduce", "activate_materials",
+                          "split_material_grads"),
+    "activate+gather": ("activate", "split_", "accumulate_stats"),
+    "adam": ("adam_step",),
+    "densify": ("refine",),
+}
+OTHER_GPU = "other GPU passes"
+HOST = "host, copies, waits"
+
+
+def stage_of(label: str) -> str:
+    """The stage a pass label belongs to (the longest matching prefix decides)."""
+    best = max(((len(p), s) for s, ps in STAGES.items() for p in ps if label.startswith(p)), default=(0, OTHER_GPU))
+    return best[1]
+
+
+def stages(profile: dict[str, float], wall_ms: float) -> dict[str, float]:
+    """A step's milliseconds per stage; what the passes do not cover is the host's share."""
+    out = dict.fromkeys([*STAGES, OTHER_GPU], 0.0)
+    for label, ms in profile.items():
+        out[stage_of(label)] += ms
+    out[HOST] = wall_ms - sum(out.values())
+    return out
+
+
+def stage_table(per_step: list[dict[str, float]]) -> str:
+    """Median and mean milliseconds per stage over steps, as printable lines."""
+    lines = [f"  {'stage':22s} {'median ms':>10s} {'mean ms':>10s}"]
+    for stage in per_step[0]:
+        v = np.array([s[stage] for s in per_step])
+        if v.any():
+            lines.append(f"  {stage:22s} {np.median(v):10.1f} {v.mean():10.1f}")
+    total = np.array([sum(s.values()) for s in per_step])
+    lines.append(f"  {'step (wall)':22s} {np.median(total):10.1f} {total.mean():10.1f}")
+    return "\n".join(lines)
 
 
 def timed_training(data: gs2m.Dataset, cfg: gs2m.TrainConfig, adapter: str | None) -> tuple[gs2m.Trainer, list[float]]:

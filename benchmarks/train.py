@@ -1,5 +1,6 @@
 """Training benchmark on a development scene: PSNR on the train and test views, #Gaussians,
-iteration time (median and percentiles), host peak memory, and the wall time of the run.
+iteration time (median and percentiles, and the median per stage of a step from the GPU pass
+timings), host peak memory, and the wall time of the run.
 
     python benchmarks/train.py [--scene ../shared/scenes/shiny_courtyard_256] [--iterations 7000]
                                [--downscale 1] [--adapter cpu]
@@ -19,6 +20,7 @@ import numpy as np
 
 import gs2m
 import gs2m.metrics
+from timing import stage_table, stages
 
 
 def psnr(trainer: gs2m.Trainer, data) -> float:
@@ -46,13 +48,15 @@ def main() -> None:
     print(f"gs2m training benchmark — {args.scene.name}, {len(train.cameras)} train / {len(test.cameras)} test views, "
           f"{train.cameras[0].width}x{train.cameras[0].height}, adapter {info['name']} ({info['backend']}), commit {commit}")
     cfg = gs2m.TrainConfig(materials=False).scaled(args.iterations)  # PSNR of the SH colour (issue 3)
-    trainer = gs2m.Trainer(train, cfg, adapter=args.adapter)
-    times = []
+    # Timestamp queries cost a little per pass; the ms/it below include them.
+    trainer = gs2m.Trainer(train, cfg, adapter=args.adapter, profile=True)
+    times, per_stage = [], []
     start = time.perf_counter()
     while trainer.iteration < cfg.iterations:
         t0 = time.perf_counter()
         last = trainer.step()
         times.append(time.perf_counter() - t0)
+        per_stage.append(stages(trainer.last_profile(), 1e3 * times[-1]))
         if trainer.iteration % max(1, cfg.iterations // 10) == 0:
             print(f"  it {trainer.iteration:6d}  loss {last['loss']:.4f}  gaussians {last['num_gaussians']:8d}  "
                   f"{1e3 * np.median(times[-50:]):7.1f} ms/it")
@@ -61,6 +65,8 @@ def main() -> None:
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"iterations {cfg.iterations}, wall {wall:.1f} s; ms/it median {np.median(ms):.1f}, p10 {np.percentile(ms, 10):.1f}, "
           f"p90 {np.percentile(ms, 90):.1f} (densification iterations included)")
+    print("iteration time (median, per stage; GPU pass time, the host's share is the rest)")
+    print(stage_table(per_stage))
     print(f"Gaussians {trainer.num_gaussians}; host peak RSS {peak:.0f} MiB; GPU parameters+moments "
           f"≈ {trainer.num_gaussians * 59 * 4 * 4 / 2**20:.1f} MiB")
     print(f"PSNR train {psnr(trainer, train):.2f} dB, test {psnr(trainer, test):.2f} dB "

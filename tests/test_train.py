@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 
 import numpy as np
 import pytest
@@ -136,3 +137,21 @@ def test_extract_mesh_renders_and_fuses_a_trained_scene(trained, tmp_path):
     inside = np.all((mesh.vertices > lo - margin) & (mesh.vertices < hi + margin), axis=1)
     assert inside.mean() > 0.95, inside.mean()
     assert trimesh.load(tmp_path / "mesh.ply").faces.shape == mesh.faces.shape
+
+
+def test_a_profiled_step_reports_its_passes_within_its_wall_time(dataset):
+    cfg = dataclasses.replace(_config(30), densify_from=3, densify_every=4)
+    plain = gs2m.Trainer(dataset, cfg)
+    assert plain.last_profile() == {}
+    trainer = gs2m.Trainer(dataset, cfg, profile=True)
+    for _ in range(5):
+        t0 = time.perf_counter()
+        report = trainer.step()
+        wall_ms = 1e3 * (time.perf_counter() - t0)
+        assert report == plain.step(), "profiling must not change the run"
+        profile = trainer.last_profile()
+        for kernel in ("project", "sort_pairs", "rasterize", "rasterize_backward", "ssim_map", "adam_step"):
+            assert profile.get(kernel, 0.0) > 0.0, (kernel, profile)
+        assert ("refine" in profile) == (trainer.iteration == 4), profile  # the one densification
+        assert all(ms >= 0.0 for ms in profile.values())
+        assert sum(profile.values()) <= wall_ms, (profile, wall_ms)

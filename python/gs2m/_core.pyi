@@ -70,9 +70,12 @@ class Trainer:
         adapter: Optional[str] = None,
         checkpoint: Optional[Path] = None,
         ncc_scale: int = 1,
+        profile: bool = False,
     ) -> "Trainer": ...
     def step(self) -> dict:
         """One iteration; a dict of loss terms."""
+    def last_profile(self) -> dict[str, float]:
+        """The last step's milliseconds per pass label; empty unless the run profiles."""
     def render(self, k: np.ndarray, viewmat: np.ndarray, width: int, height: int, background: Optional[tuple[float, float, float]] = None) -> dict:
         """Render the current scene."""
     def environment(self, width: int = 512) -> Optional[np.ndarray]:

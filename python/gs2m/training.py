@@ -129,6 +129,9 @@ class Trainer:
             and composite the target over the background.
         config: a :class:`TrainConfig` (default: GS-2M's defaults).
         adapter: "auto", "cpu" or part of an adapter name (default ``GS2M_ADAPTER`` or auto).
+        profile: time every GPU pass of a step (see :meth:`last_profile`). The run then opens a
+            device of its own with timestamp queries (the adapter must offer them), which costs a
+            little per pass; off, nothing is timed.
 
     Raises:
         InputError: inconsistent images, masks or cameras (the message names the view).
@@ -141,12 +144,12 @@ class Trainer:
     """
 
     def __init__(self, dataset: Dataset, config: Optional[TrainConfig] = None, adapter: Optional[str] = None,
-                 *, _checkpoint: Optional[Path] = None) -> None:
+                 profile: bool = False, *, _checkpoint: Optional[Path] = None) -> None:
         self.dataset = dataset
         self.config = config or TrainConfig()
         points, colors = _points(dataset)
         self._core = _core.Trainer(_views(dataset), points, colors, dataclasses.asdict(self.config), adapter,
-                                   None if _checkpoint is None else Path(_checkpoint), dataset.ncc_scale)
+                                   None if _checkpoint is None else Path(_checkpoint), dataset.ncc_scale, profile)
 
     @classmethod
     def resume(cls, path: Union[str, Path], dataset: Dataset, config: Optional[TrainConfig] = None,
@@ -182,6 +185,20 @@ class Trainer:
             **l1** and **ssim** are those of the PBR image.
         """
         return self._core.step()
+
+    def last_profile(self) -> dict[str, float]:
+        """Where the last :meth:`step` spent its time, in milliseconds, for a run made with
+        ``profile=True`` (empty otherwise).
+
+        Returns:
+            dict from kernel name (``"project"``, ``"sort_pairs"``, ``"rasterize"``,
+            ``"rasterize_backward"``, ``"ssim_map"``, ``"adam_step"``, …) to the GPU time of that
+            step's passes of the kernel, summed, in recording order; and **refine**, the wall time
+            of the step's densification / opacity reset / trim (host and GPU), when one ran.
+            Host work, copies, clears and waits are not in it: their share is the step's wall
+            time minus the sum.
+        """
+        return self._core.last_profile()
 
     def train(self, callback: Optional[Callable[[dict], None]] = None, *, progress: bool = True,
               checkpoint: Optional[Union[str, Path]] = None, checkpoint_every: int = 0) -> dict:

@@ -4,12 +4,18 @@
 
 mod common;
 
+use std::sync::Arc;
+use std::time::Instant;
+
+use gs2m_core::gpu::{AdapterChoice, GpuContext};
+
 use gs2m_core::reference as r;
 use gs2m_core::render::{self, Camera, GaussianBuffers, RenderOptions, Splats};
 use gs2m_core::train::checkpoint::Checkpoint;
 use gs2m_core::train::densify;
 use gs2m_core::train::params::HostParams;
 use gs2m_core::train::splats_ply::{read_splats, write_splats};
+use gs2m_core::train::trainer::REFINE;
 use gs2m_core::train::{Dataset, TrainConfig, Trainer, View};
 
 const SIZE: usize = 48;
@@ -266,4 +272,29 @@ fn the_material_stage_shades_learns_the_light_and_resumes_bit_identically() {
         .all(|((mt, r), al)| (mt - (1.0 - r).clamp(0.0, 1.0) * al).abs() < 1e-6));
     let hp = a.host_params().unwrap();
     assert!(hp.groups[7].iter().any(|&r| r != 1.0), "L_ro must move the roughness");
+}
+
+#[test]
+fn a_profiled_run_times_every_stage_and_trains_identically() {
+    let data = dataset(16);
+    let cfg = TrainConfig { geometry_from_iter: 10, densify_from: 5, densify_every: 10, ..config(25) };
+    let ctx = Arc::new(GpuContext::new_profiled(&AdapterChoice::resolve(None)).unwrap());
+    let mut profiled = Trainer::new(ctx, data.clone(), cfg.clone()).unwrap();
+    let mut plain = Trainer::new(common::gpu(), data, cfg.clone()).unwrap();
+    assert!(plain.last_profile().is_empty());
+    for it in 1..=25 {
+        let start = Instant::now();
+        let report = profiled.step().unwrap();
+        let wall = start.elapsed().as_secs_f64() * 1e3;
+        assert_eq!(report, plain.step().unwrap(), "timestamps must not change the run (iteration {it})");
+        let p = profiled.last_profile();
+        let has = |label: &str| p.iter().any(|(l, ms)| l == label && *ms > 0.0);
+        for label in ["activate", "project", "sort_pairs", "rasterize", "rasterize_backward", "ssim_map", "adam_step"] {
+            assert!(has(label), "iteration {it}: no positive '{label}' in {p:?}");
+        }
+        assert_eq!(has("dn_forward"), it > cfg.geometry_from_iter, "iteration {it}: L_dn passes");
+        assert_eq!(has(REFINE), cfg.densifies_at(it), "iteration {it}: the refinement's time");
+        let sum: f64 = p.iter().map(|(_, ms)| ms).sum();
+        assert!(p.iter().all(|(_, ms)| *ms >= 0.0) && sum <= wall, "iteration {it}: {sum} ms of passes in {wall} ms");
+    }
 }

@@ -1,6 +1,7 @@
 //! `_core.Trainer`: a training run held by Python; see `gs2m.Trainer` for the documented class.
 
 use std::path::PathBuf;
+use std::sync::Arc;
 
 use gs2m_core::gpu::{AdapterChoice, GpuContext};
 use gs2m_core::train::{Background, Dataset, TrainConfig, Trainer, View};
@@ -124,10 +125,11 @@ pub struct PyTrainer {
 
 #[pymethods]
 impl PyTrainer {
-    /// Starts a run (or resumes one when `checkpoint` is given).
+    /// Starts a run (or resumes one when `checkpoint` is given); `profile` opens a device of its
+    /// own that times every compute pass.
     #[new]
-    #[pyo3(signature = (views, points, point_colors, config, adapter=None, checkpoint=None, ncc_scale=1))]
-    #[allow(clippy::too_many_arguments)]
+    #[pyo3(signature = (views, points, point_colors, config, adapter=None, checkpoint=None, ncc_scale=1, profile=false))]
+    #[allow(clippy::too_many_arguments)] // the Python signature
     fn new(
         py: Python<'_>,
         views: Vec<ViewTuple<'_>>,
@@ -137,13 +139,17 @@ impl PyTrainer {
         adapter: Option<&str>,
         checkpoint: Option<PathBuf>,
         ncc_scale: u32,
+        profile: bool,
     ) -> PyResult<Self> {
         let data = dataset(views, points, point_colors, ncc_scale)?;
         let cfg = self::config(&config)?;
         let choice = AdapterChoice::resolve(adapter);
         let inner = py
             .detach(|| {
-                let ctx = GpuContext::shared(&choice)?;
+                let ctx = match profile {
+                    true => Arc::new(GpuContext::new_profiled(&choice)?),
+                    false => GpuContext::shared(&choice)?,
+                };
                 match checkpoint {
                     Some(path) => Trainer::resume(ctx, data, cfg, &path),
                     None => Trainer::new(ctx, data, cfg),
@@ -169,6 +175,17 @@ impl PyTrainer {
         d.set_item("roughness", r.roughness)?;
         d.set_item("smoothness", r.smoothness)?;
         d.set_item("num_gaussians", r.num_gaussians)?;
+        Ok(d)
+    }
+
+    /// The last step's milliseconds per pass label (GPU time summed over the passes of a kernel,
+    /// "refine" the wall time of densification); empty unless the run profiles.
+    fn last_profile<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let d = PyDict::new(py);
+        for (label, ms) in self.inner.last_profile() {
+            let sum: f64 = d.get_item(label)?.map(|v| v.extract()).transpose()?.unwrap_or(0.0);
+            d.set_item(label, sum + ms)?;
+        }
         Ok(d)
     }
 

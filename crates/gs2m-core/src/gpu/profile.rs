@@ -36,6 +36,11 @@ impl GpuContext {
         Self::open(choice, true)
     }
 
+    /// Whether this context times its passes (opened with [`GpuContext::new_profiled`]).
+    pub fn is_profiled(&self) -> bool {
+        self.profiler.is_some()
+    }
+
     /// Begins a compute pass labelled `label`, timed when this context profiles.
     pub fn begin_pass<'e>(&self, encoder: &'e mut wgpu::CommandEncoder, label: &str) -> wgpu::ComputePass<'e> {
         let writes = self.profiler.as_ref().and_then(|p| {

@@ -54,6 +54,9 @@ pub struct StepReport {
     pub num_gaussians: usize,
 }
 
+/// The [`Trainer::last_profile`] label of a step's refinement (host wall time, its GPU work included).
+pub const REFINE: &str = "refine";
+
 /// Floats per pixel of an upstream G-buffer gradient, room for the material features.
 const GRAD_CHANNELS: usize = GEOM_CHANNELS + MATERIAL_FEATURES as usize + 2;
 
@@ -107,6 +110,8 @@ pub struct Trainer {
     nearby: Vec<Vec<usize>>,
     /// The environment and the material losses (runs with materials).
     materials: Option<Materials>,
+    /// The last step's pass timings (empty unless the context profiles).
+    profile: Vec<(String, f64)>,
 }
 
 impl Trainer {
@@ -170,7 +175,15 @@ impl Trainer {
             neighbours,
             nearby,
             materials,
+            profile: Vec::new(),
         })
+    }
+
+    /// The last step's GPU time per compute pass, as (kernel label, ms) in recording order, and
+    /// [`REFINE`] with the wall time of the densification / opacity reset / trim when one ran.
+    /// Empty unless the context was opened with [`GpuContext::new_profiled`].
+    pub fn last_profile(&self) -> &[(String, f64)] {
+        &self.profile
     }
 
     /// Iterations completed.
@@ -253,6 +266,9 @@ impl Trainer {
         let masked = self.data.has_masks();
         let (w, h) = (camera.width, camera.height);
         let ctx = self.ctx.clone();
+        if ctx.is_profiled() {
+            ctx.take_timings()?; // passes recorded outside a step (set-up, renders) are not the step's
+        }
         let f = if material_stage { MATERIAL_FEATURES } else { 0 };
         self.params.render.sh_degree = Some(cfg.sh_degree_at(it));
         self.params.render.num_features = f;
@@ -442,8 +458,16 @@ impl Trainer {
         };
         self.iteration = it;
 
+        if ctx.is_profiled() {
+            self.profile = ctx.take_timings()?;
+        }
         if cfg.densifies_at(it) || cfg.resets_opacity_at(it) || cfg.trims_at(it) {
+            let start = std::time::Instant::now();
             self.refine(it)?;
+            if ctx.is_profiled() {
+                ctx.take_timings()?; // the trim's renders count in the refine's wall time
+                self.profile.push((REFINE.into(), start.elapsed().as_secs_f64() * 1e3));
+            }
         }
         let (l1, ssim) = (mt.l1, mt.ssim);
         let smoothness =
