@@ -183,10 +183,17 @@ fn env_diffuse(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workg
     if t >= 6u * res * res { return; }
     let n = texel_dir(t / (res * res), t % res, (t / res) % res, res);
     var col = vec3<f32>(0.0);
-    for (var s = 0u; s < 6u * res * res; s++) {
-        let l = texel_dir(s / (res * res), s % res, (s / res) % res, res);
-        let w = clamp(dot(n, l), 0.0, DIFFUSE_COS_MAX) * omega[lv.z + s % (res * res)] / PI;
-        col += w * rd3(lv.y + s);
+    // Nested loops in the order of s = (f·res + y)·res + x: no integer division per sample.
+    var s = 0u;
+    for (var f = 0u; f < 6u; f++) {
+        for (var y = 0u; y < res; y++) {
+            for (var x = 0u; x < res; x++) {
+                let l = texel_dir(f, x, y, res);
+                let w = clamp(dot(n, l), 0.0, DIFFUSE_COS_MAX) * omega[lv.z + y * res + x] / PI;
+                col += w * rd3(lv.y + s);
+                s++;
+            }
+        }
     }
     let o = ep.diffuse_offset + t;
     maps[3u * o] = col.x;
@@ -203,9 +210,15 @@ fn env_diffuse_backward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(
     if t >= 6u * res * res { return; }
     let l = texel_dir(t / (res * res), t % res, (t / res) % res, res);
     var acc = vec3<f32>(0.0);
-    for (var s = 0u; s < 6u * res * res; s++) {
-        let n = texel_dir(s / (res * res), s % res, (s / res) % res, res);
-        acc += clamp(dot(n, l), 0.0, DIFFUSE_COS_MAX) * gm3(ep.diffuse_offset + s);
+    var s = 0u;
+    for (var f = 0u; f < 6u; f++) {
+        for (var y = 0u; y < res; y++) {
+            for (var x = 0u; x < res; x++) {
+                let n = texel_dir(f, x, y, res);
+                acc += clamp(dot(n, l), 0.0, DIFFUSE_COS_MAX) * gm3(ep.diffuse_offset + s);
+                s++;
+            }
+        }
     }
     let g = acc * (omega[lv.z + t % (res * res)] / PI);
     let o = lv.y + t;

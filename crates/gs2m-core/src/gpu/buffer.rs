@@ -51,6 +51,23 @@ impl GpuContext {
         })
     }
 
+    /// The buffer `make` builds, built on the first call with this `key` and shared by later ones
+    /// (a handle to the same buffer), so it must never be written after `make`.
+    pub(crate) fn cached_buffer(
+        &self,
+        key: &'static str,
+        make: impl FnOnce() -> Result<wgpu::Buffer>,
+    ) -> Result<wgpu::Buffer> {
+        if let Some(b) = self.constants.lock().ok().and_then(|m| m.get(key).cloned()) {
+            return Ok(b);
+        }
+        let b = make()?;
+        if let Ok(mut map) = self.constants.lock() {
+            map.insert(key, b.clone());
+        }
+        Ok(b)
+    }
+
     /// A zero-filled storage buffer of `count` elements of `T`.
     pub fn buffer_zeroed<T: Pod>(&self, label: &str, count: usize) -> Result<wgpu::Buffer> {
         let bytes = ((count * std::mem::size_of::<T>()) as u64).max(MIN_BYTES).next_multiple_of(4);

@@ -169,6 +169,8 @@ pub struct GpuContext {
     errors: Arc<Mutex<Vec<String>>>,
     lost: Arc<Mutex<Option<String>>>,
     pub(crate) kernels: super::kernel::KernelCache,
+    /// Read-only buffers made once per device (see [`GpuContext::cached_buffer`]).
+    pub(crate) constants: Mutex<HashMap<&'static str, wgpu::Buffer>>,
     pub(crate) profiler: Option<super::profile::Profiler>,
 }
 
@@ -219,7 +221,17 @@ impl GpuContext {
         });
         let report = report(&adapter, features, &limits);
         let profiler = profiled.then(|| super::profile::Profiler::new(&device));
-        Ok(Self { device, queue, report, limits, errors, lost, kernels: Default::default(), profiler })
+        Ok(Self {
+            device,
+            queue,
+            report,
+            limits,
+            errors,
+            lost,
+            kernels: Default::default(),
+            constants: Default::default(),
+            profiler,
+        })
     }
 
     /// The process-wide context for a choice, created on first use and shared afterwards.

@@ -20,9 +20,10 @@ pub fn kernel_spec(samples: u32) -> KernelSpec {
     KernelSpec::new(shaders::BRDF_LUT, "brdf_lut").with("LUT_SAMPLES", samples)
 }
 
-/// Generates the LUT with [`LUT_SAMPLES`] samples per texel (submits and waits).
+/// The LUT with [`LUT_SAMPLES`] samples per texel: generated on the first call on `ctx` (submits
+/// and waits), the same read-only buffer afterwards, so every material run shares one.
 pub fn brdf_lut(ctx: &GpuContext) -> Result<wgpu::Buffer> {
-    brdf_lut_with(ctx, LUT_SAMPLES)
+    ctx.cached_buffer("brdf lut", || brdf_lut_with(ctx, LUT_SAMPLES))
 }
 
 /// Generates the LUT with `samples` (≥ 1) Hammersley samples per texel (submits and waits).
