@@ -3,7 +3,7 @@ on vs off at the same iteration count, and the iteration-time ratio (issue targe
 time ≤ 2.2×). Ground truth: the scene's EXR ``Depth`` pass, which is z-depth like gs2m's depth.
 
     python benchmarks/geometry.py [--scene ../shared/scenes/shiny_courtyard_256] [--iterations 7000]
-                                  [--downscale 1] [--adapter cpu] [--init-points 100000]
+                                  [--downscale 1] [--ncc-scale S] [--adapter cpu] [--init-points 100000]
                                   [--set lambda_plane=0 ...] [--only on|off]
 
 ``--set`` overrides TrainConfig fields of the geometry-on run (ablations: ``lambda_dn=0``,

@@ -4,7 +4,8 @@ sphere, and the iteration-time ratio (target: sphere roughness < 0.3, cube > 0.5
 Chamfer with materials, full iteration ≤ 1.6× a w/o-BRDF one).
 
     python benchmarks/materials.py [--scene ../shared/scenes/shiny_courtyard_256] [--iterations 7000]
-                                   [--downscale 1] [--init-points 100000] [--adapter cpu]
+                                   [--downscale 1] [--ncc-scale S] [--init-points 100000] [--adapter cpu]
+                                   [--lambda-ref 0.9] [--only full|"w/o BRDF"]
 
 The objects are the connected components of ``gt_mesh.ply`` (the sphere is the roundest); a
 Gaussian belongs to the object whose surface is nearest, within 2 % of the scene's size, and the
