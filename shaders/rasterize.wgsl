@@ -5,10 +5,28 @@
 //
 // G-buffer `gbuffer` [H, W, NUM_CH + 3]: channels (colour incl. background), alpha, unbiased depth,
 // and the per-pixel count of list entries the backward must replay (as u32 bits).
+//
+// Cost structure (measured on lavapipe, which runs 8 invocations per SIMD vector, executes both
+// sides of every `if` under a mask and turns each workgroup-memory load into a per-lane loop):
+// - each invocation blends PIX pixels of one column, so one load of a splat serves PIX pixels;
+// - a batch stores each splat's whole record (mean, conic, opacity, channels, features) in
+//   workgroup memory, read as vec4s: no global reads in the splat loop;
+// - per chunk of 32 splats, a cheap pass marks hits in a bitmask and a second loop visits only
+//   the marked splats (a loop's trip count is what every backend can skip; a masked `if` is not).
+// The blending decisions and arithmetic are those of the per-pixel loop the backward replays.
 
 const NUM_CH: u32 = GEOM_CHANNELS + NUM_FEATURES;
 const GB_STRIDE: u32 = NUM_CH + 3u;
-const FEAT_LEN: u32 = max(NUM_FEATURES, 1u);
+// Pixels per invocation (rows ROWS apart): 4 keeps the accumulators in registers up to F = 8.
+const PIX: u32 = 4u;
+const THREADS: u32 = TILE_PIXELS / PIX;
+const ROWS: u32 = TILE_SIZE / PIX;
+// Splat record in vec4s: (mean2d, A, B), (C, opacity, -, -), then the channels padded to vec4s.
+const CH_VEC: u32 = (NUM_CH + 3u) / 4u;
+const REC: u32 = 2u + CH_VEC;
+// Splats per batch: 128 records of up to 6 vec4s (F = 8) fit WebGPU's 16 KiB of workgroup memory.
+const BATCH: u32 = 128u;
+const CHUNK: u32 = 32u; // bits of a hit mask
 
 @group(0) @binding(0) var<uniform> params: RenderParams;
 @group(0) @binding(1) var<storage, read> tile_ranges: array<u32>;    // [T, 2]
@@ -20,19 +38,33 @@ const FEAT_LEN: u32 = max(NUM_FEATURES, 1u);
 @group(0) @binding(7) var<storage, read_write> gbuffer: array<f32>;  // [H, W, GB_STRIDE]
 @group(0) @binding(8) var<storage, read_write> observe: array<atomic<u32>>; // [N]
 
-var<workgroup> batch_gid: array<u32, TILE_PIXELS>;
-var<workgroup> batch_xy: array<vec2<f32>, TILE_PIXELS>;
-var<workgroup> batch_conic: array<vec4<f32>, TILE_PIXELS>; // A, B, C, opacity
+var<workgroup> batch_rec: array<vec4<f32>, BATCH * REC>;
+var<workgroup> batch_gid: array<u32, BATCH>;
 var<workgroup> range_start: u32;
 var<workgroup> range_end: u32;
 var<workgroup> done_count: atomic<u32>;
 var<workgroup> done_snapshot: u32;
 
-@compute @workgroup_size(16, 16)
+// Channel c of Gaussian g: geometry, then features, then zero padding.
+fn channel(g: u32, c: u32) -> f32 {
+    if c < GEOM_CHANNELS {
+        return channels[GEOM_CHANNELS * g + c];
+    }
+    if c < NUM_CH {
+        return features[NUM_FEATURES * g + c - GEOM_CHANNELS];
+    }
+    return 0.0;
+}
+
+fn alpha_at(r0: vec4<f32>, r1: vec4<f32>, centre: vec2<f32>) -> vec2<f32> {
+    let power = splat_power(vec3<f32>(r0.z, r0.w, r1.x), centre - r0.xy);
+    return vec2<f32>(power, min(ALPHA_MAX, r1.y * exp(power)));
+}
+
+@compute @workgroup_size(THREADS)
 fn rasterize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
     let tile = wid.x + wid.y * params.tile_count.x;
-    let pixel = wid.xy * TILE_SIZE + vec2<u32>(lid % TILE_SIZE, lid / TILE_SIZE);
-    let inside = pixel.x < params.image_size.x && pixel.y < params.image_size.y;
+    let base = wid.xy * TILE_SIZE + vec2<u32>(lid % TILE_SIZE, lid / TILE_SIZE);
     if lid == 0u {
         range_start = tile_ranges[2u * tile];
         range_end = tile_ranges[2u * tile + 1u];
@@ -40,89 +72,132 @@ fn rasterize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_in
     }
     let start = workgroupUniformLoad(&range_start);
     let end = workgroupUniformLoad(&range_end);
-    let centre = vec2<f32>(pixel) + 0.5;
 
-    var col = vec3<f32>(0.0);
-    var nrm = vec3<f32>(0.0);
-    var dist = 0.0;
-    var feat: array<f32, FEAT_LEN>;
-    for (var c = 0u; c < NUM_FEATURES; c++) {
-        feat[c] = 0.0;
+    var acc: array<vec4<f32>, PIX * CH_VEC>;
+    for (var q = 0u; q < PIX * CH_VEC; q++) {
+        acc[q] = vec4<f32>(0.0);
     }
-    var t = 1.0;
-    var done = !inside;
-    var last = end - start;
-    if done {
+    var t: array<f32, PIX>;
+    var done: array<bool, PIX>;
+    var last: array<u32, PIX>;
+    var centre: array<vec2<f32>, PIX>;
+    var live = 0u; // pixels of this invocation still blending
+    for (var k = 0u; k < PIX; k++) {
+        let pixel = base + vec2<u32>(0u, k * ROWS);
+        centre[k] = vec2<f32>(pixel) + 0.5;
+        t[k] = 1.0;
+        done[k] = !(pixel.x < params.image_size.x && pixel.y < params.image_size.y);
+        last[k] = end - start;
+        live += u32(!done[k]);
+    }
+    var counted = live == 0u;
+    if counted {
         atomicAdd(&done_count, 1u);
     }
-    for (var batch = start; batch < end; batch += TILE_PIXELS) {
-        // Stop when every pixel of the tile is done.
+    for (var batch = start; batch < end; batch += BATCH) {
+        // Stop when every invocation of the tile is done.
         if lid == 0u {
             done_snapshot = atomicLoad(&done_count);
         }
-        if workgroupUniformLoad(&done_snapshot) == TILE_PIXELS {
+        if workgroupUniformLoad(&done_snapshot) == THREADS {
             break;
         }
-        let idx = batch + lid;
-        if idx < end {
-            let g = gid_from_slot[sorted_slots[idx]];
+        for (var s = lid; s < BATCH && batch + s < end; s += THREADS) {
+            let g = gid_from_slot[sorted_slots[batch + s]];
             let o = SPLAT_STRIDE * g;
-            batch_gid[lid] = g;
-            batch_xy[lid] = vec2<f32>(splats[o], splats[o + 1u]);
-            batch_conic[lid] = vec4<f32>(splats[o + 2u], splats[o + 3u], splats[o + 4u], splats[o + 5u]);
+            batch_gid[s] = g;
+            batch_rec[REC * s] = vec4<f32>(splats[o], splats[o + 1u], splats[o + 2u], splats[o + 3u]);
+            batch_rec[REC * s + 1u] = vec4<f32>(splats[o + 4u], splats[o + 5u], 0.0, 0.0);
+            for (var q = 0u; q < CH_VEC; q++) {
+                let c = 4u * q;
+                batch_rec[REC * s + 2u + q] =
+                    vec4<f32>(channel(g, c), channel(g, c + 1u), channel(g, c + 2u), channel(g, c + 3u));
+            }
         }
         workgroupBarrier();
-        let count = min(TILE_PIXELS, end - batch);
-        for (var j = 0u; j < count && !done; j++) {
-            let cn = batch_conic[j];
-            let power = splat_power(cn.xyz, centre - batch_xy[j]);
-            if power > 0.0 {
-                continue;
+        let count = min(BATCH, end - batch);
+        for (var c0 = 0u; c0 < count && live > 0u; c0 += CHUNK) {
+            // Which splats of the chunk each pixel blends, by the forward's (and backward's) test.
+            var bits: array<u32, PIX>;
+            for (var k = 0u; k < PIX; k++) {
+                bits[k] = 0u;
             }
-            let alpha = min(ALPHA_MAX, cn.w * exp(power));
-            if alpha < ALPHA_MIN {
-                continue;
+            for (var i = 0u; i < min(CHUNK, count - c0); i++) {
+                let r0 = batch_rec[REC * (c0 + i)];
+                let r1 = batch_rec[REC * (c0 + i) + 1u];
+                for (var k = 0u; k < PIX; k++) {
+                    let pa = alpha_at(r0, r1, centre[k]);
+                    let hit = !done[k] && pa.x <= 0.0 && pa.y >= ALPHA_MIN;
+                    bits[k] |= select(0u, 1u << i, hit);
+                }
             }
-            let next_t = t * (1.0 - alpha);
-            if next_t < T_MIN {
-                done = true;
-                last = batch + j - start;
-                atomicAdd(&done_count, 1u);
-                break;
+            var pending = 0u;
+            for (var k = 0u; k < PIX; k++) {
+                pending |= bits[k];
             }
-            let g = batch_gid[j];
-            let w = alpha * t;
-            let cb = GEOM_CHANNELS * g;
-            col += w * vec3<f32>(channels[cb], channels[cb + 1u], channels[cb + 2u]);
-            nrm += w * vec3<f32>(channels[cb + 3u], channels[cb + 4u], channels[cb + 5u]);
-            dist += w * channels[cb + 6u];
-            for (var c = 0u; c < NUM_FEATURES; c++) {
-                feat[c] += features[NUM_FEATURES * g + c] * w;
+            // Blend the marked splats in depth order (the same alpha, recomputed).
+            while pending != 0u {
+                let i = firstTrailingBit(pending);
+                pending &= pending - 1u;
+                let j = c0 + i;
+                let r0 = batch_rec[REC * j];
+                let r1 = batch_rec[REC * j + 1u];
+                var ch: array<vec4<f32>, CH_VEC>;
+                for (var q = 0u; q < CH_VEC; q++) {
+                    ch[q] = batch_rec[REC * j + 2u + q];
+                }
+                for (var k = 0u; k < PIX; k++) {
+                    if done[k] || ((bits[k] >> i) & 1u) == 0u {
+                        continue;
+                    }
+                    let alpha = alpha_at(r0, r1, centre[k]).y;
+                    let next_t = t[k] * (1.0 - alpha);
+                    if next_t < T_MIN {
+                        done[k] = true;
+                        last[k] = batch + j - start;
+                        live -= 1u;
+                        continue;
+                    }
+                    let w = alpha * t[k];
+                    for (var q = 0u; q < CH_VEC; q++) {
+                        acc[k * CH_VEC + q] += w * ch[q];
+                    }
+                    if OBSERVE != 0u && t[k] > 0.5 {
+                        atomicAdd(&observe[batch_gid[j]], 1u);
+                    }
+                    t[k] = next_t;
+                }
             }
-            if OBSERVE != 0u && t > 0.5 {
-                atomicAdd(&observe[g], 1u);
-            }
-            t = next_t;
+        }
+        if live == 0u && !counted {
+            counted = true;
+            atomicAdd(&done_count, 1u);
         }
         workgroupBarrier();
     }
-    if !inside {
-        return;
+    for (var k = 0u; k < PIX; k++) {
+        let pixel = base + vec2<u32>(0u, k * ROWS);
+        if pixel.x >= params.image_size.x || pixel.y >= params.image_size.y {
+            continue;
+        }
+        let a = k * CH_VEC;
+        let o = GB_STRIDE * (pixel.y * params.image_size.x + pixel.x);
+        let color = acc[a].xyz + t[k] * params.background;
+        let nrm = vec3<f32>(acc[a].w, acc[a + 1u].xy);
+        let dist = acc[a + 1u].z;
+        gbuffer[o] = color.x;
+        gbuffer[o + 1u] = color.y;
+        gbuffer[o + 2u] = color.z;
+        gbuffer[o + 3u] = nrm.x;
+        gbuffer[o + 4u] = nrm.y;
+        gbuffer[o + 5u] = nrm.z;
+        gbuffer[o + 6u] = dist;
+        for (var c = GEOM_CHANNELS; c < NUM_CH; c++) {
+            gbuffer[o + c] = acc[a + c / 4u][c % 4u];
+        }
+        let den = -dot(nrm, pixel_ray(params, pixel));
+        gbuffer[o + NUM_CH] = 1.0 - t[k];
+        gbuffer[o + NUM_CH + 1u] = select(0.0, dist / den, den > DEPTH_DEN_MIN);
+        gbuffer[o + NUM_CH + 2u] = bitcast<f32>(last[k]);
     }
-    let o = GB_STRIDE * (pixel.y * params.image_size.x + pixel.x);
-    let color = col + t * params.background;
-    gbuffer[o] = color.x;
-    gbuffer[o + 1u] = color.y;
-    gbuffer[o + 2u] = color.z;
-    gbuffer[o + 3u] = nrm.x;
-    gbuffer[o + 4u] = nrm.y;
-    gbuffer[o + 5u] = nrm.z;
-    gbuffer[o + 6u] = dist;
-    for (var c = 0u; c < NUM_FEATURES; c++) {
-        gbuffer[o + GEOM_CHANNELS + c] = feat[c];
-    }
-    let den = -dot(nrm, pixel_ray(params, pixel));
-    gbuffer[o + NUM_CH] = 1.0 - t;
-    gbuffer[o + NUM_CH + 1u] = select(0.0, dist / den, den > DEPTH_DEN_MIN);
-    gbuffer[o + NUM_CH + 2u] = bitcast<f32>(last);
 }
