@@ -415,6 +415,44 @@ fn rasterize_backward_matches_reference() {
     }
 }
 
+/// Opaque, overlapping Gaussians stop most pixels early (T < T_MIN): the rasterizer's per-pixel
+/// stop, its tile-wide done count and the replay counts the backward reads must all agree with
+/// the reference, whichever of an invocation's pixels stops first.
+#[test]
+fn opaque_scene_stops_blending_like_the_reference() {
+    let ctx = common::gpu();
+    let mut case = Case::new(50, (77, 53), 400, 4, None, None);
+    case.scene.opacities.iter_mut().for_each(|o| *o = 0.95);
+    case.opacities = f32s(case.scene.opacities.iter().copied());
+    let (_, state) = case.render(&ctx);
+    let reference = r::rasterize(&case.gpu_projected(&ctx, &state), &case.cam, &case.opts);
+    // The replay count (last G-buffer channel) is below the tile's list length where a pixel stopped.
+    let (w, h) = (case.cam.width, case.cam.height);
+    let stride = GEOM_CHANNELS + 4 + 3;
+    let raw: Vec<f32> = ctx.read(&state.gbuffer, w * h * stride).unwrap();
+    let ranges: Vec<u32> = ctx.read_all(&state.tile_ranges).unwrap();
+    let stopped = (0..w * h)
+        .filter(|&i| {
+            let tile = (i / w / 16) * w.div_ceil(16) + (i % w) / 16;
+            raw[i * stride + stride - 1].to_bits() < ranges[2 * tile + 1] - ranges[2 * tile]
+        })
+        .count();
+    assert!(stopped * 3 > w * h, "only {stopped} pixels stop early");
+    compare_gbuffer("opaque", &GBuffer::read(&ctx, &state).unwrap(), &reference);
+    let v = cotangents(&case, 9);
+    let (_, state, host, v_splats) = grads_of(&ctx, &case, &v);
+    let expected = r::rasterize_backward(&case.gpu_projected(&ctx, &state), &case.cam, &case.opts, &v);
+    let col = |range: std::ops::Range<usize>| -> Vec<f64> {
+        v_splats.chunks_exact(V_SPLAT_STRIDE).flat_map(|c| c[range.clone()].iter().map(|&x| x as f64)).collect()
+    };
+    let opacity: Vec<f64> = expected.iter().map(|g| g.opacity).collect();
+    assert_norm_close("opaque v_opacity", &col(5..6), &opacity, 2e-3);
+    let conic: Vec<f64> = expected.iter().flat_map(|g| g.conic).collect();
+    assert_norm_close("opaque v_conic", &col(2..5), &conic, 2e-3);
+    let features: Vec<f64> = expected.iter().flat_map(|g| g.channels[7..].to_vec()).collect();
+    assert_norm_close("opaque v_features", &d(&host.features), &features, 2e-3);
+}
+
 #[test]
 fn render_backward_matches_reference_for_every_input() {
     let ctx = common::gpu();
