@@ -73,6 +73,8 @@ fn rasterize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_in
     let start = workgroupUniformLoad(&range_start);
     let end = workgroupUniformLoad(&range_end);
 
+    // Indexed only by unrolled loops: a dynamic index would move `acc` out of registers (lavapipe:
+    // 2x slower at F = 8 when the G-buffer loop below also ran over the colour channels).
     var acc: array<vec4<f32>, PIX * CH_VEC>;
     for (var q = 0u; q < PIX * CH_VEC; q++) {
         acc[q] = vec4<f32>(0.0);
