@@ -11,8 +11,9 @@
 // - each invocation blends PIX pixels of one column, so one load of a splat serves PIX pixels;
 // - a batch stores each splat's whole record (mean, conic, opacity, channels, features) in
 //   workgroup memory, read as vec4s: no global reads in the splat loop;
-// - per chunk of 32 splats, a cheap pass marks hits in a bitmask and a second loop visits only
-//   the marked splats (a loop's trip count is what every backend can skip; a masked `if` is not).
+// - per chunk of 32 splats, a cheap pass (no exp: the power against a per-splat floor) marks
+//   candidates in a bitmask and a second loop visits only those, applying the exact test (a loop's
+//   trip count is what every backend can skip; a masked `if` is not).
 // The blending decisions and arithmetic are those of the per-pixel loop the backward replays.
 
 const NUM_CH: u32 = GEOM_CHANNELS + NUM_FEATURES;
@@ -21,12 +22,14 @@ const GB_STRIDE: u32 = NUM_CH + 3u;
 const PIX: u32 = 4u;
 const THREADS: u32 = TILE_PIXELS / PIX;
 const ROWS: u32 = TILE_SIZE / PIX;
-// Splat record in vec4s: (mean2d, A, B), (C, opacity, -, -), then the channels padded to vec4s.
+// Splat record in vec4s: (mean2d, A, B), (C, opacity, power floor, -), then the channels padded
+// to vec4s. Below the power floor alpha < ALPHA_MIN for sure; the slack absorbs exp/log rounding.
 const CH_VEC: u32 = (NUM_CH + 3u) / 4u;
 const REC: u32 = 2u + CH_VEC;
 // Splats per batch: 128 records of up to 6 vec4s (F = 8) fit WebGPU's 16 KiB of workgroup memory.
 const BATCH: u32 = 128u;
 const CHUNK: u32 = 32u; // bits of a hit mask
+const POWER_SLACK: f32 = 1e-3;
 
 @group(0) @binding(0) var<uniform> params: RenderParams;
 @group(0) @binding(1) var<storage, read> tile_ranges: array<u32>;    // [T, 2]
@@ -109,7 +112,9 @@ fn rasterize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_in
             let o = SPLAT_STRIDE * g;
             batch_gid[s] = g;
             batch_rec[REC * s] = vec4<f32>(splats[o], splats[o + 1u], splats[o + 2u], splats[o + 3u]);
-            batch_rec[REC * s + 1u] = vec4<f32>(splats[o + 4u], splats[o + 5u], 0.0, 0.0);
+            let opacity = splats[o + 5u];
+            let power_floor = log(ALPHA_MIN / opacity) - POWER_SLACK;
+            batch_rec[REC * s + 1u] = vec4<f32>(splats[o + 4u], opacity, power_floor, 0.0);
             for (var q = 0u; q < CH_VEC; q++) {
                 let c = 4u * q;
                 batch_rec[REC * s + 2u + q] =
@@ -119,7 +124,7 @@ fn rasterize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_in
         workgroupBarrier();
         let count = min(BATCH, end - batch);
         for (var c0 = 0u; c0 < count && live > 0u; c0 += CHUNK) {
-            // Which splats of the chunk each pixel blends, by the forward's (and backward's) test.
+            // Candidates of each pixel, without exp: a superset of the splats it blends.
             var bits: array<u32, PIX>;
             for (var k = 0u; k < PIX; k++) {
                 bits[k] = 0u;
@@ -128,8 +133,8 @@ fn rasterize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_in
                 let r0 = batch_rec[REC * (c0 + i)];
                 let r1 = batch_rec[REC * (c0 + i) + 1u];
                 for (var k = 0u; k < PIX; k++) {
-                    let pa = alpha_at(r0, r1, centre[k]);
-                    let hit = !done[k] && pa.x <= 0.0 && pa.y >= ALPHA_MIN;
+                    let power = splat_power(vec3<f32>(r0.z, r0.w, r1.x), centre[k] - r0.xy);
+                    let hit = !done[k] && power <= 0.0 && power >= r1.z;
                     bits[k] |= select(0u, 1u << i, hit);
                 }
             }
@@ -137,7 +142,7 @@ fn rasterize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_in
             for (var k = 0u; k < PIX; k++) {
                 pending |= bits[k];
             }
-            // Blend the marked splats in depth order (the same alpha, recomputed).
+            // Blend the candidates that pass the exact test (the backward's), in depth order.
             while pending != 0u {
                 let i = firstTrailingBit(pending);
                 pending &= pending - 1u;
@@ -152,7 +157,11 @@ fn rasterize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_in
                     if done[k] || ((bits[k] >> i) & 1u) == 0u {
                         continue;
                     }
-                    let alpha = alpha_at(r0, r1, centre[k]).y;
+                    let pa = alpha_at(r0, r1, centre[k]);
+                    if pa.x > 0.0 || pa.y < ALPHA_MIN {
+                        continue;
+                    }
+                    let alpha = pa.y;
                     let next_t = t[k] * (1.0 - alpha);
                     if next_t < T_MIN {
                         done[k] = true;
