@@ -88,10 +88,11 @@ def extract_mesh(
 
     The depth maps are integrated with Open3D's ``ScalableTSDFVolume`` rule (weight 1 per
     observation, nearest pixel, ``tsdf = min(1, (d − z) / truncation)``, skipped below
-    −truncation) into dense 32³ chunks; only chunks a depth pixel can put surface into are
-    integrated, a batch at a time, so memory stays bounded (the plan and its memory are logged on
-    the ``gs2m.mesh`` logger before fusion starts). Marching cubes then runs per chunk, the chunks
-    are joined into one indexed mesh, and the connected components are cleaned up.
+    −truncation) into a sparse volume: only the 2³-voxel bricks a depth pixel can put surface
+    into are integrated (a batch at a time) and stored, so memory stays bounded (the plan and its
+    memory are logged on the ``gs2m.mesh`` logger before fusion starts). Marching cubes then runs
+    per 32³ chunk, the chunks are joined into one indexed mesh, and the connected components are
+    cleaned up.
 
     .. note:: **From a trained scene** (``extract_mesh(trainer)``): every training view is rendered
        (unbiased plane depth, PGSR/GS-2M, and colour) and fused; pixels whose rendered alpha is

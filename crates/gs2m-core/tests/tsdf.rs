@@ -183,19 +183,21 @@ fn gpu_integration_matches_the_cpu_reference() {
     all[2].color = None;
     all[5].mask = None;
     let spec = m::VolumeSpec::new([-0.45, -0.4, -0.35], 0.9 / 41.0, [41, 37, 30], 3.0 * 0.9 / 41.0).expect("spec");
-    // Chunk sizes below, at and across the workgroup size (64 invocations): 4³, 13³, 17³.
-    for (chunk, max_depth, free_space, group_pixels) in [
-        (13, f32::INFINITY, false, u64::MAX),
-        (17, 2.0, false, 6000),
-        (4, 2.0, true, u64::MAX),
-        (13, f32::INFINITY, true, 11000),
+    // Every brick, in batches below, across and above the workgroup size (256 invocations), the
+    // volume's odd dims putting bricks past its far faces; chunks cut the result for comparison.
+    for (per_batch, chunk, max_depth, free_space, group_pixels) in [
+        (usize::MAX, 13, f32::INFINITY, false, u64::MAX),
+        (97, 17, 2.0, false, 6000),
+        (5, 4, 2.0, true, u64::MAX),
+        (1000, 13, f32::INFINITY, true, 11000),
     ] {
         let rule = m::Integration { max_depth, free_space };
         let regions: Vec<_> = spec.chunks(chunk).expect("chunks").collect();
         let mut gpu = m::GpuFusion::with_group_pixels(&ctx, &all, rule, group_pixels).expect("upload");
-        let got = gpu.integrate(&spec, &regions, chunk, None).expect("gpu integrate");
+        let volume = gpu.integrate(&spec, &m::BrickMask::full(&spec), per_batch).expect("gpu integrate");
         let (mut n, mut flips, mut max_t, mut max_c, mut observed) = (0usize, 0usize, 0f32, 0f32, 0usize);
-        for (g, region) in got.iter().zip(&regions) {
+        for region in &regions {
+            let g = volume.chunk(*region);
             let mut want = m::TsdfChunk::new(spec, *region);
             for v in &all {
                 m::integrate_with(&mut want, v, &rule).expect("reference");
@@ -215,7 +217,7 @@ fn gpu_integration_matches_the_cpu_reference() {
             }
         }
         println!(
-            "chunk {chunk}, cut-off {max_depth}, free space {free_space}, groups of {group_pixels} px: {n} voxels \
+            "batches of {per_batch} bricks, cut-off {max_depth}, free space {free_space}, groups of {group_pixels} px: {n} voxels \
              ({observed} observed), {flips} weight mismatches, max |Δtsdf| {max_t:e}, max |Δcolour| {max_c:e}"
         );
         assert!(observed * 3 > n, "too few observed voxels ({observed} of {n}) to test anything");
@@ -258,7 +260,9 @@ fn gpu_fused_sphere_is_within_half_a_voxel_and_watertight() {
     println!("max vertex error {err:.3} voxels");
     assert!(err < 0.5, "max vertex error {err} voxels");
     assert!(st.watertight && st.components == 1 && st.euler_characteristic() == 2, "{st}");
-    assert!(report.chunks_integrated < 64, "chunks inside the sphere and in free space must be skipped: {report}");
+    let bricks = plan.bricks.dims().iter().product::<usize>();
+    assert!(report.chunks_meshed < 64, "chunks inside the sphere and in free space must be skipped: {report}");
+    assert!(report.bricks_integrated * 4 < bricks, "bricks away from the surface must be skipped: {report}");
     assert!(mesh.colors.iter().filter(|c| c[0] > 200 && c[1] < 80).count() * 10 > mesh.colors.len() * 9);
 }
 

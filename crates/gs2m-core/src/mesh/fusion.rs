@@ -7,11 +7,12 @@
 //! output colours). Views are grouped so each group's buffers fit one storage binding; a voxel's
 //! running mean over the views continues from one group to the next.
 //!
-//! The chunks of a [`FusionPlan`] are integrated in batches (many chunks per dispatch, one
-//! invocation per voxel looping over the views of a group), read back per batch, cut into
-//! [`TsdfChunk`]s and streamed through [`extract_chunk`] into a [`MeshBuilder`]; only one batch
-//! lives on the device and on the host at a time. Inside an integrated chunk, voxels outside the
-//! plan's marked bricks are written as unobserved without looking at a view.
+//! Only the bricks a [`FusionPlan`] marks are integrated, in batches (one invocation per voxel of
+//! a listed brick, looping over the views of a group), and read back compactly into a
+//! [`SparseVolume`]: the dense volume is never allocated, on the device or on the host, and no
+//! invocation is spent on a voxel that can be no corner of a crossing cell. Marching cubes then
+//! runs over the plan's chunks, each made dense from the bricks it meets ([`SparseVolume::chunk`])
+//! and fed through [`extract_chunk`] into a [`MeshBuilder`].
 //!
 //! The kernel makes the decisions of [`integrate_with`](super::integrate_with) with the same
 //! `f32` projection (same pixel, same skips), and keeps the running mean as sums within a view
@@ -24,17 +25,15 @@ use bytemuck::{Pod, Zeroable};
 use rayon::prelude::*;
 use wgpu::util::DeviceExt;
 
-use super::plan::{BrickMask, FusionOptions, FusionPlan, BRICK, DEVICE_BYTES_PER_PIXEL};
-use super::{
-    clean, extract_chunk, mesh_stats, ChunkRegion, DepthView, Integration, Keep, Mesh, MeshBuilder, MeshStats,
-};
-use super::{TsdfChunk, VolumeSpec};
+use super::bricks::{BrickMask, SparseVolume, Voxel, BRICK, BRICK_VOXELS};
+use super::plan::{FusionOptions, FusionPlan, DEVICE_BYTES_PER_PIXEL};
+use super::{clean, extract_chunk, mesh_stats, DepthView, Integration, Keep, Mesh, MeshBuilder, MeshStats, VolumeSpec};
 use crate::error::{Error, Result};
 use crate::gpu::{record, shaders, GpuContext, KernelSpec, Work};
 
 /// The integration kernel.
 pub fn kernel_spec() -> KernelSpec {
-    KernelSpec::new(shaders::TSDF, "tsdf_integrate")
+    KernelSpec::new(shaders::TSDF, "tsdf_integrate").with("BRICK", BRICK as u32)
 }
 
 /// Mirror of `TsdfParams` in tsdf.wgsl.
@@ -43,16 +42,15 @@ pub fn kernel_spec() -> KernelSpec {
 struct TsdfParams {
     origin: [f32; 3],
     voxel_size: f32,
+    dims: [u32; 3],
     truncation: f32,
-    depth_max: f32,
-    chunk_size: u32,
-    num_chunks: u32,
-    num_views: u32,
-    first_group: u32,
-    free_space: u32,
-    inv_truncation: f32,
     brick_dims: [u32; 2],
-    _pad: [u32; 2],
+    first_brick: u32,
+    num_voxels: u32,
+    depth_max: f32,
+    inv_truncation: f32,
+    num_views: u32,
+    flags: u32,
 }
 
 /// Views per group (`MAX_VIEWS` in tsdf.wgsl: one uniform block of cameras).
@@ -77,11 +75,7 @@ struct ViewGroup {
 /// The batch buffers, reused while large enough.
 struct Batch {
     voxels: usize,
-    chunks: usize,
-    info: wgpu::Buffer,
-    tsdf: wgpu::Buffer,
-    weight: wgpu::Buffer,
-    color: wgpu::Buffer,
+    fused: wgpu::Buffer,
     color_weight: wgpu::Buffer,
 }
 
@@ -91,7 +85,6 @@ pub struct GpuFusion<'c> {
     groups: Vec<ViewGroup>,
     rule: Integration,
     batch: Option<Batch>,
-    bricks: Option<(Vec<u32>, wgpu::Buffer)>,
 }
 
 fn binding_limit(ctx: &GpuContext) -> u64 {
@@ -140,155 +133,100 @@ impl<'c> GpuFusion<'c> {
             groups.push(upload_group(ctx, &views[start..end])?);
             start = end;
         }
-        Ok(Self { ctx, groups, rule, batch: None, bricks: None })
+        Ok(Self { ctx, groups, rule, batch: None })
     }
 
-    /// Most chunks of edge `chunk_size` one batch may hold on this device (colour binding limit).
-    pub fn max_chunks_per_batch(&self, chunk_size: usize) -> usize {
-        let slot = (chunk_size.pow(3) * 12) as u64;
-        ((binding_limit(self.ctx) / slot) as usize).clamp(1, u32::MAX as usize / chunk_size.pow(3))
+    /// Most bricks one batch may hold on this device (binding limit of the fused voxels).
+    pub fn max_bricks_per_batch(&self) -> usize {
+        let slot = (BRICK_VOXELS * std::mem::size_of::<Voxel>()) as u64;
+        ((binding_limit(self.ctx) / slot) as usize).clamp(1, u32::MAX as usize / BRICK_VOXELS)
     }
 
-    /// Integrates every view into the chunks `regions` of `spec` (each at most `chunk_size` voxels
-    /// per axis) in one batch and reads them back; voxels outside the marked bricks of `bricks`
-    /// (all marked when `None`) are written as unobserved. The chunks' `color_weight` stays on the
-    /// device (it is returned empty).
-    pub fn integrate(
-        &mut self,
-        spec: &VolumeSpec,
-        regions: &[ChunkRegion],
-        chunk_size: usize,
-        bricks: Option<&BrickMask>,
-    ) -> Result<Vec<TsdfChunk>> {
-        let all;
-        let bricks = match bricks {
-            Some(b) => b,
-            None => {
-                let dims = spec.dims.map(|d| d.div_ceil(BRICK));
-                all = BrickMask { dims, bits: vec![u32::MAX; dims.iter().product::<usize>().div_ceil(32)] };
-                &all
-            }
-        };
-        if bricks.dims != spec.dims.map(|d| d.div_ceil(BRICK)) {
+    /// Integrates every view into the marked bricks of `bricks`, `per_batch` bricks per dispatch,
+    /// and reads their voxels back.
+    pub fn integrate(&mut self, spec: &VolumeSpec, bricks: &BrickMask, per_batch: usize) -> Result<SparseVolume> {
+        if bricks.dims() != spec.dims.map(|d| d.div_ceil(BRICK)) {
             return Err(super::invalid(format!(
                 "brick mask of {:?} bricks does not fit the volume {:?}",
-                bricks.dims, spec.dims
+                bricks.dims(),
+                spec.dims
             )));
         }
-        let cached = self.bricks.as_ref().is_some_and(|(bits, _)| *bits == bricks.bits);
-        if !cached {
-            self.bricks = Some((bricks.bits.clone(), self.ctx.buffer_from("tsdf bricks", &bricks.bits)?));
-        }
-        let brick_buf = match &self.bricks {
-            Some((_, buf)) => buf.clone(),
-            None => return Err(Error::DeviceLost("brick mask missing".into())),
-        };
-        if regions.is_empty() {
-            return Ok(Vec::new());
-        }
-        if let Some(r) = regions.iter().find(|r| r.dims.iter().any(|&d| d > chunk_size || d < 2)) {
-            return Err(super::invalid(format!(
-                "chunk {r:?} does not fit the chunk size {chunk_size} (or is thinner than 2)"
-            )));
-        }
-        let slot = chunk_size.pow(3);
-        let threads = regions.len() * slot;
-        if threads > u32::MAX as usize {
-            return Err(super::invalid(format!(
-                "{} chunks of {chunk_size}³ are too many for one batch",
-                regions.len()
-            )));
-        }
-        let info: Vec<[u32; 4]> = regions
-            .iter()
-            .flat_map(|r| {
-                [
-                    [r.offset[0] as u32, r.offset[1] as u32, r.offset[2] as u32, 0],
-                    [r.dims[0] as u32, r.dims[1] as u32, r.dims[2] as u32, 0],
-                ]
-            })
-            .collect();
-        let rule = self.rule;
-        let ctx = self.ctx;
-        let groups = &self.groups;
-        {
-            let batch = ensure_batch(ctx, &mut self.batch, threads, regions.len())?;
-            ctx.queue.write_buffer(&batch.info, 0, bytemuck::cast_slice(&info));
-            let mut enc = ctx.device.create_command_encoder(&Default::default());
-            for (gi, g) in groups.iter().enumerate() {
-                let params = TsdfParams {
-                    origin: spec.origin.map(|x| x as f32),
-                    voxel_size: spec.voxel_size as f32,
-                    truncation: spec.truncation as f32,
-                    depth_max: if rule.max_depth.is_finite() { rule.max_depth } else { f32::MAX },
-                    chunk_size: chunk_size as u32,
-                    num_chunks: regions.len() as u32,
-                    num_views: g.count,
-                    first_group: u32::from(gi == 0),
-                    free_space: u32::from(rule.free_space),
-                    inv_truncation: 1.0 / spec.truncation as f32,
-                    brick_dims: [bricks.dims[0] as u32, bricks.dims[1] as u32],
-                    _pad: [0; 2],
-                };
-                let uniform = ctx.uniform("tsdf params", &params);
-                record(
-                    ctx,
-                    &mut enc,
-                    &kernel_spec(),
-                    &[
-                        ("params", &uniform),
-                        ("views", &g.views),
-                        ("chunk_info", &batch.info),
-                        ("depth", &g.depth),
-                        ("colors", &g.colors),
-                        ("tsdf", &batch.tsdf),
-                        ("weight", &batch.weight),
-                        ("color", &batch.color),
-                        ("color_weight", &batch.color_weight),
-                        ("bricks", &brick_buf),
-                    ],
-                    Work::Threads(threads as u32),
-                )?;
+        let per_batch = per_batch.clamp(1, self.max_bricks_per_batch());
+        let ids = bricks.marked();
+        let ids_buf = self.ctx.buffer_from("tsdf brick ids", &ids)?;
+        let mut voxels = Vec::with_capacity(ids.len() * BRICK_VOXELS);
+        for first in (0..ids.len()).step_by(per_batch) {
+            let n = (ids.len() - first).min(per_batch) * BRICK_VOXELS;
+            let fused = self.integrate_batch(spec, bricks, &ids_buf, first, n)?;
+            if voxels.is_empty() {
+                voxels = fused;
+            } else {
+                voxels.extend_from_slice(&fused);
             }
-            ctx.queue.submit([enc.finish()]);
-            let last = regions.len() - 1;
-            let used = last * slot + regions[last].dims.iter().product::<usize>();
-            let tsdf: Vec<f32> = ctx.read(&batch.tsdf, used)?;
-            let weight: Vec<f32> = ctx.read(&batch.weight, used)?;
-            let color: Vec<[f32; 3]> = ctx.read(&batch.color, used)?;
-            ctx.check("tsdf_integrate")?;
-            Ok(regions
-                .par_iter()
-                .enumerate()
-                .map(|(c, r)| {
-                    let range = c * slot..c * slot + r.dims.iter().product::<usize>();
-                    TsdfChunk {
-                        spec: *spec,
-                        offset: r.offset,
-                        dims: r.dims,
-                        tsdf: tsdf[range.clone()].to_vec(),
-                        weight: weight[range.clone()].to_vec(),
-                        color: color[range].to_vec(),
-                        color_weight: Vec::new(),
-                    }
-                })
-                .collect())
         }
+        Ok(SparseVolume { spec: *spec, bricks: bricks.clone(), voxels })
+    }
+
+    /// One dispatch per view group over the `voxels` voxels of the bricks `ids[first..]`, and
+    /// their read-back.
+    fn integrate_batch(
+        &mut self,
+        spec: &VolumeSpec,
+        bricks: &BrickMask,
+        ids: &wgpu::Buffer,
+        first: usize,
+        voxels: usize,
+    ) -> Result<Vec<Voxel>> {
+        let (ctx, rule, groups) = (self.ctx, self.rule, &self.groups);
+        let batch = ensure_batch(ctx, &mut self.batch, voxels)?;
+        let [bx, by, _] = bricks.dims();
+        let mut enc = ctx.device.create_command_encoder(&Default::default());
+        for (gi, g) in groups.iter().enumerate() {
+            let params = TsdfParams {
+                origin: spec.origin.map(|x| x as f32),
+                voxel_size: spec.voxel_size as f32,
+                dims: spec.dims.map(|d| d as u32),
+                truncation: spec.truncation as f32,
+                brick_dims: [bx as u32, by as u32],
+                first_brick: first as u32,
+                num_voxels: voxels as u32,
+                depth_max: if rule.max_depth.is_finite() { rule.max_depth } else { f32::MAX },
+                inv_truncation: 1.0 / spec.truncation as f32,
+                num_views: g.count,
+                flags: u32::from(gi == 0) | u32::from(rule.free_space) << 1,
+            };
+            let uniform = ctx.uniform("tsdf params", &params);
+            record(
+                ctx,
+                &mut enc,
+                &kernel_spec(),
+                &[
+                    ("params", &uniform),
+                    ("views", &g.views),
+                    ("brick_ids", ids),
+                    ("depth", &g.depth),
+                    ("colors", &g.colors),
+                    ("voxels", &batch.fused),
+                    ("color_weight", &batch.color_weight),
+                ],
+                Work::Threads(voxels as u32),
+            )?;
+        }
+        ctx.queue.submit([enc.finish()]);
+        let fused = ctx.read(&batch.fused, voxels)?;
+        ctx.check("tsdf_integrate")?;
+        Ok(fused)
     }
 }
 
 /// The batch buffers in `slot`, (re)allocated when they are missing or too small.
-fn ensure_batch<'b>(ctx: &GpuContext, slot: &'b mut Option<Batch>, voxels: usize, chunks: usize) -> Result<&'b Batch> {
-    let fits = slot.as_ref().is_some_and(|b| b.voxels >= voxels && b.chunks >= chunks);
-    if !fits {
+fn ensure_batch<'b>(ctx: &GpuContext, slot: &'b mut Option<Batch>, voxels: usize) -> Result<&'b Batch> {
+    if slot.as_ref().is_none_or(|b| b.voxels < voxels) {
         *slot = None;
         *slot = Some(Batch {
             voxels,
-            chunks,
-            info: ctx.buffer_zeroed::<[u32; 4]>("tsdf chunk info", 2 * chunks)?,
-            tsdf: ctx.buffer_zeroed::<f32>("tsdf", voxels)?,
-            weight: ctx.buffer_zeroed::<f32>("tsdf weight", voxels)?,
-            color: ctx.buffer_zeroed::<f32>("tsdf color", 3 * voxels)?,
+            fused: ctx.buffer_zeroed::<Voxel>("tsdf voxels", voxels)?,
             color_weight: ctx.buffer_zeroed::<f32>("tsdf color weight", voxels)?,
         });
     }
@@ -341,8 +279,10 @@ fn upload_group(ctx: &GpuContext, views: &[DepthView<'_>]) -> Result<ViewGroup> 
 pub struct FusionReport {
     /// [`FusionPlan::memory_report`], stated before the fusion started.
     pub memory: String,
-    /// Chunks integrated on the device.
-    pub chunks_integrated: usize,
+    /// Bricks integrated on the device.
+    pub bricks_integrated: usize,
+    /// Chunks marching cubes ran over.
+    pub chunks_meshed: usize,
     /// Chunks whose marching cubes produced triangles.
     pub chunks_with_surface: usize,
     /// Seconds spent uploading, integrating and reading back (and planning, for
@@ -358,11 +298,13 @@ impl std::fmt::Display for FusionReport {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "{}\nintegrated {} chunks ({} with surface) in {:.3} s; extraction {:.3} s; before clean-up: {}",
+            "{}\nintegrated {} bricks in {:.3} s; marching cubes over {} chunks ({} with surface) and clean-up \
+             {:.3} s; before clean-up: {}",
             self.memory,
-            self.chunks_integrated,
-            self.chunks_with_surface,
+            self.bricks_integrated,
             self.fusion_seconds,
+            self.chunks_meshed,
+            self.chunks_with_surface,
             self.extraction_seconds,
             self.raw
         )
@@ -384,7 +326,7 @@ pub fn extract_from_depth(
     Ok((mesh, stats, report))
 }
 
-/// Runs a plan: integrates its chunks batch by batch, streams them through marching cubes, merges,
+/// Runs a plan: integrates its bricks batch by batch, runs marching cubes over its chunks, merges,
 /// cleans up (`keep`) and measures the mesh. Errors with the empty-volume error when no surface
 /// is found or clean-up keeps nothing.
 pub fn extract_with_plan(
@@ -393,39 +335,30 @@ pub fn extract_with_plan(
     views: &[DepthView<'_>],
     keep: Keep,
 ) -> Result<(Mesh, MeshStats, FusionReport)> {
-    let t0 = Instant::now();
-    let mut fusion = GpuFusion::new(ctx, views, plan.rule)?;
-    let per_batch = plan.chunks_per_batch.min(fusion.max_chunks_per_batch(plan.chunk_size)).max(1);
-    let mut fusion_seconds = t0.elapsed().as_secs_f64();
-    let mut extraction_seconds = 0.0;
+    let t = Instant::now();
+    let volume = GpuFusion::new(ctx, views, plan.rule)?.integrate(&plan.spec, &plan.bricks, plan.bricks_per_batch)?;
+    let fusion_seconds = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let surfaces = plan.chunks.par_iter().map(|&r| extract_chunk(&volume.chunk(r))).collect::<Result<Vec<_>>>()?;
+    drop(volume);
     let mut builder = MeshBuilder::new();
     let mut with_surface = 0;
-    for regions in plan.chunks.chunks(per_batch) {
-        let t = Instant::now();
-        let chunks = fusion.integrate(&plan.spec, regions, plan.chunk_size, Some(&plan.bricks))?;
-        fusion_seconds += t.elapsed().as_secs_f64();
-        let t = Instant::now();
-        let surfaces = chunks.par_iter().map(extract_chunk).collect::<Result<Vec<_>>>()?;
-        drop(chunks);
-        for s in surfaces {
-            with_surface += usize::from(!s.triangles.is_empty());
-            builder.add(s);
-        }
-        extraction_seconds += t.elapsed().as_secs_f64();
+    for s in surfaces {
+        with_surface += usize::from(!s.triangles.is_empty());
+        builder.add(s);
     }
-    let t = Instant::now();
     let raw_mesh = builder.finish()?;
     let raw = mesh_stats(&raw_mesh)?;
     let mesh = clean(&raw_mesh, keep)?;
     drop(raw_mesh);
     let stats = mesh_stats(&mesh)?;
-    extraction_seconds += t.elapsed().as_secs_f64();
     let report = FusionReport {
         memory: plan.memory_report(),
-        chunks_integrated: plan.chunks.len(),
+        bricks_integrated: plan.bricks.count(),
+        chunks_meshed: plan.chunks.len(),
         chunks_with_surface: with_surface,
         fusion_seconds,
-        extraction_seconds,
+        extraction_seconds: t.elapsed().as_secs_f64(),
         raw,
     };
     Ok((mesh, stats, report))

@@ -1,14 +1,16 @@
-//! Mesh extraction from a fused TSDF: volume layout and chunks ([`volume`]), the CPU reference
+//! Mesh extraction from a fused TSDF: volume layout and chunks ([`volume`]), the sparse volume of
+//! the bricks that may hold surface ([`bricks`]), the CPU reference
 //! integrator that the GPU kernel must match ([`tsdf_reference`]), marching cubes with global
 //! edge-id vertex sharing ([`marching_cubes`]), connected-component clean-up and statistics
 //! ([`components`]), binary PLY in/out ([`ply`]), and the GPU path: the plan of a fusion (volume,
 //! chunks, memory; [`plan`]) and the WGSL integration with the whole depth → mesh pipeline
 //! ([`fusion`], [`extract_from_depth`]).
 //!
-//! Pipeline: [`VolumeSpec`] → for each [`ChunkRegion`] a [`TsdfChunk`] is integrated (all views)
-//! → [`extract_chunk`] → [`MeshBuilder::add`] → [`MeshBuilder::finish`] → [`clean`] →
-//! [`write_ply`]. Only one chunk needs to be in memory at a time.
+//! Pipeline: [`VolumeSpec`] → for each [`ChunkRegion`] a [`TsdfChunk`] is integrated (all views;
+//! on the GPU, the marked bricks of a [`SparseVolume`], made dense per chunk) → [`extract_chunk`]
+//! → [`MeshBuilder::add`] → [`MeshBuilder::finish`] → [`clean`] → [`write_ply`].
 
+pub mod bricks;
 pub mod components;
 pub mod fusion;
 pub mod marching_cubes;
@@ -17,6 +19,7 @@ pub mod ply;
 pub mod tsdf_reference;
 pub mod volume;
 
+pub use bricks::{BrickMask, SparseVolume, Voxel, BRICK};
 pub use components::{clean, mesh_stats, Keep, MeshStats};
 pub use fusion::{extract_from_depth, extract_with_plan, FusionReport, GpuFusion};
 pub use marching_cubes::{extract_chunk, extract_mesh, ChunkSurface, MeshBuilder};

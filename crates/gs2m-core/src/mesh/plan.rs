@@ -15,25 +15,29 @@
 //! negative TSDF, and a voxel only gets a negative observation from a pixel whose depth `d` puts it
 //! between `d` and `d + truncation` along that pixel's cone. Every valid pixel therefore marks the
 //! chunks that meet the box around that stretch of its ray, grown by the pixel's footprint at
-//! `d + truncation` and half a voxel. The same is done at the finer grain of [`BRICK`]³-voxel
-//! bricks, grown by one more voxel (a crossing cell's other corners): only chunks with a marked
-//! brick are integrated, and inside them only the voxels of marked bricks (the others are written
-//! as unobserved, which changes no triangle: they are no corner of a crossing cell).
+//! `d + truncation` and half a voxel. This is done at the grain of [`BRICK`]³-voxel bricks, grown
+//! by one more voxel (a crossing cell's other corners): only the voxels of marked bricks are
+//! integrated and stored (the others read as unobserved, which changes no triangle: they are no
+//! corner of a crossing cell), and marching cubes runs only over the chunks that meet a marked
+//! brick.
 
 use rayon::prelude::*;
 
+use super::bricks::{BrickMask, Voxel, BRICK, BRICK_VOXELS};
 use super::tsdf_reference::check_view;
 use super::volume::{DEFAULT_RESOLUTION, DEFAULT_TRUNCATION_VOXELS};
 use super::{invalid, ChunkRegion, DepthView, Integration, Keep, VolumeSpec};
 use crate::error::{Error, Result};
 
-/// Default chunk edge of the GPU path, in voxels: small chunks skip more empty space, and many
-/// are integrated per dispatch.
+/// Default chunk edge of marching cubes on the fused bricks, in voxels: small chunks skip more
+/// empty space.
 pub const GPU_CHUNK_SIZE: usize = 32;
-/// Default budget of one batch of chunks on the device (tsdf, weight, colour, colour weight).
+/// Default budget of one batch of bricks on the device (tsdf, weight, colour, colour weight).
 pub const DEFAULT_BATCH_BYTES: u64 = 192 << 20;
-/// Bytes per voxel on the device: tsdf, weight, 3 colour channels, colour weight.
-pub const DEVICE_BYTES_PER_VOXEL: u64 = 24;
+/// Bytes per voxel on the device: the [`Voxel`] read back and the colour weight.
+pub const DEVICE_BYTES_PER_VOXEL: u64 = HOST_BYTES_PER_VOXEL + 4;
+/// Bytes per fused voxel on the host: a [`Voxel`].
+pub const HOST_BYTES_PER_VOXEL: u64 = std::mem::size_of::<Voxel>() as u64;
 /// Bytes per pixel of the views on the device: depth `f32` and RGBA8 colour.
 pub const DEVICE_BYTES_PER_PIXEL: u64 = 8;
 
@@ -53,9 +57,9 @@ pub struct FusionOptions {
     pub free_space: bool,
     /// Which connected components to keep.
     pub keep: Keep,
-    /// Chunk edge in voxels (≥ 2).
+    /// Chunk edge of marching cubes in voxels (≥ 2).
     pub chunk_size: usize,
-    /// Device memory for one batch of chunks.
+    /// Device memory for one batch of bricks.
     pub batch_bytes: u64,
 }
 
@@ -81,20 +85,20 @@ pub struct FusionPlan {
     pub spec: VolumeSpec,
     /// The integration rule (cut-off, free space).
     pub rule: Integration,
-    /// Chunk edge in voxels.
+    /// Chunk edge of marching cubes in voxels.
     pub chunk_size: usize,
     /// Chunks of the whole volume.
     pub total_chunks: usize,
-    /// The chunks that may hold surface, in volume order.
+    /// The chunks that meet a marked brick, in volume order: where marching cubes runs.
     pub chunks: Vec<ChunkRegion>,
-    /// Chunks integrated per dispatch.
-    pub chunks_per_batch: usize,
     /// Pixels of every view together.
     pub pixels: u64,
     /// Valid depth pixels (unmasked, > 0, within the cut-off).
     pub valid_pixels: u64,
-    /// The bricks worth integrating; voxels elsewhere are written as unobserved.
+    /// The bricks worth integrating, the only ones stored; voxels elsewhere are unobserved.
     pub bricks: BrickMask,
+    /// Bricks integrated per dispatch.
+    pub bricks_per_batch: usize,
 }
 
 impl FusionPlan {
@@ -168,14 +172,19 @@ impl FusionPlan {
                 std::array::from_fn::<f64, 3, _>(|a| spec.origin[a] + spec.dims[a] as f64 * spec.voxel_size)
             )));
         }
-        let slot = (c * c * c) as u64 * DEVICE_BYTES_PER_VOXEL;
-        let chunks_per_batch = ((opts.batch_bytes / slot).max(1) as usize).min(chunks.len());
-        Ok(Self { spec, rule, chunk_size: c, total_chunks, chunks, chunks_per_batch, pixels, valid_pixels, bricks })
+        let slot = BRICK_VOXELS as u64 * DEVICE_BYTES_PER_VOXEL;
+        let bricks_per_batch = ((opts.batch_bytes / slot).max(1) as usize).min(bricks.count());
+        Ok(Self { spec, rule, chunk_size: c, total_chunks, chunks, pixels, valid_pixels, bricks, bricks_per_batch })
     }
 
-    /// Device bytes of one batch of chunks.
+    /// Device bytes of one batch of bricks.
     pub fn batch_bytes(&self) -> u64 {
-        (self.chunks_per_batch * self.chunk_size.pow(3)) as u64 * DEVICE_BYTES_PER_VOXEL
+        (self.bricks_per_batch * BRICK_VOXELS) as u64 * DEVICE_BYTES_PER_VOXEL
+    }
+
+    /// Host bytes of the fused volume: the voxels of every marked brick.
+    pub fn volume_bytes(&self) -> u64 {
+        (self.bricks.count() * BRICK_VOXELS) as u64 * HOST_BYTES_PER_VOXEL
     }
 
     /// A statement of the volume and the memory fusion will take, to print before it starts.
@@ -185,9 +194,10 @@ impl FusionPlan {
         let cut = if self.rule.max_depth.is_finite() { format!("{:.4}", self.rule.max_depth) } else { "none".into() };
         format!(
             "TSDF volume {}x{}x{} voxels of {:.5} (truncation {:.5} = {:.1} voxels, depth cut-off {cut}, \
-             free space {}), origin [{:.4}, {:.4}, {:.4}]: {} of {} chunks of {}³ may hold surface; \
-             device memory {:.1} MiB for the views ({} pixels) + {:.1} MiB per batch of {} chunks \
-             (the dense volume would take {:.1} MiB)",
+             free space {}), origin [{:.4}, {:.4}, {:.4}]: {} of {} bricks of {BRICK}³ may hold surface, \
+             in {} of {} chunks of {}³; device memory {:.1} MiB for the views ({} pixels) + {:.1} MiB \
+             for the brick list + {:.1} MiB per batch of {} bricks ({} batches); host memory {:.1} MiB \
+             for the fused bricks (the dense volume would take {:.1} MiB)",
             s.dims[0],
             s.dims[1],
             s.dims[2],
@@ -198,14 +208,19 @@ impl FusionPlan {
             s.origin[0],
             s.origin[1],
             s.origin[2],
+            self.bricks.count(),
+            self.bricks.dims().iter().product::<usize>(),
             self.chunks.len(),
             self.total_chunks,
             self.chunk_size,
             (self.pixels * DEVICE_BYTES_PER_PIXEL) as f64 / MIB,
             self.pixels,
+            (self.bricks.count() * 4) as f64 / MIB,
             self.batch_bytes() as f64 / MIB,
-            self.chunks_per_batch,
-            (s.voxel_count() * DEVICE_BYTES_PER_VOXEL) as f64 / MIB,
+            self.bricks_per_batch,
+            self.bricks.count().div_ceil(self.bricks_per_batch),
+            self.volume_bytes() as f64 / MIB,
+            (s.voxel_count() * HOST_BYTES_PER_VOXEL) as f64 / MIB,
         )
     }
 }
@@ -306,68 +321,38 @@ fn depth_bounds(views: &[DepthView<'_>], max_depth: f32) -> ([f64; 3], [f64; 3])
         .reduce(|| empty, merge)
 }
 
-/// Edge of the bricks the plan marks, in voxels: a voxel outside every marked brick can be no
-/// corner of a cell the surface crosses, and is written as unobserved without integrating.
-pub const BRICK: usize = 2;
-
-/// Active bricks of a volume: bit `b` of `bits` for brick `(x, y, z)`, `b = x + dims₀ (y + dims₁ z)`.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub struct BrickMask {
-    /// Bricks per axis, `ceil(volume dims / BRICK)`.
-    pub dims: [usize; 3],
-    /// The bits, 32 per word.
-    pub bits: Vec<u32>,
-}
-
-impl BrickMask {
-    /// Whether brick `(x, y, z)` is marked.
-    pub fn get(&self, x: usize, y: usize, z: usize) -> bool {
-        let b = x + self.dims[0] * (y + self.dims[1] * z);
-        self.bits[b / 32] >> (b % 32) & 1 == 1
-    }
-}
-
 /// Marks the bricks within one voxel of a voxel a valid pixel may make negative.
 fn mark_bricks(views: &[DepthView<'_>], spec: &VolumeSpec, rule: &Integration) -> BrickMask {
     let dims = spec.dims.map(|d| d.div_ceil(BRICK));
     let total = dims.iter().product::<usize>();
+    let (vs, t) = (spec.voxel_size, spec.truncation);
     let marks = views
         .par_iter()
-        .map(|v| {
-            let mut marks = vec![false; total];
-            let un = Unproject::new(v);
-            let w = v.camera.width;
-            let t = spec.truncation;
-            for p in (0..v.depth.len()).filter(|&p| valid(v, p, rule.max_depth)) {
-                let d = f64::from(v.depth[p]);
-                let (a, b) = (un.point(p % w, p / w, d), un.point(p % w, p / w, d + t));
-                let grow = (d + t) * std::f64::consts::FRAC_1_SQRT_2 / un.focal + 0.5 * spec.voxel_size;
-                let mut range = [[0usize; 2]; 3];
-                let mut inside = true;
-                for ax in 0..3 {
-                    // Voxel-index range, one more voxel each side for the cells' other corners.
-                    let lo = (a[ax].min(b[ax]) - grow - spec.origin[ax]) / spec.voxel_size - 1.5;
-                    let hi = (a[ax].max(b[ax]) + grow - spec.origin[ax]) / spec.voxel_size + 0.5;
-                    let last = (spec.dims[ax] - 1) as f64;
-                    if hi < 0.0 || lo > last {
-                        inside = false;
-                        break;
-                    }
-                    range[ax] = [lo.max(0.0).floor() as usize / BRICK, hi.min(last).ceil() as usize / BRICK];
-                }
-                if !inside {
-                    continue;
-                }
-                for z in range[2][0]..=range[2][1] {
-                    for y in range[1][0]..=range[1][1] {
-                        for x in range[0][0]..=range[0][1] {
-                            marks[x + dims[0] * (y + dims[1] * z)] = true;
-                        }
+        .fold(
+            || vec![false; total],
+            |mut marks, v| {
+                let un = Unproject::new(v);
+                let w = v.camera.width;
+                for p in (0..v.depth.len()).filter(|&p| valid(v, p, rule.max_depth)) {
+                    let d = f64::from(v.depth[p]);
+                    let (a, b) = (un.point(p % w, p / w, d), un.point(p % w, p / w, d + t));
+                    // Pieces of at most a voxel per axis: their boxes follow a slanted ray closely,
+                    // where one box of the whole stretch would mark a band up to √3 times thicker.
+                    let longest = (0..3).map(|ax| (b[ax] - a[ax]).abs()).fold(0.0, f64::max);
+                    let pieces = (longest / vs).ceil().max(1.0) as usize;
+                    for i in 0..pieces {
+                        let (s, e) = (i as f64 / pieces as f64, (i + 1) as f64 / pieces as f64);
+                        let grow = (d + e * t) * std::f64::consts::FRAC_1_SQRT_2 / un.focal + 0.5 * vs;
+                        let bounds = std::array::from_fn(|ax| {
+                            let (p, q) = (a[ax] + s * (b[ax] - a[ax]), a[ax] + e * (b[ax] - a[ax]));
+                            [p.min(q) - grow, p.max(q) + grow]
+                        });
+                        mark_box(&mut marks, spec, dims, bounds);
                     }
                 }
-            }
-            marks
-        })
+                marks
+            },
+        )
         .reduce(
             || vec![false; total],
             |mut a, b| {
@@ -375,11 +360,28 @@ fn mark_bricks(views: &[DepthView<'_>], spec: &VolumeSpec, rule: &Integration) -
                 a
             },
         );
-    let mut bits = vec![0u32; total.div_ceil(32).max(1)];
-    for (b, _) in marks.iter().enumerate().filter(|(_, &m)| m) {
-        bits[b / 32] |= 1 << (b % 32);
+    BrickMask::new(spec, |b| marks[b])
+}
+
+/// Marks the bricks of the voxels within one voxel of a voxel whose centre lies in the world box
+/// `bounds` (`[min, max]` per axis).
+fn mark_box(marks: &mut [bool], spec: &VolumeSpec, dims: [usize; 3], bounds: [[f64; 2]; 3]) {
+    let mut range = [[0usize; 2]; 3];
+    for ax in 0..3 {
+        // Voxel i's centre is origin + (i + 0.5) · voxel size; one more voxel each side.
+        let lo = ((bounds[ax][0] - spec.origin[ax]) / spec.voxel_size - 1.5).ceil().max(0.0);
+        let hi = ((bounds[ax][1] - spec.origin[ax]) / spec.voxel_size + 0.5).floor().min((spec.dims[ax] - 1) as f64);
+        if hi < lo {
+            return;
+        }
+        range[ax] = [lo as usize / BRICK, hi as usize / BRICK];
     }
-    BrickMask { dims, bits }
+    for z in range[2][0]..=range[2][1] {
+        for y in range[1][0]..=range[1][1] {
+            let row = dims[0] * (y + dims[1] * z);
+            marks[row + range[0][0]..=row + range[0][1]].fill(true);
+        }
+    }
 }
 
 /// Flags, in [`VolumeSpec::chunks`] order, of the chunks that meet a marked brick.
@@ -391,9 +393,10 @@ fn mark_chunks(bricks: &BrickMask, spec: &VolumeSpec, c: usize, counts: [usize; 
         let first = if lo == 0 { 0 } else { (lo - 1) / step };
         first.min(counts[ax] - 1)..=(hi / step).min(counts[ax] - 1)
     };
-    for z in 0..bricks.dims[2] {
-        for y in 0..bricks.dims[1] {
-            for x in 0..bricks.dims[0] {
+    let dims = bricks.dims();
+    for z in 0..dims[2] {
+        for y in 0..dims[1] {
+            for x in 0..dims[0] {
                 if !bricks.get(x, y, z) {
                     continue;
                 }
