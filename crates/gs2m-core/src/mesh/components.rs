@@ -182,31 +182,37 @@ pub fn clean(mesh: &Mesh, keep: Keep) -> Result<Mesh> {
 /// past the vertices.
 pub fn mesh_stats(mesh: &Mesh) -> Result<MeshStats> {
     let (_, components) = face_components(mesh)?;
-    // (low, high, forward): forward when the face walks low → high.
-    let mut half: Vec<(u32, u32, bool)> = Vec::with_capacity(mesh.faces.len() * 3);
-    for f in &mesh.faces {
-        for k in 0..3 {
-            let (a, b) = (f[k], f[(k + 1) % 3]);
-            half.push(if a < b { (a, b, true) } else { (b, a, false) });
-        }
+    // Half-edges as (high, forward) bucketed by their low vertex with a counting sort (forward
+    // when the face walks low → high): linear in the faces, where sorting them all took longer
+    // than the rest of the clean-up.
+    let half_edges = || mesh.faces.iter().flat_map(|f| (0..3).map(move |k| (f[k], f[(k + 1) % 3])));
+    let mut start = vec![0usize; mesh.vertices.len() + 1];
+    for (a, b) in half_edges() {
+        start[a.min(b) as usize + 1] += 1;
     }
-    half.sort_unstable();
+    for v in 0..mesh.vertices.len() {
+        start[v + 1] += start[v];
+    }
+    let mut next = start.clone();
+    let mut half = vec![(0u32, false); 3 * mesh.faces.len()];
+    for (a, b) in half_edges() {
+        let slot = &mut next[a.min(b) as usize];
+        half[*slot] = (a.max(b), a < b);
+        *slot += 1;
+    }
     let (mut edges, mut boundary, mut bad) = (0usize, 0usize, 0usize);
-    let mut i = 0;
-    while i < half.len() {
-        let mut j = i;
-        while j < half.len() && half[j].0 == half[i].0 && half[j].1 == half[i].1 {
-            j += 1;
+    for v in 0..mesh.vertices.len() {
+        let bucket = &mut half[start[v]..start[v + 1]];
+        bucket.sort_unstable();
+        for run in bucket.chunk_by(|x, y| x.0 == y.0) {
+            let fwd = run.iter().filter(|h| h.1).count();
+            edges += 1;
+            if run.len() == 1 {
+                boundary += 1;
+            } else if run.len() > 2 || fwd != 1 {
+                bad += 1;
+            }
         }
-        let n = j - i;
-        let fwd = half[i..j].iter().filter(|h| h.2).count();
-        edges += 1;
-        if n == 1 {
-            boundary += 1;
-        } else if n > 2 || fwd != 1 {
-            bad += 1;
-        }
-        i = j;
     }
     Ok(MeshStats {
         vertices: mesh.vertices.len(),
