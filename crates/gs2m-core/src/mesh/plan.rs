@@ -196,7 +196,7 @@ impl FusionPlan {
             "TSDF volume {}x{}x{} voxels of {:.5} (truncation {:.5} = {:.1} voxels, depth cut-off {cut}, \
              free space {}), origin [{:.4}, {:.4}, {:.4}]: {} of {} bricks of {BRICK}³ may hold surface, \
              in {} of {} chunks of {}³; device memory {:.1} MiB for the views ({} pixels) + {:.1} MiB \
-             for the brick list + {:.1} MiB per batch of {} bricks ({} batches); host memory {:.1} MiB \
+             for the brick list + {:.1} MiB per batch of {} bricks ({} batch(es)); host memory {:.1} MiB \
              for the fused bricks (the dense volume would take {:.1} MiB)",
             s.dims[0],
             s.dims[1],
