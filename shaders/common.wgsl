@@ -51,6 +51,12 @@ fn splat_power(conic: vec3<f32>, d: vec2<f32>) -> f32 {
     return -0.5 * (conic.x * d.x * d.x + conic.z * d.y * d.y) - conic.y * d.x * d.y;
 }
 
+// Below this power alpha = opacity·exp(power) < ALPHA_MIN for sure (the slack absorbs the f32
+// rounding of exp and log): the rasterizers' cheap hit test, before the exact one.
+fn power_floor(opacity: f32) -> f32 {
+    return log(ALPHA_MIN / opacity) - 1e-3;
+}
+
 // Tile rectangle [x0, y0, x1, y1) touched by a splat: shared by counting and emission, so both
 // agree by construction (same function, same stored inputs).
 fn tile_rect(mean2d: vec2<f32>, radius: f32, tiles: vec2<u32>) -> vec4<u32> {

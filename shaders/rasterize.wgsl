@@ -23,13 +23,12 @@ const PIX: u32 = 4u;
 const THREADS: u32 = TILE_PIXELS / PIX;
 const ROWS: u32 = TILE_SIZE / PIX;
 // Splat record in vec4s: (mean2d, A, B), (C, opacity, power floor, -), then the channels padded
-// to vec4s. Below the power floor alpha < ALPHA_MIN for sure; the slack absorbs exp/log rounding.
+// to vec4s (power floor: common.wgsl's `power_floor`).
 const CH_VEC: u32 = (NUM_CH + 3u) / 4u;
 const REC: u32 = 2u + CH_VEC;
 // Splats per batch: 128 records of up to 6 vec4s (F = 8) fit WebGPU's 16 KiB of workgroup memory.
 const BATCH: u32 = 128u;
 const CHUNK: u32 = 32u; // bits of a hit mask
-const POWER_SLACK: f32 = 1e-3;
 
 @group(0) @binding(0) var<uniform> params: RenderParams;
 @group(0) @binding(1) var<storage, read> tile_ranges: array<u32>;    // [T, 2]
@@ -113,8 +112,7 @@ fn rasterize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_in
             batch_gid[s] = g;
             batch_rec[REC * s] = vec4<f32>(splats[o], splats[o + 1u], splats[o + 2u], splats[o + 3u]);
             let opacity = splats[o + 5u];
-            let power_floor = log(ALPHA_MIN / opacity) - POWER_SLACK;
-            batch_rec[REC * s + 1u] = vec4<f32>(splats[o + 4u], opacity, power_floor, 0.0);
+            batch_rec[REC * s + 1u] = vec4<f32>(splats[o + 4u], opacity, power_floor(opacity), 0.0);
             for (var q = 0u; q < CH_VEC; q++) {
                 let c = 4u * q;
                 batch_rec[REC * s + 2u + q] =

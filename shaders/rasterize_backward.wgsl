@@ -3,8 +3,12 @@
 // 1. `rasterize_backward_prep` (per pixel) folds the depth gradient into the normal and distance
 //    channels and precomputes G_total = Σ_ch g_ch·out_ch + g_alpha·alpha.
 // 2. `rasterize_backward` (per tile) replays the forward front to back: thread t owns splat t of a
-//    batch and visits the tile's pixels on a diagonal wavefront (pixel = step − t), so each pixel's
-//    state reaches splat t right after splat t−1 has updated it. The state is two scalars per pixel,
+//    batch and visits the tile's pixels on a diagonal wavefront, SPAN pixels a step (block
+//    step − t), so each pixel's state reaches splat t right after splat t−1 has updated it. In a
+//    block, a cheap pass (power against `power_floor`, the replay count) marks the pixels the
+//    splat may reach and only those run the update, in pixel order: the same sums as visiting
+//    every pixel. Blocks cut the barriers from 256 + 31 to 256/SPAN + 31 a batch (on CPU drivers
+//    each switches between the invocations' coroutines). The state is two scalars per pixel,
 //    transmittance T and G_front = Σ_{j<i} α_j T_j (g·f_j + g_alpha), which is all dL/dα_i needs:
 //      dL/dα_i = T_i w_i − (G_total − G_front − α_i T_i w_i)/(1 − α_i),  w_i = g·f_i + g_alpha.
 //    Each thread writes ONE partial per (tile, splat) to the intersection's own slot.
@@ -17,6 +21,7 @@ const VG_STRIDE: u32 = NUM_CH + 2u;          // upstream: channels, alpha, depth
 const VP_STRIDE: u32 = NUM_CH + 3u;          // folded: channels, alpha, G_total, replay count
 const PARTIAL_STRIDE: u32 = V_SPLAT_STRIDE + NUM_FEATURES;
 const BATCH: u32 = 32u;
+const SPAN: u32 = 32u;                       // pixels per wavefront step (≤ 32: a hit mask; 2 rows)
 
 @group(0) @binding(0) var<uniform> params: RenderParams;
 @group(0) @binding(1) var<storage, read> gbuffer: array<f32>;        // [H, W, GB_STRIDE]
@@ -76,6 +81,7 @@ fn rasterize_backward_prep(@builtin(global_invocation_id) gid: vec3<u32>, @built
 
 var<workgroup> pix_t: array<f32, TILE_PIXELS>;
 var<workgroup> pix_front: array<f32, TILE_PIXELS>;
+var<workgroup> pix_last: array<u32, TILE_PIXELS>;
 var<workgroup> range_start: u32;
 var<workgroup> range_end: u32;
 
@@ -97,6 +103,11 @@ fn rasterize_backward(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invo
     for (var p = lid; p < TILE_PIXELS; p += BATCH) {
         pix_t[p] = 1.0;
         pix_front[p] = 0.0;
+        // The replay count; 0 outside the image, so nothing there is visited.
+        let pixel = origin + vec2<u32>(p % TILE_SIZE, p / TILE_SIZE);
+        let inside = pixel.x < params.image_size.x && pixel.y < params.image_size.y;
+        let vo = VP_STRIDE * (pixel.y * params.image_size.x + pixel.x);
+        pix_last[p] = select(0u, bitcast<u32>(v_pixels_in[vo + NUM_CH + 2u]), inside);
     }
     let start = workgroupUniformLoad(&range_start);
     let end = workgroupUniformLoad(&range_end);
@@ -127,17 +138,31 @@ fn rasterize_backward(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invo
         var v_abs = vec2<f32>(0.0);
         var v_conic = vec3<f32>(0.0);
         var v_opacity = 0.0;
-        for (var step = 0u; step < TILE_PIXELS + BATCH - 1u; step++) {
-            let p = step - lid;
-            let pixel = origin + vec2<u32>(p % TILE_SIZE, p / TILE_SIZE);
-            if valid && step >= lid && p < TILE_PIXELS && pixel.x < params.image_size.x && pixel.y < params.image_size.y {
+        let floor_ = power_floor(conic.w);
+        for (var step = 0u; step < TILE_PIXELS / SPAN + BATCH - 1u; step++) {
+            // Splat lid visits block `step − lid` after splat lid − 1 did (one barrier between):
+            // a cheap pass marks the block's pixels it may hit, and only those run the update
+            // (on SIMD CPU drivers only a loop's trip count skips work, not a branch).
+            let first = (step - lid) * SPAN;
+            var hits = 0u;
+            if valid && step >= lid && first < TILE_PIXELS {
+                for (var k = 0u; k < SPAN; k++) {
+                    let p = first + k;
+                    let d = vec2<f32>(origin + vec2<u32>(p % TILE_SIZE, p / TILE_SIZE)) + 0.5 - xy;
+                    let power = splat_power(conic.xyz, d);
+                    hits |= select(0u, 1u << k, rank < pix_last[p] && power <= 0.0 && power >= floor_);
+                }
+            }
+            while hits != 0u {
+                let p = first + firstTrailingBit(hits);
+                hits &= hits - 1u;
+                let pixel = origin + vec2<u32>(p % TILE_SIZE, p / TILE_SIZE);
                 let vo = VP_STRIDE * (pixel.y * params.image_size.x + pixel.x);
                 let d = vec2<f32>(pixel) + 0.5 - xy;
-                let power = splat_power(conic.xyz, d);
-                let gauss = exp(power);
+                let gauss = exp(splat_power(conic.xyz, d));
                 let raw = conic.w * gauss;
                 let alpha = min(ALPHA_MAX, raw);
-                if rank < bitcast<u32>(v_pixels_in[vo + NUM_CH + 2u]) && power <= 0.0 && alpha >= ALPHA_MIN {
+                if alpha >= ALPHA_MIN {
                     let t = pix_t[p];
                     let front = pix_front[p];
                     var w = v_pixels_in[vo + NUM_CH];
