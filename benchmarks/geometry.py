@@ -15,7 +15,6 @@ Needs ``pip install OpenEXR`` (benchmark only). Not a test.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 from pathlib import Path
@@ -23,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 import gs2m
-from timing import timed_training
+from timing import scene_parser, timed_training
 
 
 def gt_depth(scene: Path, name: str, downscale: int) -> np.ndarray:
@@ -52,14 +51,7 @@ def run(train, test, scene, cfg, adapter, downscale):
 
 
 def main() -> None:
-    here = Path(__file__).resolve().parent
-    p = argparse.ArgumentParser(description=__doc__)
-    p.add_argument("--scene", type=Path, default=here.parent.parent / "shared" / "scenes" / "shiny_courtyard_256")
-    p.add_argument("--iterations", type=int, default=7000)
-    p.add_argument("--downscale", type=int, default=1)
-    p.add_argument("--ncc-scale", type=int, default=None, help="NCC gray images' scale (default: load_dataset's)")
-    p.add_argument("--adapter", default=None)
-    p.add_argument("--init-points", type=int, default=100_000)
+    p = scene_parser(__doc__)
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                    help="override a TrainConfig field of the geometry-on run (after scaling)")
     p.add_argument("--only", choices=["on", "off"], default=None)

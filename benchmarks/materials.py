@@ -14,7 +14,6 @@ object's roughness is the opacity-weighted median over its Gaussians. Not a test
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import tempfile
 from pathlib import Path
@@ -24,7 +23,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 import gs2m
-from timing import timed_training
+from timing import scene_parser, timed_training
 
 
 def read_splats(path: Path) -> dict[str, np.ndarray]:
@@ -97,15 +96,8 @@ def sphere_chamfer(trainer: gs2m.Trainer, sphere: trimesh.Trimesh) -> float:
 
 
 def main() -> None:
-    here = Path(__file__).resolve().parent
-    p = argparse.ArgumentParser(description=__doc__)
-    p.add_argument("--scene", type=Path, default=here.parent.parent / "shared" / "scenes" / "shiny_courtyard_256")
-    p.add_argument("--iterations", type=int, default=7000)
-    p.add_argument("--downscale", type=int, default=1)
-    p.add_argument("--ncc-scale", type=int, default=None, help="NCC gray images' scale (default: load_dataset's)")
-    p.add_argument("--init-points", type=int, default=100_000)
+    p = scene_parser(__doc__)
     p.add_argument("--lambda-ref", type=float, default=0.9)
-    p.add_argument("--adapter", default=None)
     p.add_argument("--only", choices=("full", "w/o BRDF"), default=None, help="run one variant (no ratio)")
     a = p.parse_args()
     data = gs2m.load_dataset(a.scene, split="train", downscale=a.downscale, ncc_scale=a.ncc_scale)

@@ -1,13 +1,28 @@
-"""What the training benchmarks share: a run with the wall time of every iteration, and the
-per-stage split of a profiled step."""
+"""What the training benchmarks share: their common arguments, a run with the wall time of every
+iteration, and the per-stage split of a profiled step."""
 
 from __future__ import annotations
 
+import argparse
 import time
+from pathlib import Path
 
 import numpy as np
 
 import gs2m
+
+def scene_parser(doc: str | None) -> argparse.ArgumentParser:
+    """--scene, --iterations, --downscale, --ncc-scale, --init-points and --adapter."""
+    p = argparse.ArgumentParser(description=doc)
+    here = Path(__file__).resolve().parent
+    p.add_argument("--scene", type=Path, default=here.parent.parent / "shared" / "scenes" / "shiny_courtyard_256")
+    p.add_argument("--iterations", type=int, default=7000)
+    p.add_argument("--downscale", type=int, default=1)
+    p.add_argument("--ncc-scale", type=int, default=None, help="NCC gray images' scale (default: load_dataset's)")
+    p.add_argument("--init-points", type=int, default=100_000)
+    p.add_argument("--adapter", default=None)
+    return p
+
 
 # Kernel name prefixes of each stage of a step (Trainer.last_profile labels), first match wins.
 STAGES: dict[str, tuple[str, ...]] = {

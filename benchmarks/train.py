@@ -3,14 +3,13 @@ iteration time (median and percentiles, and the median per stage of a step from 
 timings), host peak memory, and the wall time of the run.
 
     python benchmarks/train.py [--scene ../shared/scenes/shiny_courtyard_256] [--iterations 7000]
-                               [--downscale 1] [--adapter cpu]
+                               [--downscale 1] [--ncc-scale S] [--init-points 100000] [--adapter cpu]
 
 The schedule is GS-2M's compressed to --iterations (TrainConfig.scaled). Not a test.
 """
 
 from __future__ import annotations
 
-import argparse
 import resource
 import subprocess
 import time
@@ -20,7 +19,7 @@ import numpy as np
 
 import gs2m
 import gs2m.metrics
-from timing import stage_table, stages
+from timing import scene_parser, stage_table, stages
 
 
 def psnr(trainer: gs2m.Trainer, data) -> float:
@@ -33,21 +32,15 @@ def psnr(trainer: gs2m.Trainer, data) -> float:
 
 
 def main() -> None:
-    here = Path(__file__).resolve().parent
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--scene", type=Path, default=here.parent.parent / "shared" / "scenes" / "shiny_courtyard_256")
-    parser.add_argument("--iterations", type=int, default=7000)
-    parser.add_argument("--downscale", type=int, default=1)
-    parser.add_argument("--adapter", default=None)
-    args = parser.parse_args()
+    args = scene_parser(__doc__).parse_args()
 
-    train = gs2m.load_dataset(args.scene, split="train", downscale=args.downscale)
+    train = gs2m.load_dataset(args.scene, split="train", downscale=args.downscale, ncc_scale=args.ncc_scale)
     test = gs2m.load_dataset(args.scene, split="test", downscale=args.downscale)
     info = gs2m.adapter_info(args.adapter)
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=here).stdout.strip()
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=Path(__file__).parent).stdout.strip()
     print(f"gs2m training benchmark — {args.scene.name}, {len(train.cameras)} train / {len(test.cameras)} test views, "
           f"{train.cameras[0].width}x{train.cameras[0].height}, adapter {info['name']} ({info['backend']}), commit {commit}")
-    cfg = gs2m.TrainConfig(materials=False).scaled(args.iterations)  # PSNR of the SH colour (issue 3)
+    cfg = gs2m.TrainConfig(init_points=args.init_points, materials=False).scaled(args.iterations)  # PSNR of the SH colour (issue 3)
     # Timestamp queries cost a little per pass; the ms/it below include them.
     trainer = gs2m.Trainer(train, cfg, adapter=args.adapter, profile=True)
     times, per_stage = [], []
