@@ -50,8 +50,9 @@ def test_training_lowers_the_loss_and_raises_psnr(dataset, trained):
     trainer, before, steps, last = trained
     after = _psnr(trainer, dataset)
     assert last["iteration"] == 200 and len(steps) == 200
-    first = np.mean([s["loss"] for s in steps[:10]])
-    final = np.mean([s["loss"] for s in steps[-10:]])
+    # The photometric term: the total also gains L_plane when the geometry stage starts.
+    first = np.mean([s["l1"] for s in steps[:10]])
+    final = np.mean([s["l1"] for s in steps[-10:]])
     assert final < 0.6 * first, (first, final)
     assert after > before + 6.0, (before, after)
     assert steps[-1]["alpha_bce"] > 0  # the masks drive the alpha loss
@@ -137,6 +138,10 @@ def test_extract_mesh_renders_and_fuses_a_trained_scene(trained, tmp_path):
     inside = np.all((mesh.vertices > lo - margin) & (mesh.vertices < hi + margin), axis=1)
     assert inside.mean() > 0.95, inside.mean()
     assert trimesh.load(tmp_path / "mesh.ply").faces.shape == mesh.faces.shape
+    # A masked scene often holds several objects: by default none of them is dropped as a floater.
+    by_default = gs2m.extract_mesh(trainer)
+    assert len(by_default.faces) == len(gs2m.extract_mesh(trainer, keep=gs2m.mesh.MASKED_MIN_FACES).faces)
+    assert len(by_default.faces) >= len(gs2m.extract_mesh(trainer, keep="largest").faces)
 
 
 def test_a_profiled_step_reports_its_passes_within_its_wall_time(dataset):

@@ -13,11 +13,6 @@ from .inputs import Inputs
 from .progress import Run
 from .training import Trainer
 
-#: With masks the silhouettes carve free space, so every component of at least this many faces is
-#: kept (a scene is often several objects); without masks only the largest one (floaters).
-MASKED_MIN_FACES = 500
-
-
 def extract_stage(trainer: Trainer, inputs: Inputs, workdir: Union[str, Path], *, voxel_size: Optional[float] = None,
                   adapter: Optional[str] = None, run: Optional[Run] = None) -> tuple[Any, dict]:
     """Stage 3: render every training view, write its maps, fuse the depths into a mesh.
@@ -38,7 +33,7 @@ def extract_stage(trainer: Trainer, inputs: Inputs, workdir: Union[str, Path], *
         ``(mesh, info)``: the ``trimesh.Trimesh`` and a dict with ``psnr_train``, ``preview`` and
         the mesh statistics.
     """
-    from .mesh import extract_mesh
+    from .mesh import MASKED_MIN_FACES, extract_mesh
     from .report import depth_to_uint8, image_grid, normal_to_uint8, to_uint8, write_png
 
     run = run or Run(quiet=True)

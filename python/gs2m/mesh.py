@@ -53,6 +53,11 @@ def _per_view(name: str, value: Any, n: int) -> list[np.ndarray]:
     return arrays
 
 
+#: With masks the silhouettes carve free space, so every component of at least this many faces is
+#: kept (a scene is often several objects); without masks only the largest one (floaters).
+MASKED_MIN_FACES = 500
+
+
 def _render_views(trainer: Any, masks: Any) -> tuple[list, list, list, list]:
     """Depth, colour and validity of every training view of a trained scene."""
     cams = trainer.dataset.cameras
@@ -80,7 +85,7 @@ def extract_mesh(
     depth_max: Optional[float] = None,
     bounds: Optional[Sequence[Sequence[float]]] = None,
     free_space: Optional[bool] = None,
-    keep: Union[str, int] = "largest",
+    keep: Optional[Union[str, int]] = None,
     out: Optional[Union[str, Path]] = None,
     adapter: Optional[str] = None,
 ) -> Any:
@@ -119,8 +124,9 @@ def extract_mesh(
             up to the cut-off. Off by default (Open3D's rule); turn it on for object-only depth
             (masked renders), where otherwise free space beside the silhouettes is never observed
             and fins and holes remain. Never use it with sensor depth that has dropouts on surfaces.
-        keep: "largest" (default) keeps the largest connected component; an int keeps every
-            component with at least that many faces (0 keeps all).
+        keep: "largest" keeps the largest connected component; an int keeps every component with
+            at least that many faces (0 keeps all). Default: 500 faces for a trained scene whose
+            dataset has masks (masked scenes often hold several objects), else "largest".
         out: optional path of a binary PLY (vertex colours and normals), written atomically.
         adapter: "auto", "cpu" or part of an adapter name; default ``GS2M_ADAPTER`` or auto.
 
@@ -143,8 +149,11 @@ def extract_mesh(
     import trimesh
 
     if hasattr(depths, "render") and hasattr(depths, "dataset"):
+        if keep is None and depths.dataset.masks is not None:
+            keep = MASKED_MIN_FACES
         depths, cameras, colors, masks = _render_views(depths, masks)
         free_space = True if free_space is None else free_space
+    keep = "largest" if keep is None else keep
     free_space = bool(free_space)
     depth_list = [np.ascontiguousarray(d, dtype=np.float32) for d in _per_view("depths", depths, len(depths))]
     n = len(depth_list)

@@ -48,9 +48,10 @@ from .cameras import Camera
 from .devices import adapter_info
 from .errors import InputError
 from .export_stage import export_stage, write_cameras
-from .extract_stage import MASKED_MIN_FACES, extract_stage
+from .extract_stage import extract_stage
 from .inputs import Inputs, check_photos, detect_input, load_test_split, prepare_inputs, reload_sfm
 from .memory import estimate_memory, fit_memory
+from .mesh import MASKED_MIN_FACES
 from .metrics import evaluate_views
 from .options import (
     PRESETS,
