@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -37,8 +39,30 @@ def gt_depth(scene: Path, name: str, downscale: int) -> np.ndarray:
     return z[:, downscale // 2, :, downscale // 2]
 
 
-def run(train, test, scene, cfg, adapter, downscale):
+def same_scene_ms(trainer, train, cfg, adapter, steps=20) -> dict[str, float]:
+    """Median ms of a geometry-stage step and an RGB-only step from the same trained scene: the
+    runs' own timings also differ by their Gaussian counts (the geometric terms densify more)."""
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        ckpt = Path(tmp) / "scene.ckpt"
+        trainer.save_checkpoint(ckpt)
+        for name, geometry in (("on", True), ("off", False)):
+            longer = dataclasses.replace(cfg, geometry=geometry, iterations=trainer.iteration + steps,
+                                         densify_until=0, trim_every=0, opacity_reset_every=0)
+            t = gs2m.Trainer.resume(ckpt, train, longer, adapter=adapter)
+            times = []
+            for _ in range(steps):
+                t0 = time.perf_counter()
+                t.step()
+                times.append(time.perf_counter() - t0)
+            out[name] = 1e3 * float(np.median(times[2:]))
+    return out
+
+
+def run(train, test, scene, cfg, adapter, downscale, same_scene=False):
     trainer, times = timed_training(train, cfg, adapter)
+    if same_scene:
+        print(f"same scene ({trainer.num_gaussians} Gaussians), ms per step: {same_scene_ms(trainer, train, cfg, adapter)}")
     errors = []
     for cam, mask in zip(test.cameras, test.masks):
         depth = trainer.render(cam)["depth"]
@@ -74,7 +98,7 @@ def main() -> None:
         print(f"geometry-on overrides: {overrides}")
     res = {}
     if a.only != "off":
-        res["geometry_on"] = run(train, test, a.scene, cfg_on, a.adapter, a.downscale)
+        res["geometry_on"] = run(train, test, a.scene, cfg_on, a.adapter, a.downscale, same_scene=True)
     if a.only != "on":
         res["geometry_off"] = run(train, test, a.scene, dataclasses.replace(base, geometry=False), a.adapter, a.downscale)
     print(json.dumps({k: {"median_depth_error": v[0], "ms_per_it": v[1], "gaussians": v[2]} for k, v in res.items()},

@@ -61,10 +61,11 @@ class TrainConfig:
     trim_every: int = 1000
     trim_min_views: int = 2
     background: str = "black"  # "black", "white" or "random" (a new colour every iteration)
-    # GS-2M / PGSR geometry: L_plane always, then depth–normal consistency and the multi-view
-    # geometric + NCC terms (occlusion-filtered, with normal consistency) after the bootstrap.
+    # GS-2M / PGSR geometry after the bootstrap: L_plane, depth–normal consistency and the
+    # multi-view geometric + NCC terms (occlusion-filtered, with normal consistency).
     geometry: bool = True
     geometry_from_iter: int = 5000
+    plane_from_iter: int = 5000  # the reference: 0; flattening isotropic initial Gaussians locks their normals
     lambda_plane: float = 100.0
     lambda_dn: float = 0.03  # 0.015 for DTU-like data
     lambda_mv: float = 1.0
@@ -91,7 +92,7 @@ class TrainConfig:
         """
         f = iterations / self.iterations
         floors = {"lr_means_steps": 1, "sh_up_every": 1, "densify_from": 1, "densify_until": 1, "geometry_from_iter": 1,
-                  "material_from_iter": 1,
+                  "plane_from_iter": 0, "material_from_iter": 1,
                   "densify_every": 10, "prune_big_from": 1, "opacity_reset_every": 10, "trim_every": 10}
         changes = {k: max(low, round(getattr(self, k) * f)) if getattr(self, k) else 0 for k, low in floors.items()}
         return dataclasses.replace(self, iterations=iterations, **changes)

@@ -216,14 +216,17 @@ fn densify_decisions_follow_the_criteria_and_the_budget() {
 fn the_geometry_stage_adds_depth_normal_and_multiview_terms() {
     // 16 views on the ring: neighbours 22.5° apart, within the nearest-view thresholds.
     let data = dataset(16);
-    let cfg = TrainConfig { geometry_from_iter: 60, ..config(100) };
+    let cfg = TrainConfig { geometry_from_iter: 60, plane_from_iter: 60, ..config(100) };
     let mut t = Trainer::new(common::gpu(), data.clone(), cfg).unwrap();
     let mut reports = vec![];
     for _ in 0..100 {
         reports.push(t.step().unwrap());
     }
-    assert!(reports.iter().all(|r| r.plane > 0.0), "L_plane runs from the start");
-    assert!(reports[..60].iter().all(|r| r.depth_normal == 0.0 && r.multiview == 0.0), "bootstrap: no L_dn / L_mv");
+    assert!(
+        reports[..60].iter().all(|r| r.plane == 0.0 && r.depth_normal == 0.0 && r.multiview == 0.0),
+        "bootstrap: no L_plane / L_dn / L_mv"
+    );
+    assert!(reports[60..].iter().all(|r| r.plane > 0.0), "L_plane after the bootstrap");
     assert!(reports[60..].iter().all(|r| r.depth_normal > 0.0), "L_dn after the bootstrap");
     let with_mv = reports[60..].iter().filter(|r| r.multiview > 0.0).count();
     assert!(with_mv > 30, "L_mv after the bootstrap: only {with_mv} of 40 iterations");
@@ -277,7 +280,8 @@ fn the_material_stage_shades_learns_the_light_and_resumes_bit_identically() {
 #[test]
 fn a_profiled_run_times_every_stage_and_trains_identically() {
     let data = dataset(16);
-    let cfg = TrainConfig { geometry_from_iter: 10, densify_from: 5, densify_every: 10, ..config(25) };
+    let cfg =
+        TrainConfig { geometry_from_iter: 10, plane_from_iter: 3, densify_from: 5, densify_every: 10, ..config(25) };
     let ctx = Arc::new(GpuContext::new_profiled(&AdapterChoice::resolve(None)).unwrap());
     let mut profiled = Trainer::new(ctx, data.clone(), cfg.clone()).unwrap();
     let mut plain = Trainer::new(common::gpu(), data, cfg.clone()).unwrap();
@@ -293,6 +297,8 @@ fn a_profiled_run_times_every_stage_and_trains_identically() {
             assert!(has(label), "iteration {it}: no positive '{label}' in {p:?}");
         }
         assert_eq!(has("dn_forward"), it > cfg.geometry_from_iter, "iteration {it}: L_dn passes");
+        assert_eq!(has("plane_partials"), it > cfg.plane_from_iter, "iteration {it}: L_plane passes");
+        assert_eq!(report.plane > 0.0, it > cfg.plane_from_iter, "iteration {it}: L_plane's value");
         assert_eq!(has(REFINE), cfg.densifies_at(it), "iteration {it}: the refinement's time");
         let sum: f64 = p.iter().map(|(_, ms)| ms).sum();
         assert!(p.iter().all(|(_, ms)| *ms >= 0.0) && sum <= wall, "iteration {it}: {sum} ms of passes in {wall} ms");

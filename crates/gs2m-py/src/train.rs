@@ -68,6 +68,7 @@ fn config(d: &Bound<'_, PyDict>) -> PyResult<TrainConfig> {
             trim_min_views,
             geometry,
             geometry_from_iter,
+            plane_from_iter,
             lambda_plane,
             lambda_dn,
             lambda_mv,

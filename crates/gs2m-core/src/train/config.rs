@@ -78,11 +78,16 @@ pub struct TrainConfig {
     pub trim_min_views: u32,
     /// Background behind the scene.
     pub background: Background,
-    /// The geometric terms of GS-2M (L_plane throughout; L_dn and L_mv after the bootstrap);
-    /// false gives the RGB-only ablation.
+    /// The geometric terms of GS-2M (L_plane, L_dn and L_mv after the bootstrap); false gives
+    /// the RGB-only ablation.
     pub geometry: bool,
     /// Bootstrap stage: L_dn and L_mv start after this iteration.
     pub geometry_from_iter: u32,
+    /// L_plane starts after this iteration. The reference flattens from iteration 0, but its
+    /// isotropic initial Gaussians tie on every axis, so they all flatten along their first
+    /// (world x) axis before the photometric loss has shaped them, and their normals lock there
+    /// (measured: 48° median normal error against 18° when L_plane waits for the geometry stage).
+    pub plane_from_iter: u32,
     /// Weight of L_plane (mean smallest scale).
     pub lambda_plane: f32,
     /// Weight of the depth–normal consistency (0.015 for DTU-like data).
@@ -155,6 +160,7 @@ impl Default for TrainConfig {
             background: Background::Black,
             geometry: true,
             geometry_from_iter: 5000,
+            plane_from_iter: 5000,
             lambda_plane: 100.0,
             lambda_dn: 0.03,
             lambda_mv: 1.0,

@@ -253,6 +253,7 @@ impl Trainer {
         let vi = self.next_view();
         let background = self.background();
         let geometry_stage = cfg.geometry && it > cfg.geometry_from_iter;
+        let plane_on = cfg.geometry && it > cfg.plane_from_iter;
         let material_stage = cfg.material_stage(it) && self.materials.is_some();
         // Neighbours are drawn from the seeded RNG only in their stage, so earlier draws do not
         // depend on whether a stage is on.
@@ -396,7 +397,7 @@ impl Trainer {
             // The neighbour's screen-space gradients do not feed densification (as in GS-2M).
             self.params.gather_grads(&ctx, &mut enc, g, &nb.splats, [w, h], false)?;
         }
-        if cfg.geometry {
+        if plane_on {
             plane_loss(
                 &ctx,
                 &mut enc,
@@ -435,7 +436,7 @@ impl Trainer {
         };
         copy(&s.terms, Readback::RGB, 2, materials.is_none());
         copy(&s.bce_terms, Readback::BCE, 1, masked);
-        copy(&s.plane_terms, Readback::PLANE, 1, cfg.geometry);
+        copy(&s.plane_terms, Readback::PLANE, 1, plane_on);
         copy(&s.dn_terms, Readback::DN, 1, geometry_stage);
         copy(&s.mv_terms, Readback::MV, 3, nb_state.is_some());
         if let Some(m) = materials {
@@ -449,7 +450,7 @@ impl Trainer {
             None => MaterialTerms { l1: t[0], ssim: t[1], ..Default::default() },
         };
         let alpha_bce = at(Readback::BCE, masked);
-        let plane = at(Readback::PLANE, cfg.geometry);
+        let plane = at(Readback::PLANE, plane_on);
         let depth_normal = at(Readback::DN, geometry_stage);
         let m = &t[Readback::MV as usize..];
         let multiview = match nb_state {
