@@ -4,11 +4,12 @@ time ≤ 2.2×). Ground truth: the scene's EXR ``Depth`` pass, which is z-depth 
 
     python benchmarks/geometry.py [--scene ../shared/scenes/shiny_courtyard_256] [--iterations 7000]
                                   [--downscale 1] [--ncc-scale S] [--adapter cpu] [--init-points 100000]
-                                  [--set lambda_plane=0 ...] [--only on|off]
+                                  [--set lambda_plane=0 ...] [--only on|off] [--materials]
 
 ``--set`` overrides TrainConfig fields of the geometry-on run (ablations: ``lambda_dn=0``,
 ``lambda_mv=0``, ``lambda_plane=0``, ``geometry_from_iter=...`` after scaling); ``--only`` runs
-one side.
+one side. ``--materials`` runs both sides as the full model (PBR shading, L_ro) instead of
+"w/o BRDF": a mirror's reflections, which w/o BRDF places behind its surface, are then shaded.
 
 Needs ``pip install OpenEXR`` (benchmark only). Not a test.
 """
@@ -79,13 +80,14 @@ def main() -> None:
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                    help="override a TrainConfig field of the geometry-on run (after scaling)")
     p.add_argument("--only", choices=["on", "off"], default=None)
+    p.add_argument("--materials", action="store_true", help="the full model on both sides (default: w/o BRDF)")
     a = p.parse_args()
     train = gs2m.load_dataset(a.scene, split="train", downscale=a.downscale, ncc_scale=a.ncc_scale)
     test = gs2m.load_dataset(a.scene, split="test", downscale=a.downscale)
     print(f"geometry benchmark — {a.scene.name} at {train.cameras[0].width}², {a.iterations} iterations, "
           f"adapter {gs2m.adapter_info(a.adapter)['name']}")
-    # The "w/o BRDF" variant on both sides: this measures the geometric terms alone.
-    base = gs2m.TrainConfig(init_points=a.init_points, materials=False).scaled(a.iterations)
+    # The same variant on both sides ("w/o BRDF" unless --materials): this measures the geometric terms.
+    base = gs2m.TrainConfig(init_points=a.init_points, materials=a.materials).scaled(a.iterations)
     fields = {f.name: f.type for f in dataclasses.fields(base)}
     overrides = {}
     for kv in a.set:
