@@ -21,7 +21,7 @@ struct AdamUniforms {
     _pad: u32,
 }
 
-@group(0) @binding(0) var<uniform> adam: AdamUniforms;
+@group(0) @binding(0) var<storage, read> adam: AdamUniforms; // storage: see GpuContext::uniform
 @group(0) @binding(1) var<storage, read_write> adam_param: array<f32>;
 @group(0) @binding(2) var<storage, read> adam_grad: array<f32>;
 @group(0) @binding(3) var<storage, read_write> adam_m: array<f32>;
