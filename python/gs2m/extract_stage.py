@@ -13,6 +13,7 @@ from .inputs import Inputs
 from .progress import Run
 from .training import Trainer
 
+
 def extract_stage(trainer: Trainer, inputs: Inputs, workdir: Union[str, Path], *, voxel_size: Optional[float] = None,
                   adapter: Optional[str] = None, run: Optional[Run] = None) -> tuple[Any, dict]:
     """Stage 3: render every training view, write its maps, fuse the depths into a mesh.
@@ -33,7 +34,7 @@ def extract_stage(trainer: Trainer, inputs: Inputs, workdir: Union[str, Path], *
         ``(mesh, info)``: the ``trimesh.Trimesh`` and a dict with ``psnr_train``, ``preview`` and
         the mesh statistics.
     """
-    from .mesh import MASKED_MIN_FACES, extract_mesh
+    from .mesh import default_keep, extract_mesh
     from .report import depth_to_uint8, image_grid, normal_to_uint8, to_uint8, write_png
 
     run = run or Run(quiet=True)
@@ -78,7 +79,7 @@ def extract_stage(trainer: Trainer, inputs: Inputs, workdir: Union[str, Path], *
         run.notice(f"TSDF voxel size {voxel_size:.4g} ({why}); set --voxel-size to choose")
     fbar = run.bar(1, "extract: fuse", unit="mesh")
     mesh = extract_mesh(depths, data.cameras, colors=colors, masks=valid, voxel_size=voxel_size,
-                        free_space=has_masks, keep=MASKED_MIN_FACES if has_masks else "largest",
+                        free_space=has_masks, keep=default_keep(has_masks),
                         out=workdir / "mesh.ply", adapter=adapter)
     fbar.update(1)
     fbar.close()

@@ -58,6 +58,11 @@ def _per_view(name: str, value: Any, n: int) -> list[np.ndarray]:
 MASKED_MIN_FACES = 500
 
 
+def default_keep(masked: bool) -> Union[str, int]:
+    """The components :func:`extract_mesh` keeps by default: see :data:`MASKED_MIN_FACES`."""
+    return MASKED_MIN_FACES if masked else "largest"
+
+
 def _render_views(trainer: Any, masks: Any) -> tuple[list, list, list, list]:
     """Depth, colour and validity of every training view of a trained scene."""
     cams = trainer.dataset.cameras
@@ -149,8 +154,8 @@ def extract_mesh(
     import trimesh
 
     if hasattr(depths, "render") and hasattr(depths, "dataset"):
-        if keep is None and depths.dataset.masks is not None:
-            keep = MASKED_MIN_FACES
+        if keep is None:
+            keep = default_keep(depths.dataset.masks is not None)
         depths, cameras, colors, masks = _render_views(depths, masks)
         free_space = True if free_space is None else free_space
     keep = "largest" if keep is None else keep

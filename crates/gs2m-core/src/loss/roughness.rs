@@ -11,11 +11,11 @@
 //! Choices: every valid reference pixel is used (no random subsampling to 102 400; a caller that
 //! wants it can pass fewer pixels); the gray images may be finer than the renders ([`Gray`]: the
 //! reference samples NCC at the original resolution), each tap's ray through its own gray pixel
-//! centre and the plane taken at the render pixel; pixel centres
-//! are at +0.5 for the rays, the patches and the projection alike (the reference code's multi-view
-//! part uses integer pixels). Patches are 7×7 ([`RO_PATCH_RADIUS`] = 3, the code's size; the paper
-//! says 3×3): measured on the synthetic Lambertian/mirror pair of tests/roughness.rs, both sizes
-//! separate the two, 7×7 with a wider margin and fewer textureless fall-backs (see the test log).
+//! centre and the plane taken at the render pixel; pixel centres are at +0.5 for the rays, the
+//! patches and the projection alike (the reference code's multi-view part uses integer pixels).
+//! Patches are 7×7 ([`RO_PATCH_RADIUS`] = 3, the code's size; the paper says 3×3): measured on the
+//! synthetic Lambertian/mirror pair of tests/roughness.rs, both sizes separate the two, 7×7 with a
+//! wider margin and fewer textureless fall-backs (see the test log).
 //! Everything up to e is detached; only R(p) carries a gradient.
 
 use bytemuck::{Pod, Zeroable};
@@ -98,11 +98,10 @@ fn relative_pose(r: &Camera, n: &Camera) -> ([[f32; 4]; 3], [f32; 4]) {
 
 /// Records L_ro = mean over kept pixels of e·R (method §2.8) for the reference render
 /// `ref_gbuffer` (a view whose `offset` is channel 0 of the G-buffer layout; roughness = feature 3,
-/// so F ≥ 4) with its GT gray image `ref_gray` against a
-/// nearby view (`nb_gbuffer` for its depth in the occlusion test, `nb_gray` at the same scale), with patches of
-/// half-size `patch_radius` (1 = 3×3 as the paper, 3 = 7×7 as the code; gs2m uses
-/// [`RO_PATCH_RADIUS`]). ADDS weight·e/kept into
-/// the roughness slot (7 + 3) of `v_gbuffer` (gradient layout, `offset` = its channel 0) and writes
+/// so F ≥ 4) with its GT gray image `ref_gray` against a nearby view (`nb_gbuffer` for its depth
+/// in the occlusion test, `nb_gray` at the same scale), with patches of half-size `patch_radius`
+/// (1 = 3×3 as the paper, 3 = 7×7 as the code; gs2m uses [`RO_PATCH_RADIUS`]). ADDS weight·e/kept
+/// into the roughness slot (7 + 3) of `v_gbuffer` (gradient layout, `offset` = its channel 0) and writes
 /// [`RO_TERMS`] floats into `terms`: the unweighted L_ro, the kept and valid pixel counts and the
 /// mean NCC error over valid pixels. Typical values: λ_ref 0.6–1.0, k_ro = 8, weight 1e-4.
 #[allow(clippy::too_many_arguments)]

@@ -123,6 +123,7 @@ pub fn camera_centre(c: &Camera) -> [f32; 3] {
 }
 
 /// A view's target on the GPU: the image premultiplied by its mask, and the mask (ones without).
+#[derive(Clone)]
 pub struct GpuView {
     /// `[H, W, 3]`.
     pub image: wgpu::Buffer,

@@ -21,7 +21,6 @@ use crate::gpu::GpuContext;
 use crate::loss::geometry::{depth_normal_loss, plane_loss};
 use crate::loss::image::{bce, l1_dssim, ImageView};
 use crate::loss::multiview::{self, multiview_loss, MultiViewWeights};
-use crate::loss::Gray;
 use crate::render::params::GEOM_CHANNELS;
 use crate::render::{self, Camera, GBuffer, RenderOptions};
 use crate::rng::SplitMix64;
@@ -287,9 +286,8 @@ impl Trainer {
         let nb_state = render_view(neighbour)?;
         let nearby_state = render_view(nearby)?;
 
-        let view = &self.views[vi];
-        let (image, mask, gray) = (view.image.clone(), view.mask.clone(), view.gray.clone());
-        let gray = Gray { buffer: &gray, scale: view.gray_scale };
+        let view = self.views[vi].clone(); // handles: `self` is borrowed mutably below
+        let gray = view.gray();
         let s = self.scratch(w, h)?;
         let s = Scratch {
             v_gbuffer: s.v_gbuffer.clone(),
@@ -306,7 +304,7 @@ impl Trainer {
         let grad_view = |b| ImageView { buffer: b, stride: stride - 1, offset: 0 };
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         enc.clear_buffer(&s.v_gbuffer, 0, None);
-        composite_target(&ctx, &mut enc, &image, &mask, &s.target, w * h, background)?;
+        composite_target(&ctx, &mut enc, &view.image, &view.mask, &s.target, w * h, background)?;
         let pred = ImageView { buffer: &state.gbuffer, stride, offset: 0 };
         let target = ImageView { buffer: &s.target, stride: 3, offset: 0 };
         match self.materials.as_mut().filter(|_| material_stage) {
@@ -341,7 +339,7 @@ impl Trainer {
         if masked {
             let alpha = ImageView { buffer: &state.gbuffer, stride, offset: GEOM_CHANNELS as u32 + f };
             let v_alpha = ImageView { buffer: &s.v_gbuffer, stride: stride - 1, offset: GEOM_CHANNELS as u32 + f };
-            let m = ImageView { buffer: &mask, stride: 1, offset: 0 };
+            let m = ImageView { buffer: &view.mask, stride: 1, offset: 0 };
             bce(&ctx, &mut enc, alpha, m, v_alpha, w, h, cfg.lambda_alpha, &s.bce_terms)?;
         }
         if geometry_stage {
