@@ -9,8 +9,8 @@
 
 const ADAM_WG: u32 = 256u;
 
-// Mirrored by train::adam::AdamUniforms; bias corrections are computed on the host in f64.
-struct AdamUniforms {
+// Mirrored by train::adam::AdamBlock; bias corrections are computed on the host in f64.
+struct AdamBlock {
     n: u32,
     step_size: f32,          // lr / (1 − β1ᵗ)
     bias_correction2_sqrt: f32, // √(1 − β2ᵗ)
@@ -21,7 +21,7 @@ struct AdamUniforms {
     _pad: u32,
 }
 
-@group(0) @binding(0) var<storage, read> adam: AdamUniforms; // storage: see GpuContext::uniform
+@group(0) @binding(0) var<storage, read> adam: AdamBlock;
 @group(0) @binding(1) var<storage, read_write> adam_param: array<f32>;
 @group(0) @binding(2) var<storage, read> adam_grad: array<f32>;
 @group(0) @binding(3) var<storage, read_write> adam_m: array<f32>;

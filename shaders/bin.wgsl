@@ -2,7 +2,7 @@
 // Count and emit walk the same `tile_rect` and keep the tiles `tile_hit` accepts, on the same
 // stored values, so they agree by construction.
 
-@group(0) @binding(0) var<uniform> params: RenderParams;
+@group(0) @binding(0) var<storage, read> params: RenderParams;
 @group(0) @binding(1) var<storage, read> splats: array<f32>;              // [N, SPLAT_STRIDE]
 @group(0) @binding(2) var<storage, read_write> depth_keys: array<u32>;    // [N]
 @group(0) @binding(3) var<storage, read_write> depth_values: array<u32>;  // [N] Gaussian ids
@@ -85,7 +85,7 @@ fn bin_emit(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgrou
 @compute @workgroup_size(128)
 fn bin_ranges(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let i = linear_index(gid, nwg, 128u);
-    let n = params.num_intersections;
+    let n = offsets[params.num_gaussians]; // the total of the exclusive scan
     if i >= n {
         return;
     }

@@ -36,9 +36,9 @@ struct RenderParams {
     sh_degree: u32,              // 0..3 when color_mode == 1
     num_coeffs: u32,             // coefficients per Gaussian in `colors` (1 for RGB)
     color_mode: u32,             // 0: plain RGB, 1: spherical harmonics
-    num_intersections: u32,
     _pad0: u32,
     _pad1: u32,
+    _pad2: u32,
 }
 
 // Per-Gaussian projected record `splats` [N, 8]: mean2d.xy, conic (A, B, C), opacity, z, radius bits.

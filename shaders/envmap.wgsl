@@ -26,7 +26,7 @@ const CAP_SAMPLES: u32 = 16u;
 const BOUND_TAN_MAX: f32 = 3.0;
 const DIFFUSE_COS_MAX: f32 = 0.999;
 
-@group(0) @binding(0) var<storage, read> ep: EnvParams; // storage: see GpuContext::uniform
+@group(0) @binding(0) var<storage, read> ep: EnvParams;
 @group(0) @binding(1) var<storage, read_write> pooled: array<f32>;
 @group(0) @binding(2) var<storage, read> pooled_in: array<f32>;
 @group(0) @binding(3) var<storage, read> omega: array<f32>;

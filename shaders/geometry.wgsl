@@ -41,7 +41,7 @@ struct GeoParams {
     _pad0: u32, _pad1: u32,
 }
 
-@group(0) @binding(0) var<storage, read> gp: GeoParams; // storage: see GpuContext::uniform
+@group(0) @binding(0) var<storage, read> gp: GeoParams;
 @group(0) @binding(1) var<storage, read> log_scales: array<f32>;            // [N, 3]
 @group(0) @binding(2) var<storage, read> plane_splats: array<f32>;          // [N, 8]
 @group(0) @binding(3) var<storage, read_write> grad_log_scales: array<f32>; // [N, 3]

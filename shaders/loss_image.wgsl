@@ -37,10 +37,6 @@ struct LossParams {
     window: array<vec4<f32>, 3>,            // the normalised 1D Gaussian, taps 0..10
 }
 
-// Storage, not uniform: lavapipe (Mesa 22.3) inlines uniform values that steer the SSIM loops into
-// the shader and recompiles it at every dispatch, leaking each variant (measured: 20 ms and 2.2 MiB
-// per ssim_map dispatch at 48², against 2 ms and nothing from a storage buffer). GpuContext::uniform
-// makes buffers that bind either way.
 @group(0) @binding(0) var<storage, read> lp: LossParams;
 @group(0) @binding(1) var<storage, read> loss_pred: array<f32>;
 @group(0) @binding(2) var<storage, read> loss_target: array<f32>;

@@ -44,7 +44,7 @@ struct MvParams {
     _p1: u32, _p2: u32,
 }
 
-@group(0) @binding(0) var<uniform> mp: MvParams;
+@group(0) @binding(0) var<storage, read> mp: MvParams;
 @group(0) @binding(1) var<storage, read> ref_gbuf: array<f32>;
 @group(0) @binding(2) var<storage, read> nb_gbuf: array<f32>;
 @group(0) @binding(3) var<storage, read_write> geo_out: array<f32>;          // [H·W] w

@@ -1,7 +1,7 @@
 // project.wgsl — per-Gaussian EWA projection (`project`) and its gradient (`project_backward`).
 // Spec: crates/gs2m-core/src/reference/project.rs computes the same function in f64.
 
-@group(0) @binding(0) var<uniform> params: RenderParams;
+@group(0) @binding(0) var<storage, read> params: RenderParams;
 @group(0) @binding(1) var<storage, read> means: array<f32>;      // [N, 3]
 @group(0) @binding(2) var<storage, read> quats: array<f32>;      // [N, 4] w, x, y, z (any norm)
 @group(0) @binding(3) var<storage, read> scales: array<f32>;     // [N, 3] linear

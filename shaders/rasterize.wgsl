@@ -30,7 +30,7 @@ const REC: u32 = 2u + CH_VEC;
 const BATCH: u32 = 128u;
 const CHUNK: u32 = 32u; // bits of a hit mask
 
-@group(0) @binding(0) var<uniform> params: RenderParams;
+@group(0) @binding(0) var<storage, read> params: RenderParams;
 @group(0) @binding(1) var<storage, read> tile_ranges: array<u32>;    // [T, 2]
 @group(0) @binding(2) var<storage, read> sorted_slots: array<u32>;   // [I] per tile, depth order
 @group(0) @binding(3) var<storage, read> gid_from_slot: array<u32>;  // [I]

@@ -23,7 +23,7 @@ const PARTIAL_STRIDE: u32 = V_SPLAT_STRIDE + NUM_FEATURES;
 const BATCH: u32 = 32u;
 const SPAN: u32 = 32u;                       // pixels per wavefront step (≤ 32: a hit mask; 2 rows)
 
-@group(0) @binding(0) var<uniform> params: RenderParams;
+@group(0) @binding(0) var<storage, read> params: RenderParams;
 @group(0) @binding(1) var<storage, read> gbuffer: array<f32>;        // [H, W, GB_STRIDE]
 @group(0) @binding(2) var<storage, read> v_gbuffer: array<f32>;      // [H, W, VG_STRIDE]
 @group(0) @binding(3) var<storage, read_write> v_pixels: array<f32>; // [H, W, VP_STRIDE]

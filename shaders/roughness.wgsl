@@ -39,7 +39,7 @@ struct RoParams {
     lambda_ref: f32, k_ro: f32, weight: f32, _p1: f32,
 }
 
-@group(0) @binding(0) var<storage, read> rp: RoParams; // storage: see GpuContext::uniform
+@group(0) @binding(0) var<storage, read> rp: RoParams;
 @group(0) @binding(1) var<storage, read> ro_gbuffer: array<f32>;
 @group(0) @binding(2) var<storage, read> ref_gray: array<f32>;
 @group(0) @binding(3) var<storage, read> nb_gbuffer: array<f32>;

@@ -21,7 +21,7 @@ struct ScanParams {
     _pad1: u32,
 }
 
-@group(0) @binding(0) var<uniform> scan_params: ScanParams;
+@group(0) @binding(0) var<storage, read> scan_params: ScanParams;
 @group(0) @binding(1) var<storage, read> scan_in: array<u32>;
 @group(0) @binding(2) var<storage, read_write> scan_out: array<u32>;
 @group(0) @binding(3) var<storage, read_write> scan_sums: array<u32>;

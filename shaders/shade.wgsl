@@ -33,8 +33,8 @@ struct ShadeParams {
     num_entries: u32, _p0: u32, _p1: u32, _p2: u32,
 }
 
-@group(0) @binding(0) var<uniform> sp: ShadeParams;
-@group(0) @binding(1) var<uniform> ep: EnvParams;
+@group(0) @binding(0) var<storage, read> sp: ShadeParams;
+@group(0) @binding(1) var<storage, read> ep: EnvParams;
 @group(0) @binding(2) var<storage, read> gbuffer: array<f32>;
 @group(0) @binding(3) var<storage, read> maps: array<f32>;
 @group(0) @binding(4) var<storage, read> lut: array<f32>;

@@ -27,7 +27,7 @@ struct SmParams {
     w_b: f32,
 }
 
-@group(0) @binding(0) var<storage, read> smp: SmParams; // storage: see GpuContext::uniform
+@group(0) @binding(0) var<storage, read> smp: SmParams;
 @group(0) @binding(1) var<storage, read> sm_gbuffer: array<f32>;
 @group(0) @binding(2) var<storage, read> sm_image: array<f32>;
 @group(0) @binding(3) var<storage, read_write> v_gbuffer: array<f32>;

@@ -37,7 +37,7 @@ struct SortParams {
     num_blocks: u32,
 }
 
-@group(0) @binding(0) var<uniform> sort_params: SortParams;
+@group(0) @binding(0) var<storage, read> sort_params: SortParams;
 @group(0) @binding(1) var<storage, read> keys_in: array<u32>;
 @group(0) @binding(2) var<storage, read> values_in: array<u32>;
 @group(0) @binding(3) var<storage, read_write> counts: array<u32>;

@@ -15,7 +15,7 @@ struct TrainParams {
     num_pixels: u32,
 }
 
-@group(0) @binding(0) var<storage, read> tp: TrainParams; // storage: see GpuContext::uniform
+@group(0) @binding(0) var<storage, read> tp: TrainParams;
 @group(0) @binding(1) var<storage, read> log_scales: array<f32>;   // [N, 3]
 @group(0) @binding(2) var<storage, read> logits: array<f32>;       // [N]
 @group(0) @binding(3) var<storage, read> sh_dc: array<f32>;        // [N, 3]

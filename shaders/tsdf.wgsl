@@ -22,7 +22,7 @@ struct TsdfParams {
                            // buffers); bit 1: pixels without depth observe free space up to the cut-off
 }
 
-// Views per group: the group's cameras live in one uniform block (64 bytes each).
+// Views per group: the group's cameras live in one parameter block (64 bytes each).
 const MAX_VIEWS: u32 = 128u;
 
 // One camera: the rows of P = K [R | t] (u·z, v·z, z), and width, height, first pixel in
@@ -43,8 +43,8 @@ struct Voxel {
     b: f32,
 }
 
-@group(0) @binding(0) var<uniform> params: TsdfParams;
-@group(0) @binding(1) var<uniform> views: array<TsdfView, MAX_VIEWS>;
+@group(0) @binding(0) var<storage, read> params: TsdfParams;
+@group(0) @binding(1) var<storage, read> views: array<TsdfView, MAX_VIEWS>;
 @group(0) @binding(2) var<storage, read> brick_ids: array<u32>;         // linear index of each marked brick
 @group(0) @binding(3) var<storage, read> depth: array<f32>;             // all views' pixels; 0 = none (masked out too)
 @group(0) @binding(4) var<storage, read> colors: array<u32>;            // RGBA8 per pixel, as depth

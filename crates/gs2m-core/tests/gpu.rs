@@ -69,6 +69,18 @@ fn a_missing_or_extra_binding_is_an_error_naming_it() {
 }
 
 #[test]
+fn a_uniform_binding_is_rejected_and_the_device_binds_the_kernels_storage() {
+    let ctx = common::gpu();
+    let src = ADD_ONE
+        .replace("var<storage, read> src: array<u32>;", "var<uniform> src: vec4<u32>;")
+        .replace("if i < arrayLength(&src) { dst[i] = src[i] + BIAS; }", "dst[i] = src.x + BIAS;");
+    let spec = KernelSpec { source: Box::leak(src.into_boxed_str()), entry: "add_one", consts: vec![("BIAS", 2)] };
+    let why = Kernel::get(&ctx, &spec).err().expect("a uniform binding must be refused").to_string();
+    assert!(why.contains("'src'") && why.contains("var<storage, read>"), "{why}");
+    assert_eq!(ctx.limits.max_storage_buffers_per_shader_stage, gs2m_core::gpu::STORAGE_BUFFERS_PER_STAGE);
+}
+
+#[test]
 fn an_allocation_over_the_limit_names_its_size() {
     let ctx = common::gpu();
     let huge = (ctx.limits.max_storage_buffer_binding_size / 4 + 1) as usize;

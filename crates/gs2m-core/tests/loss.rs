@@ -142,14 +142,14 @@ fn grad_errors(gpu: &[f64], reference: &[f64]) -> (f64, f64) {
 }
 
 #[test]
-fn every_loss_and_adam_kernel_validates_on_core_wgsl_within_default_limits() {
+fn every_loss_and_adam_kernel_validates_on_core_wgsl_within_the_device_limits() {
     let specs = image::kernel_specs().into_iter().chain(gs2m_core::train::adam::kernel_specs());
     for spec in specs {
         let src = spec.compose();
         let (module, info) = kernel::validate(spec.entry, &src).unwrap();
         let (bindings, wg) = kernel::reflect(spec.entry, &module, &info, spec.entry).unwrap();
-        let storage = bindings.iter().filter(|b| b.kind != kernel::BindingKind::Uniform).count();
-        assert!(storage <= 8, "{}: {storage} storage buffers", spec.key());
+        let storage = bindings.len() as u32;
+        assert!(storage <= gs2m_core::gpu::STORAGE_BUFFERS_PER_STAGE, "{}: {storage} storage buffers", spec.key());
         assert!(wg.iter().product::<u32>() <= 256, "{}: workgroup {wg:?}", spec.key());
         let mut layouter = naga::proc::Layouter::default();
         layouter.update(module.to_ctx()).unwrap();

@@ -1,6 +1,7 @@
-//! Host memory stays flat over repeated losses: lavapipe recompiled (and leaked) a shader variant
-//! at every dispatch of a kernel whose loops read a uniform buffer, 2.2 MiB a dispatch, so a long
-//! training run grew by gigabytes. Alone in this binary, so no other test moves the process's RSS.
+//! Host memory stays flat over repeated losses: lavapipe (Mesa 22.3) recompiled (and leaked) a
+//! kernel at every dispatch when uniform values steered its loops, 2.2 MiB a dispatch of ssim_map,
+//! so a long training run grew by gigabytes; no kernel binds a uniform now (`kernel::reflect`).
+//! Alone in this binary, so no other test moves the process's RSS.
 #![allow(clippy::unwrap_used)]
 
 mod common;

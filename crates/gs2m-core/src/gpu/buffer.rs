@@ -82,15 +82,13 @@ impl GpuContext {
         })
     }
 
-    /// A buffer holding one `#[repr(C)]` parameter block, bindable as a uniform or as a read-only
-    /// storage buffer. Kernels with a storage binding to spare read their parameters from storage:
-    /// lavapipe recompiles (and keeps) a kernel at every dispatch when uniform values steer its
-    /// loops (tests/memory.rs).
-    pub fn uniform<T: Pod>(&self, label: &str, value: &T) -> wgpu::Buffer {
+    /// A buffer holding one `#[repr(C)]` parameter block, which kernels bind as
+    /// `var<storage, read>`: no kernel reads a uniform buffer (see `kernel::reflect`).
+    pub fn params<T: Pod>(&self, label: &str, value: &T) -> wgpu::Buffer {
         self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some(label),
             contents: bytemuck::bytes_of(value),
-            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::STORAGE,
+            usage: wgpu::BufferUsages::STORAGE,
         })
     }
 

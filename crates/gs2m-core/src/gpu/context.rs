@@ -9,6 +9,11 @@ use std::sync::{Arc, Mutex, OnceLock};
 
 use crate::error::{Error, Result};
 
+/// Storage buffers one kernel may bind: WebGPU's default 8, plus its parameter block (kernels read
+/// parameters from storage, see `kernel`) and one to spare. Native adapters allow more (Vulkan
+/// desktop and lavapipe: thousands; Metal: 29 shared with the other buffer bindings).
+pub const STORAGE_BUFFERS_PER_STAGE: u32 = 10;
+
 /// Environment variable that selects the adapter when the caller gives none.
 pub const ADAPTER_ENV: &str = "GS2M_ADAPTER";
 
@@ -184,10 +189,22 @@ impl GpuContext {
         let adapters = pollster::block_on(instance().enumerate_adapters(BACKENDS));
         let adapter = pick(adapters, choice)?;
         let supported = adapter.limits();
-        // WebGPU defaults everywhere, except buffer sizes: scenes need more than 256 MiB buffers.
+        if supported.max_storage_buffers_per_shader_stage < STORAGE_BUFFERS_PER_STAGE {
+            return Err(Error::RequestDevice {
+                adapter: adapter.get_info().name,
+                why: format!(
+                    "it binds {} storage buffers per shader stage, gs2m's kernels need {STORAGE_BUFFERS_PER_STAGE}; \
+                     choose another adapter (GS2M_ADAPTER, or `cpu` for lavapipe)",
+                    supported.max_storage_buffers_per_shader_stage
+                ),
+            });
+        }
+        // WebGPU defaults everywhere, except buffer sizes (scenes need more than 256 MiB buffers)
+        // and the storage buffers a kernel binds.
         let limits = wgpu::Limits {
             max_buffer_size: supported.max_buffer_size,
             max_storage_buffer_binding_size: supported.max_storage_buffer_binding_size,
+            max_storage_buffers_per_shader_stage: STORAGE_BUFFERS_PER_STAGE,
             ..wgpu::Limits::default()
         };
         let features = if profiled { wgpu::Features::TIMESTAMP_QUERY } else { wgpu::Features::empty() };

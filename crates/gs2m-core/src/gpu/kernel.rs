@@ -4,6 +4,11 @@
 //! globals it uses, read-only storage marked as such), so Rust never lists `@binding(N)` numbers:
 //! a dispatch passes `("means", &buffer)` pairs, and a missing, extra or misnamed binding is an
 //! error naming the kernel and the binding.
+//!
+//! Parameters are `var<storage, read>` blocks, never `var<uniform>`: lavapipe (Mesa 22.3) inlines
+//! uniform values that steer a kernel's branches and loops, recompiles the kernel at every dispatch
+//! and keeps every copy (20 ms and 2.2 MiB per dispatch of `ssim_map`; tests/memory.rs). A uniform
+//! binding is therefore an error here.
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
@@ -15,8 +20,6 @@ use crate::error::{Error, Result};
 /// How a binding is used by the shader.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum BindingKind {
-    /// `var<uniform>`.
-    Uniform,
     /// `var<storage, read>`.
     StorageRead,
     /// `var<storage, read_write>`.
@@ -76,7 +79,15 @@ pub fn reflect(
     for (handle, var) in module.global_variables.iter() {
         let (Some(res), false) = (&var.binding, usage[handle].is_empty()) else { continue };
         let kind = match var.space {
-            naga::AddressSpace::Uniform => BindingKind::Uniform,
+            naga::AddressSpace::Uniform => {
+                return Err(Error::Shader {
+                    kernel: name.into(),
+                    why: format!(
+                        "binds '{}' as var<uniform>; declare it var<storage, read>",
+                        var.name.as_deref().unwrap_or("?")
+                    ),
+                })
+            }
             naga::AddressSpace::Storage { access } if access.contains(naga::StorageAccess::STORE) => {
                 BindingKind::StorageReadWrite
             }
@@ -99,7 +110,7 @@ impl Kernel {
         let name = spec.entry;
         let (module, info) = validate(name, &source)?;
         let (bindings, workgroup_size) = reflect(name, &module, &info, name)?;
-        let storage = bindings.iter().filter(|b| b.kind != BindingKind::Uniform).count() as u32;
+        let storage = bindings.len() as u32;
         if storage > ctx.limits.max_storage_buffers_per_shader_stage {
             return Err(Error::Shader {
                 kernel: name.into(),
@@ -115,10 +126,7 @@ impl Kernel {
                 binding: b.index,
                 visibility: wgpu::ShaderStages::COMPUTE,
                 ty: wgpu::BindingType::Buffer {
-                    ty: match b.kind {
-                        BindingKind::Uniform => wgpu::BufferBindingType::Uniform,
-                        kind => wgpu::BufferBindingType::Storage { read_only: kind == BindingKind::StorageRead },
-                    },
+                    ty: wgpu::BufferBindingType::Storage { read_only: b.kind == BindingKind::StorageRead },
                     has_dynamic_offset: false,
                     min_binding_size: None,
                 },

@@ -9,6 +9,6 @@ pub mod scan;
 pub mod shaders;
 pub mod sort;
 
-pub use context::{list_adapters, AdapterChoice, AdapterReport, GpuContext};
+pub use context::{list_adapters, AdapterChoice, AdapterReport, GpuContext, STORAGE_BUFFERS_PER_STAGE};
 pub use kernel::{record, Kernel, Work};
 pub use shaders::KernelSpec;

@@ -63,7 +63,7 @@ impl ScanPlan {
             let outputs =
                 len.checked_add(1).ok_or_else(|| Error::bad_input("exclusive_scan", "n must be below 2^32 - 1"))?;
             let num_blocks = outputs.div_ceil(SCAN_BLOCK);
-            let params = ctx.uniform("scan params", &ScanParams { n: len, num_blocks, _pad: [0; 2] });
+            let params = ctx.params("scan params", &ScanParams { n: len, num_blocks, _pad: [0; 2] });
             if num_blocks == 1 {
                 levels.push(Level { params, num_blocks, sums: None });
                 break;

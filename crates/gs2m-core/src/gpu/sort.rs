@@ -110,7 +110,7 @@ pub fn sort_pairs(
     for p in 0..pass_count(bits) {
         let shift = p * BITS_PER_PASS;
         let width = (bits - shift).min(BITS_PER_PASS);
-        let params = ctx.uniform("sort params", &SortParams { n, shift, mask: (1 << width) - 1, num_blocks });
+        let params = ctx.params("sort params", &SortParams { n, shift, mask: (1 << width) - 1, num_blocks });
         count.dispatch(
             ctx,
             &mut pass,

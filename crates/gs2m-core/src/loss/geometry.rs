@@ -133,7 +133,7 @@ pub fn plane_loss(
         return Err(Error::bad_input("plane_loss weight", format!("{weight} must be finite")));
     }
     let p = GeoParams { weight, ..params(n) };
-    let gp = ctx.uniform("plane_loss params", &p);
+    let gp = ctx.params("plane_loss params", &p);
     let partials = ctx.buffer_zeroed::<[f32; 2]>("plane partial sums", p.num_partials as usize)?;
     let stats = ctx.buffer_zeroed::<f32>("plane sum and count", 2)?;
     let gauss = Work::Threads(n);
@@ -217,7 +217,7 @@ pub fn depth_normal_loss(
         denominator: pixels as f32,
         ..params(pixels)
     };
-    let gp = ctx.uniform("depth_normal_loss params", &p);
+    let gp = ctx.params("depth_normal_loss params", &p);
     let n = pixels as usize;
     let gmap = ctx.buffer_zeroed::<f32>("dn image gradient", n)?;
     let diff = ctx.buffer_zeroed::<f32>("dn difference-vector gradients", 6 * n)?;

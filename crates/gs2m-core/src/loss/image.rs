@@ -83,7 +83,7 @@ fn ssim_window() -> [f64; 11] {
     g.map(|v| v / sum)
 }
 
-/// Checks sizes, views and aliasing, and fills the uniform block.
+/// Checks sizes, views and aliasing, and fills the parameter block.
 #[allow(clippy::too_many_arguments)]
 fn setup(
     name: &str,
@@ -192,7 +192,7 @@ pub fn l1_dssim(
     let s =
         setup("l1_dssim", [&pred, &target, &grad], 3, pixel_weight, (width, height), lambda_dssim, weight, (terms, 2))?;
     let n = s.pixels as usize;
-    let lp = ctx.uniform("l1_dssim params", &s.params);
+    let lp = ctx.params("l1_dssim params", &s.params);
     let blur = ctx.buffer_zeroed::<f32>("ssim blurred planes", 15 * n)?;
     let dmap = ctx.buffer_zeroed::<f32>("ssim partial planes", 9 * n)?;
     let partials = ctx.buffer_zeroed::<[f32; 2]>("loss partial sums", s.params.num_partials as usize)?;
@@ -247,7 +247,7 @@ pub fn bce(
     terms: &wgpu::Buffer,
 ) -> Result<()> {
     let s = setup("bce", [&pred, &mask, &grad], 1, None, (width, height), 0.0, weight, (terms, 1))?;
-    let lp = ctx.uniform("bce params", &s.params);
+    let lp = ctx.params("bce params", &s.params);
     let partials = ctx.buffer_zeroed::<[f32; 2]>("loss partial sums", s.params.num_partials as usize)?;
     let bindings = [
         ("lp", &lp),

@@ -96,7 +96,7 @@ pub(crate) fn check_distinct(what: &str, out: &wgpu::Buffer, inputs: &[&wgpu::Bu
     Ok(())
 }
 
-/// Rows of the camera's rotation R (world → camera), padded to vec4 for uniform blocks.
+/// Rows of the camera's rotation R (world → camera), padded to vec4 for parameter blocks.
 pub(crate) fn rotation_rows(camera: &Camera) -> [[f32; 4]; 3] {
     let m = camera.viewmat;
     std::array::from_fn(|r| [m[r][0], m[r][1], m[r][2], 0.0])

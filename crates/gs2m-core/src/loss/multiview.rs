@@ -203,7 +203,7 @@ pub fn to_gray(
     }
     let mut p = MvParams::zeroed();
     (p.ref_size, p.gray_stride, p.gray_offset) = ([width, height], image.stride, image.offset);
-    let mp = ctx.uniform("to_gray params", &p);
+    let mp = ctx.params("to_gray params", &p);
     record(
         ctx,
         enc,
@@ -312,7 +312,7 @@ pub fn multiview_loss(
         gray_scale,
         pad: [0; 2],
     };
-    let mp = ctx.uniform("multiview_loss params", &p);
+    let mp = ctx.params("multiview_loss params", &p);
     let nu = n as usize;
     let geo = ctx.buffer_zeroed::<f32>("mv confidence", nu)?;
     let geo_partials = ctx.buffer_zeroed::<[f32; 8]>("mv geometric partial sums", groups as usize)?;

@@ -184,7 +184,7 @@ pub fn roughness_loss(
         weight,
         pad1: 0.0,
     };
-    let rp = ctx.uniform("roughness params", &p);
+    let rp = ctx.params("roughness params", &p);
     let e_map = ctx.buffer_zeroed::<f32>("ro e map", rp_pixels as usize)?;
     let partials = ctx.buffer_zeroed::<[f32; 4]>("ro partials", num_partials as usize)?;
     let s = |e| spec(e, num_features, patch_radius);

@@ -100,7 +100,7 @@ fn run(
         w_a: weights[0],
         w_b: weights[1],
     };
-    let smp = ctx.uniform("smoothness params", &p);
+    let smp = ctx.params("smoothness params", &p);
     let partials = ctx.buffer_zeroed::<[f32; 2]>("smoothness partials", num_partials as usize)?;
     let b = [
         ("smp", &smp),

@@ -23,7 +23,6 @@ use std::time::Instant;
 
 use bytemuck::{Pod, Zeroable};
 use rayon::prelude::*;
-use wgpu::util::DeviceExt;
 
 use super::bricks::{BrickMask, SparseVolume, Voxel, BRICK, BRICK_VOXELS};
 use super::plan::{FusionOptions, FusionPlan, DEVICE_BYTES_PER_PIXEL};
@@ -53,7 +52,7 @@ struct TsdfParams {
     flags: u32,
 }
 
-/// Views per group (`MAX_VIEWS` in tsdf.wgsl: one uniform block of cameras).
+/// Views per group (`MAX_VIEWS` in tsdf.wgsl: one parameter block of cameras).
 const MAX_VIEWS: usize = 128;
 
 /// Mirror of `TsdfView` in tsdf.wgsl.
@@ -196,13 +195,13 @@ impl<'c> GpuFusion<'c> {
                 num_views: g.count,
                 flags: u32::from(gi == 0) | u32::from(rule.free_space) << 1,
             };
-            let uniform = ctx.uniform("tsdf params", &params);
+            let block = ctx.params("tsdf params", &params);
             record(
                 ctx,
                 &mut enc,
                 &kernel_spec(),
                 &[
-                    ("params", &uniform),
+                    ("params", &block),
                     ("views", &g.views),
                     ("brick_ids", ids),
                     ("depth", &g.depth),
@@ -261,13 +260,8 @@ fn upload_group(ctx: &GpuContext, views: &[DepthView<'_>]) -> Result<ViewGroup> 
         }
     }
     records.resize(MAX_VIEWS, GpuView::zeroed());
-    let views_buf = ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-        label: Some("tsdf views"),
-        contents: bytemuck::cast_slice(&records),
-        usage: wgpu::BufferUsages::UNIFORM,
-    });
     Ok(ViewGroup {
-        views: views_buf,
+        views: ctx.buffer_from("tsdf views", &records)?,
         depth: ctx.buffer_from("tsdf depth", &depth)?,
         colors: ctx.buffer_from("tsdf colors", &colors)?,
         count: views.len() as u32,

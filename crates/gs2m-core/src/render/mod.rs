@@ -52,7 +52,7 @@ pub fn kernel_specs() -> Vec<KernelSpec> {
 
 /// What a forward render leaves on the GPU: the G-buffer and the state its backward replays.
 pub struct RenderState {
-    /// The uniform block of this render.
+    /// The parameter block of this render.
     pub params: RenderParams,
     /// `[H, W, 7 + F + 3]`: channels, alpha, depth, replay count.
     pub gbuffer: wgpu::Buffer,
@@ -88,8 +88,8 @@ pub fn render(ctx: &GpuContext, scene: &GaussianBuffers, camera: &Camera, opts: 
     let n = scene.count;
     let nu = n as usize;
     let f = scene.num_features;
-    let mut params = RenderParams::new(camera, opts, n, scene.num_coeffs, scene.sh_degree);
-    let uniform = ctx.uniform("render params", &params);
+    let params = RenderParams::new(camera, opts, n, scene.num_coeffs, scene.sh_degree);
+    let block = ctx.params("render params", &params);
     let splats = ctx.buffer_zeroed::<f32>("splats", nu * SPLAT_STRIDE)?;
     let channels = ctx.buffer_zeroed::<f32>("channels", nu * GEOM_CHANNELS)?;
     let depth_keys = ctx.buffer_zeroed::<u32>("depth_keys", nu)?;
@@ -102,7 +102,7 @@ pub fn render(ctx: &GpuContext, scene: &GaussianBuffers, camera: &Camera, opts: 
         ctx,
         &mut enc,
         &spec(shaders::PROJECT, "project"),
-        &[scene.bindings(&uniform).as_slice(), &[("splats", &splats), ("channels", &channels)]].concat(),
+        &[scene.bindings(&block).as_slice(), &[("splats", &splats), ("channels", &channels)]].concat(),
         Work::Threads(n),
     )?;
     let bin = |entry| spec(shaders::BIN, entry);
@@ -110,7 +110,7 @@ pub fn render(ctx: &GpuContext, scene: &GaussianBuffers, camera: &Camera, opts: 
         ctx,
         &mut enc,
         &bin("bin_keys"),
-        &[("params", &uniform), ("splats", &splats), ("depth_keys", &depth_keys), ("depth_values", &depth_values)],
+        &[("params", &block), ("splats", &splats), ("depth_keys", &depth_keys), ("depth_values", &depth_values)],
         Work::Threads(n),
     )?;
     let by_depth = sort::sort_pairs(ctx, &mut enc, &depth_keys, &depth_values, n, 32)?;
@@ -119,15 +119,13 @@ pub fn render(ctx: &GpuContext, scene: &GaussianBuffers, camera: &Camera, opts: 
         ctx,
         &mut enc,
         &bin("bin_count"),
-        &[("params", &uniform), ("splats", &splats), ("gid_from_rank", &gid_from_rank), ("tile_counts", &tile_counts)],
+        &[("params", &block), ("splats", &splats), ("gid_from_rank", &gid_from_rank), ("tile_counts", &tile_counts)],
         Work::Threads(n),
     )?;
     scan::exclusive_scan(ctx, &mut enc, &tile_counts, &offsets, n)?;
     ctx.queue.submit([enc.finish()]);
     // The one host sync of a render: the intersection count sizes the buffers below.
     let total = ctx.read_slice::<u32>(&offsets, nu, 1)?.first().copied().unwrap_or(0);
-    params.num_intersections = total;
-    let uniform = ctx.uniform("render params", &params);
     let isects = total as usize;
     let tile_keys = ctx.buffer_zeroed::<u32>("tile_keys", isects)?;
     let isect_slots = ctx.buffer_zeroed::<u32>("isect_slots", isects)?;
@@ -145,7 +143,7 @@ pub fn render(ctx: &GpuContext, scene: &GaussianBuffers, camera: &Camera, opts: 
         &mut enc,
         &bin("bin_emit"),
         &[
-            ("params", &uniform),
+            ("params", &block),
             ("splats", &splats),
             ("gid_from_rank", &gid_from_rank),
             ("offsets", &offsets),
@@ -160,7 +158,12 @@ pub fn render(ctx: &GpuContext, scene: &GaussianBuffers, camera: &Camera, opts: 
         ctx,
         &mut enc,
         &bin("bin_ranges"),
-        &[("params", &uniform), ("sorted_tile_keys", &by_tile.keys), ("tile_ranges", &tile_ranges)],
+        &[
+            ("params", &block),
+            ("offsets", &offsets),
+            ("sorted_tile_keys", &by_tile.keys),
+            ("tile_ranges", &tile_ranges),
+        ],
         Work::Threads(total),
     )?;
     record(
@@ -168,7 +171,7 @@ pub fn render(ctx: &GpuContext, scene: &GaussianBuffers, camera: &Camera, opts: 
         &mut enc,
         &rasterize_spec(f, opts.observe),
         &[
-            ("params", &uniform),
+            ("params", &block),
             ("tile_ranges", &tile_ranges),
             ("sorted_slots", &by_tile.values),
             ("gid_from_slot", &gid_from_slot),
@@ -223,7 +226,7 @@ pub fn render_backward(
     let fu = f as usize;
     let pixels = (p.image_size[0] * p.image_size[1]) as usize;
     let num_ch = GEOM_CHANNELS + fu;
-    let uniform = ctx.uniform("render params", p);
+    let block = ctx.params("render params", p);
     let v_pixels = ctx.buffer_zeroed::<f32>("v_pixels", pixels * (num_ch + 3))?;
     let partials = ctx.buffer_zeroed::<f32>("partials", state.num_intersections as usize * (V_SPLAT_STRIDE + fu))?;
     let v_splats = ctx.buffer_zeroed::<f32>("v_splats", n * V_SPLAT_STRIDE)?;
@@ -237,7 +240,7 @@ pub fn render_backward(
         ctx,
         &mut enc,
         &back("rasterize_backward_prep"),
-        &[("params", &uniform), ("gbuffer", &state.gbuffer), ("v_gbuffer", v_gbuffer), ("v_pixels", &v_pixels)],
+        &[("params", &block), ("gbuffer", &state.gbuffer), ("v_gbuffer", v_gbuffer), ("v_pixels", &v_pixels)],
         Work::Threads(pixels as u32),
     )?;
     record(
@@ -245,7 +248,7 @@ pub fn render_backward(
         &mut enc,
         &back("rasterize_backward"),
         &[
-            ("params", &uniform),
+            ("params", &block),
             ("tile_ranges", &state.tile_ranges),
             ("sorted_slots", &state.sorted_slots),
             ("gid_from_slot", &state.gid_from_slot),
@@ -262,7 +265,7 @@ pub fn render_backward(
         &mut enc,
         &back("rasterize_backward_gather"),
         &[
-            ("params", &uniform),
+            ("params", &block),
             ("gid_from_rank", &state.gid_from_rank),
             ("offsets", &state.offsets),
             ("partials_in", &partials),
@@ -275,11 +278,8 @@ pub fn render_backward(
         ctx,
         &mut enc,
         &spec(shaders::PROJECT, "project_backward"),
-        &[
-            scene.bindings(&uniform).as_slice(),
-            &[("v_splats", &v_splats), ("v_geom", &v_geom), ("v_colors", &v_colors)],
-        ]
-        .concat(),
+        &[scene.bindings(&block).as_slice(), &[("v_splats", &v_splats), ("v_geom", &v_geom), ("v_colors", &v_colors)]]
+            .concat(),
         Work::Threads(scene.count),
     )?;
     ctx.queue.submit([enc.finish()]);

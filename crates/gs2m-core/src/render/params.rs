@@ -1,4 +1,4 @@
-//! The camera, the render options and the uniform block every render kernel reads.
+//! The camera, the render options and the parameter block every render kernel reads.
 
 use bytemuck::{Pod, Zeroable};
 
@@ -109,10 +109,8 @@ pub struct RenderParams {
     pub num_coeffs: u32,
     /// 0: RGB, 1: SH.
     pub color_mode: u32,
-    /// Intersections of this render (set once known).
-    pub num_intersections: u32,
     /// Padding to 16 bytes.
-    pub pad: [u32; 2],
+    pub pad: [u32; 3],
 }
 
 impl RenderParams {
@@ -139,8 +137,7 @@ impl RenderParams {
             sh_degree: sh_degree.unwrap_or(0),
             num_coeffs,
             color_mode: u32::from(sh_degree.is_some()),
-            num_intersections: 0,
-            pad: [0; 2],
+            pad: [0; 3],
         }
     }
 }

@@ -227,7 +227,7 @@ impl EnvMap {
         adam_step(ctx, enc, &self.base, &self.grad, &self.adam_m, &self.adam_v, self.num_floats(), params)?;
         let mut p = EnvParams::zeroed();
         p.base_res = self.resolution;
-        let ep = ctx.uniform("env clamp params", &p);
+        let ep = ctx.params("env clamp params", &p);
         record(ctx, enc, &spec("env_clamp"), &[("ep", &ep), ("base", &self.base)], Work::Threads(self.num_floats()))
     }
 }
@@ -303,7 +303,7 @@ impl EnvMips {
             .map(|k| {
                 let mut q = p;
                 q.level = k as u32;
-                ctx.uniform("env params", &q)
+                ctx.params("env params", &q)
             })
             .collect();
         let floats = 3 * total_texels as usize;
@@ -336,7 +336,7 @@ impl EnvMips {
         enc.clear_buffer(&self.grad_maps, 0, None);
     }
 
-    /// The uniform block of level k.
+    /// The parameter block of level k.
     pub(crate) fn params(&self, k: usize) -> Result<&wgpu::Buffer> {
         self.params
             .get(k)
@@ -471,7 +471,7 @@ pub fn equirect(ctx: &GpuContext, env: &EnvMap, width: u32) -> Result<Vec<f32>> 
     p.base_res = env.resolution;
     p.width = width;
     p.height = height;
-    let ep = ctx.uniform("equirect params", &p);
+    let ep = ctx.params("equirect params", &p);
     let n = (width * height) as usize;
     let image = ctx.buffer_zeroed::<f32>("equirect", 3 * n)?;
     let mut enc = ctx.device.create_command_encoder(&Default::default());

@@ -137,7 +137,7 @@ pub fn shade(
         return Err(Error::bad_input("shade background", format!("{background:?} must be finite")));
     }
     p.background = [background[0], background[1], background[2], 0.0];
-    let sp = ctx.uniform("shade params", &p);
+    let sp = ctx.params("shade params", &p);
     let b = [
         ("sp", &sp),
         ("ep", mips.params(0)?),
@@ -179,7 +179,7 @@ pub fn shade_backward(
     p.vg_stride = v_gbuffer.stride;
     p.vg_offset = v_gbuffer.offset;
     let n = p.num_entries;
-    let sp = ctx.uniform("shade params", &p);
+    let sp = ctx.params("shade params", &p);
     let keys = ctx.buffer_zeroed::<u32>("shade entry keys", n as usize)?;
     let values = ctx.buffer_zeroed::<u32>("shade entry ids", n as usize)?;
     let contrib = ctx.buffer_zeroed::<f32>("shade entry contributions", 3 * n as usize)?;

@@ -35,10 +35,10 @@ impl Default for AdamParams {
     }
 }
 
-/// Uniform block of `adam_step`; mirrors `AdamUniforms` in adam.wgsl.
+/// Uniform block of `adam_step`; mirrors `AdamBlock` in adam.wgsl.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
-struct AdamUniforms {
+struct AdamBlock {
     n: u32,
     step_size: f32,
     bias_correction2_sqrt: f32,
@@ -49,7 +49,7 @@ struct AdamUniforms {
     _pad: u32,
 }
 
-impl AdamUniforms {
+impl AdamBlock {
     fn new(n: u32, p: &AdamParams) -> Self {
         let t = f64::from(p.step);
         let (b1, b2) = (f64::from(p.beta1), f64::from(p.beta2));
@@ -121,8 +121,8 @@ pub fn adam_step(
             ));
         }
     }
-    let uniforms = ctx.uniform("adam params", &AdamUniforms::new(n, p));
-    let mut bindings = vec![("adam", &uniforms)];
+    let block = ctx.params("adam params", &AdamBlock::new(n, p));
+    let mut bindings = vec![("adam", &block)];
     bindings.extend(buffers);
     record(ctx, enc, &KernelSpec::new(shaders::ADAM, "adam_step"), &bindings, Work::Threads(n))
 }

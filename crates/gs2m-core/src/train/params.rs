@@ -194,7 +194,7 @@ impl ParamBuffers {
             background: [0.0; 3],
             num_pixels: 0,
         };
-        ctx.uniform("train params", &tp)
+        ctx.params("train params", &tp)
     }
 
     /// Records the activations for the renderer: linear scales, opacities, packed SH colours and the
@@ -310,7 +310,7 @@ pub fn composite_target(
     background: [f32; 3],
 ) -> Result<()> {
     let tp = TrainParams { num_gaussians: 0, num_rest: 0, width: 0, height: 0, background, num_pixels: pixels };
-    let u = ctx.uniform("train params", &tp);
+    let u = ctx.params("train params", &tp);
     record(
         ctx,
         enc,
