@@ -151,7 +151,7 @@ def test_adapter_info_reports_the_cpu_adapter():
     assert info["device_type"] == "Cpu" and info["backend"] == "Vulkan"
     assert "llvmpipe" in info["name"].lower()
     assert info["features_enabled"] == []
-    assert info["limits"]["max_storage_buffers_per_shader_stage"] == 8
+    assert info["limits"]["max_storage_buffers_per_shader_stage"] == 10  # requested: 8 + parameters + 1
 
 
 def test_unknown_adapter_raises_adapter_error_listing_the_available_ones():
