@@ -18,14 +18,12 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 
 import gs2m
-from timing import scene_parser, timed_training
+from timing import resumed_steps, scene_parser, timed_training
 
 
 def gt_depth(scene: Path, name: str, downscale: int) -> np.ndarray:
@@ -40,39 +38,30 @@ def gt_depth(scene: Path, name: str, downscale: int) -> np.ndarray:
     return z[:, downscale // 2, :, downscale // 2]
 
 
-def same_scene_ms(trainer, train, cfg, adapter, steps=20) -> dict[str, float]:
+def same_scene_ms(trainer, train, cfg, adapter) -> dict[str, float]:
     """Median ms of a geometry-stage step and an RGB-only step from the same trained scene: the
     runs' own timings also differ by their Gaussian counts (the geometric terms densify more)."""
-    out = {}
-    with tempfile.TemporaryDirectory() as tmp:
-        ckpt = Path(tmp) / "scene.ckpt"
-        trainer.save_checkpoint(ckpt)
-        for name, geometry in (("on", True), ("off", False)):
-            longer = dataclasses.replace(cfg, geometry=geometry, iterations=trainer.iteration + steps,
-                                         densify_until=0, trim_every=0, opacity_reset_every=0)
-            t = gs2m.Trainer.resume(ckpt, train, longer, adapter=adapter)
-            times = []
-            for _ in range(steps):
-                t0 = time.perf_counter()
-                t.step()
-                times.append(time.perf_counter() - t0)
-            out[name] = 1e3 * float(np.median(times[2:]))
-    return out
+    return {name: resumed_steps(trainer, train, dataclasses.replace(cfg, geometry=on), adapter)[0]
+            for name, on in (("on", True), ("off", False))}
+
+
+def depth_error(trainer: gs2m.Trainer, test: gs2m.Dataset, scene: Path, downscale: int) -> float:
+    """Median absolute depth error over the test views' object pixels (mask ≈ 1, finite GT)."""
+    errors = []
+    for cam, mask in zip(test.cameras, test.masks):
+        depth = trainer.render(cam)["depth"]
+        gt = gt_depth(scene, Path(cam.name).stem, downscale)
+        ok = (mask > 0.99) & (gt < 1e3) & (depth > 0)
+        errors.append(np.abs(depth[ok] - gt[ok]))
+    return float(np.median(np.concatenate(errors)))
 
 
 def run(train, test, scene, cfg, adapter, downscale, same_scene=False):
     trainer, times = timed_training(train, cfg, adapter)
     if same_scene:
         print(f"same scene ({trainer.num_gaussians} Gaussians), ms per step: {same_scene_ms(trainer, train, cfg, adapter)}")
-    errors = []
-    for cam, mask in zip(test.cameras, test.masks):
-        depth = trainer.render(cam)["depth"]
-        name = Path(cam.name).stem
-        gt = gt_depth(scene, name, downscale)
-        ok = (mask > 0.99) & (gt < 1e3) & (depth > 0)
-        errors.append(np.abs(depth[ok] - gt[ok]))
     late = times[len(times) // 2 :]  # the second half is in the geometry stage
-    return float(np.median(np.concatenate(errors))), 1e3 * float(np.median(late)), trainer.num_gaussians
+    return depth_error(trainer, test, scene, downscale), 1e3 * float(np.median(late)), trainer.num_gaussians
 
 
 def main() -> None:

@@ -4,6 +4,8 @@ iteration, and the per-stage split of a profiled step."""
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import tempfile
 import time
 from pathlib import Path
 
@@ -78,3 +80,24 @@ def timed_training(data: gs2m.Dataset, cfg: gs2m.TrainConfig, adapter: str | Non
         trainer.step()
         times.append(time.perf_counter() - t0)
     return trainer, times
+
+
+def resumed_steps(trainer: gs2m.Trainer, data: gs2m.Dataset, cfg: gs2m.TrainConfig, adapter: str | None,
+                  steps: int = 20, profile: bool = False) -> tuple[float, list[dict[str, float]]]:
+    """``steps`` more iterations of ``cfg`` from ``trainer``'s state (a checkpoint; densification,
+    trim and opacity reset off, so every variant times the same scene). Returns the median ms per
+    step (the first two skipped: pipelines) and, when profiling, each step's per-stage split."""
+    with tempfile.TemporaryDirectory() as tmp:
+        ckpt = Path(tmp) / "scene.ckpt"
+        trainer.save_checkpoint(ckpt)
+        more = dataclasses.replace(cfg, iterations=trainer.iteration + steps, densify_until=0, trim_every=0,
+                                   opacity_reset_every=0)
+        t = gs2m.Trainer.resume(ckpt, data, more, adapter=adapter, profile=profile)
+        times, per_stage = [], []
+        for _ in range(steps):
+            t0 = time.perf_counter()
+            t.step()
+            times.append(time.perf_counter() - t0)
+            if profile:
+                per_stage.append(stages(t.last_profile(), 1e3 * times[-1]))
+    return 1e3 * float(np.median(times[2:])), per_stage[2:]

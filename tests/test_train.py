@@ -80,9 +80,11 @@ def test_resume_reproduces_the_uninterrupted_run(dataset, tmp_path):
         a.step()
     a.save_checkpoint(tmp_path / "run.ckpt")
     b = gs2m.Trainer.resume(tmp_path / "run.ckpt", dataset, cfg)
-    assert b.iteration == 30
+    profiled = gs2m.Trainer.resume(tmp_path / "run.ckpt", dataset, cfg, profile=True)
+    assert b.iteration == profiled.iteration == 30
     for _ in range(30):
-        assert a.step() == b.step()
+        assert a.step() == b.step() == profiled.step()
+    assert profiled.last_profile()["rasterize_backward"] > 0
     a.export_splats(tmp_path / "a.ply")
     b.export_splats(tmp_path / "b.ply")
     assert (tmp_path / "a.ply").read_bytes() == (tmp_path / "b.ply").read_bytes()

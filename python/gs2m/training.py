@@ -154,9 +154,10 @@ class Trainer:
 
     @classmethod
     def resume(cls, path: Union[str, Path], dataset: Dataset, config: Optional[TrainConfig] = None,
-               adapter: Optional[str] = None) -> "Trainer":
-        """Continue a run from a checkpoint; bit-identical to the uninterrupted run on the same device."""
-        return cls(dataset, config, adapter, _checkpoint=Path(path))
+               adapter: Optional[str] = None, profile: bool = False) -> "Trainer":
+        """Continue a run from a checkpoint; bit-identical to the uninterrupted run on the same device
+        (``profile`` as for a new run)."""
+        return cls(dataset, config, adapter, profile, _checkpoint=Path(path))
 
     @property
     def iteration(self) -> int:
