@@ -23,8 +23,6 @@ from __future__ import annotations
 
 import dataclasses
 import resource
-import subprocess
-from pathlib import Path
 
 import numpy as np
 import trimesh
@@ -32,7 +30,7 @@ import trimesh
 import gs2m
 from geometry import depth_error
 from materials import objects, per_object_roughness, sphere_chamfer
-from timing import resumed_steps, scene_parser, stage_table, timed_training
+from timing import commit, resumed_steps, scene_parser, stage_table, timed_training
 from train import psnr
 
 
@@ -45,11 +43,9 @@ def main() -> None:
     gt = trimesh.load(a.scene / "gt_mesh.ply", process=False)
     objs = objects(gt)
     radius = 0.02 * float(np.linalg.norm(gt.bounds[1] - gt.bounds[0]))
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                            cwd=Path(__file__).parent).stdout.strip()
     info = gs2m.adapter_info(a.adapter)
     print(f"gs2m targets — {a.scene.name} at {train.cameras[0].width}×{train.cameras[0].height}, {a.iterations} "
-          f"iterations, adapter {info['name']} ({info['backend']}), commit {commit}", flush=True)
+          f"iterations, adapter {info['name']} ({info['backend']}), commit {commit()}", flush=True)
     base = gs2m.TrainConfig(init_points=a.init_points, lambda_ref=a.lambda_ref).scaled(a.iterations)
     runs = {"w/o BRDF": dataclasses.replace(base, materials=False),
             "RGB only": dataclasses.replace(base, materials=False, geometry=False),

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import subprocess
 import tempfile
 import time
 from pathlib import Path
@@ -12,6 +13,16 @@ from pathlib import Path
 import numpy as np
 
 import gs2m
+
+def commit() -> str:
+    """The checkout's short commit hash, or "unknown" (a copy without git or .git)."""
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                             cwd=Path(__file__).parent)
+    except OSError:
+        return "unknown"
+    return out.stdout.strip() or "unknown"
+
 
 def scene_parser(doc: str | None) -> argparse.ArgumentParser:
     """--scene, --iterations, --downscale, --ncc-scale, --init-points and --adapter."""

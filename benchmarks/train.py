@@ -11,15 +11,13 @@ The schedule is GS-2M's compressed to --iterations (TrainConfig.scaled). Not a t
 from __future__ import annotations
 
 import resource
-import subprocess
 import time
-from pathlib import Path
 
 import numpy as np
 
 import gs2m
 import gs2m.metrics
-from timing import scene_parser, stage_table, stages
+from timing import commit, scene_parser, stage_table, stages
 
 
 def psnr(trainer: gs2m.Trainer, data) -> float:
@@ -37,9 +35,8 @@ def main() -> None:
     train = gs2m.load_dataset(args.scene, split="train", downscale=args.downscale, ncc_scale=args.ncc_scale)
     test = gs2m.load_dataset(args.scene, split="test", downscale=args.downscale)
     info = gs2m.adapter_info(args.adapter)
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=Path(__file__).parent).stdout.strip()
     print(f"gs2m training benchmark — {args.scene.name}, {len(train.cameras)} train / {len(test.cameras)} test views, "
-          f"{train.cameras[0].width}x{train.cameras[0].height}, adapter {info['name']} ({info['backend']}), commit {commit}")
+          f"{train.cameras[0].width}x{train.cameras[0].height}, adapter {info['name']} ({info['backend']}), commit {commit()}")
     cfg = gs2m.TrainConfig(init_points=args.init_points, materials=False).scaled(args.iterations)  # PSNR of the SH colour (issue 3)
     # Timestamp queries cost a little per pass; the ms/it below include them.
     trainer = gs2m.Trainer(train, cfg, adapter=args.adapter, profile=True)
