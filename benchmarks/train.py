@@ -21,10 +21,13 @@ from timing import commit, scene_parser, stage_table, stages
 
 
 def psnr(trainer: gs2m.Trainer, data) -> float:
+    """Mean PSNR over ``data``'s views of what the run fits: the PBR image once the material stage
+    has run (the SH colour no longer trains then), else the colour."""
+    key = "pbr" if trainer.shaded else "color"
     values = []
     for cam, image, mask in zip(data.cameras, data.images, data.masks or [None] * len(data.cameras)):
         target = image if mask is None else image * mask[..., None]
-        out = np.clip(trainer.render(cam)["color"], 0, 1)
+        out = np.clip(trainer.render(cam)[key], 0, 1)
         values.append(gs2m.metrics.psnr(out, target))
     return float(np.mean(values))
 
