@@ -76,7 +76,7 @@ fn nb_depth(s: vec2<f32>) -> f32 {
     let i0 = vec2<u32>(floor(c));
     let i1 = min(i0 + 1u, vec2<u32>(rp.nb_w - 1u, rp.nb_h - 1u));
     let f = c - vec2<f32>(i0);
-    let ch = rp.nb_offset + GEOM_CHANNELS + NUM_FEATURES + 1u;
+    let ch = rp.nb_offset; // the depth channel: the nearby render's feature count is its own
     let d00 = nb_gbuffer[(i0.y * rp.nb_w + i0.x) * rp.nb_stride + ch];
     let d10 = nb_gbuffer[(i0.y * rp.nb_w + i1.x) * rp.nb_stride + ch];
     let d01 = nb_gbuffer[(i1.y * rp.nb_w + i0.x) * rp.nb_stride + ch];

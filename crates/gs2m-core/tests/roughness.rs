@@ -106,10 +106,11 @@ fn pair(surface: Surface, seed: u64, (w, h): (usize, usize), gray_scale: usize) 
 /// GPU L_ro: (terms, v_gbuffer − its initial value).
 fn gpu_ro(ctx: &GpuContext, s: &Pair, lambda_ref: f32, radius: u32, v_init: &[f32]) -> ([f32; 4], Vec<f32>) {
     let scale = s.gray_scale as u32;
-    try_ro(ctx, s, lambda_ref, radius, v_init, (scale, scale)).unwrap()
+    try_ro(ctx, s, lambda_ref, radius, v_init, (scale, scale), F).unwrap()
 }
 
-/// [`gpu_ro`] with the gray images' scales given (reference, nearby).
+/// [`gpu_ro`] with the gray images' scales given (reference, nearby) and the nearby G-buffer
+/// repacked with `nb_features` features (its depth is all L_ro reads).
 fn try_ro(
     ctx: &GpuContext,
     s: &Pair,
@@ -117,9 +118,22 @@ fn try_ro(
     radius: u32,
     v_init: &[f32],
     scales: (u32, u32),
+    nb_features: usize,
 ) -> gs2m_core::error::Result<([f32; 4], Vec<f32>)> {
     let gb = ctx.buffer_from("gb", &s.gb).unwrap();
-    let nb = ctx.buffer_from("nb", &s.nb_gb).unwrap();
+    let nb_stride = 7 + nb_features + 3;
+    let nb_gb: Vec<f32> = s
+        .nb_gb
+        .chunks_exact(STRIDE)
+        .flat_map(|px| {
+            let mut out = vec![0.0; nb_stride];
+            out[..7].copy_from_slice(&px[..7]);
+            out[7 + nb_features..].copy_from_slice(&px[7 + F..]);
+            out[7..7 + nb_features].copy_from_slice(&px[7..7 + nb_features.min(F)]);
+            out
+        })
+        .collect();
+    let nb = ctx.buffer_from("nb", &nb_gb).unwrap();
     let gray = ctx.buffer_from("gray", &s.gray).unwrap();
     let nb_gray = ctx.buffer_from("nb gray", &s.nb_gray).unwrap();
     let vg = ctx.buffer_from("vg", v_init).unwrap();
@@ -132,7 +146,7 @@ fn try_ro(
         ImageView { buffer: &gb, stride: STRIDE as u32, offset: 0 },
         Gray { buffer: &gray, scale: scales.0 },
         &s.rg,
-        ImageView { buffer: &nb, stride: STRIDE as u32, offset: 0 },
+        ImageView { buffer: &nb, stride: nb_stride as u32, offset: (7 + nb_features + 1) as u32 }, // its depth
         Gray { buffer: &nb_gray, scale: scales.1 },
         &s.ng,
         F as u32,
@@ -154,11 +168,11 @@ fn gray_images_must_fit_their_scale_and_share_it() {
     let ctx = common::gpu();
     let s = pair(Surface::Lambertian, 3, (21, 17), 2);
     let v = vec![0.0; (7 + F + 2) * 21 * 17];
-    let err = |scales| try_ro(&ctx, &s, 0.6, 3, &v, scales).unwrap_err().to_string();
+    let err = |scales| try_ro(&ctx, &s, 0.6, 3, &v, scales, F).unwrap_err().to_string();
     assert!(err((2, 1)).contains("must match"), "{}", err((2, 1)));
     assert!(err((3, 3)).contains("holds"), "{}", err((3, 3)));
     assert!(err((5, 5)).contains("use 1..=4"), "{}", err((5, 5)));
-    assert!(try_ro(&ctx, &s, 0.6, 3, &v, (2, 2)).is_ok());
+    assert!(try_ro(&ctx, &s, 0.6, 3, &v, (2, 2), F).is_ok());
 }
 
 fn ref_ro(s: &Pair, lambda_ref: f64, radius: usize) -> rl::RoOut {
@@ -261,6 +275,10 @@ fn roughness_loss_matches_reference_and_is_deterministic() {
         let (terms2, grad2) = gpu_ro(&ctx, &s, 0.6, 3, &v_init);
         assert_eq!(terms.map(f32::to_bits), terms2.map(f32::to_bits));
         assert!(grad.iter().zip(&grad2).all(|(a, b)| a.to_bits() == b.to_bits()));
+        // The trainer renders the nearby view without features: the same depth, the same bits.
+        let (terms0, grad0) = try_ro(&ctx, &s, 0.6, 3, &v_init, (scale as u32, scale as u32), 0).unwrap();
+        assert_eq!(terms.map(f32::to_bits), terms0.map(f32::to_bits));
+        assert!(grad.iter().zip(&grad0).all(|(a, b)| a.to_bits() == b.to_bits()));
         let want = ref_ro(&s, 0.6, 3);
         // Pixel counts are exact; the NCC error runs through f32 patch sums (49 taps, O(1)).
         assert_eq!(terms[2] as f64, want.terms[2], "valid pixels");

@@ -99,7 +99,8 @@ fn relative_pose(r: &Camera, n: &Camera) -> ([[f32; 4]; 3], [f32; 4]) {
 /// Records L_ro = mean over kept pixels of e·R (method §2.8) for the reference render
 /// `ref_gbuffer` (a view whose `offset` is channel 0 of the G-buffer layout; roughness = feature 3,
 /// so F ≥ 4) with its GT gray image `ref_gray` against a nearby view (`nb_gbuffer` for its depth
-/// in the occlusion test, `nb_gray` at the same scale), with patches of half-size `patch_radius`
+/// in the occlusion test — a view whose `offset` is the depth channel, so the nearby render may
+/// carry any number of features —, `nb_gray` at the same scale), with patches of half-size `patch_radius`
 /// (1 = 3×3 as the paper, 3 = 7×7 as the code; gs2m uses [`RO_PATCH_RADIUS`]). ADDS weight·e/kept
 /// into the roughness slot (7 + 3) of `v_gbuffer` (gradient layout, `offset` = its channel 0) and writes
 /// [`RO_TERMS`] floats into `terms`: the unweighted L_ro, the kept and valid pixel counts and the
@@ -111,7 +112,7 @@ pub fn roughness_loss(
     ref_gbuffer: ImageView,
     ref_gray: Gray,
     ref_cam: &Camera,
-    nb_gbuffer: ImageView,
+    nb_depth: ImageView,
     nb_gray: Gray,
     nb_cam: &Camera,
     num_features: u32,
@@ -146,17 +147,17 @@ pub fn roughness_loss(
     let nb_pixels = nb_cam.width * nb_cam.height;
     let channels = GEOM_CHANNELS as u32 + num_features + 2;
     check_view("roughness_loss ref_gbuffer", &ref_gbuffer, channels, rp_pixels)?;
-    check_view("roughness_loss nb_gbuffer", &nb_gbuffer, channels, nb_pixels)?;
+    check_view("roughness_loss nb_depth", &nb_depth, 1, nb_pixels)?;
     check_view("roughness_loss v_gbuffer", &v_gbuffer, channels, rp_pixels)?;
     let gray_scale = check_grays("roughness_loss", (&ref_gray, ref_cam), (&nb_gray, nb_cam))?;
     let (ref_gray, nb_gray) = (ref_gray.buffer, nb_gray.buffer);
     check_floats("roughness_loss terms", terms, u64::from(RO_TERMS))?;
-    let inputs = [ref_gbuffer.buffer, ref_gray, nb_gbuffer.buffer, nb_gray];
+    let inputs = [ref_gbuffer.buffer, ref_gray, nb_depth.buffer, nb_gray];
     check_distinct("roughness_loss v_gbuffer", v_gbuffer.buffer, &inputs)?;
     check_distinct(
         "roughness_loss terms",
         terms,
-        &[ref_gbuffer.buffer, ref_gray, nb_gbuffer.buffer, nb_gray, v_gbuffer.buffer],
+        &[ref_gbuffer.buffer, ref_gray, nb_depth.buffer, nb_gray, v_gbuffer.buffer],
     )?;
     let (rel, t_rel) = relative_pose(ref_cam, nb_cam);
     let num_partials = rp_pixels.div_ceil(RO_WG);
@@ -173,8 +174,8 @@ pub fn roughness_loss(
         nb_h: nb_cam.height,
         gb_stride: ref_gbuffer.stride,
         gb_offset: ref_gbuffer.offset,
-        nb_stride: nb_gbuffer.stride,
-        nb_offset: nb_gbuffer.offset,
+        nb_stride: nb_depth.stride,
+        nb_offset: nb_depth.offset,
         vg_stride: v_gbuffer.stride,
         vg_offset: v_gbuffer.offset,
         num_partials,
@@ -192,7 +193,7 @@ pub fn roughness_loss(
         ("rp", &rp),
         ("ro_gbuffer", ref_gbuffer.buffer),
         ("ref_gray", ref_gray),
-        ("nb_gbuffer", nb_gbuffer.buffer),
+        ("nb_gbuffer", nb_depth.buffer),
         ("nb_gray", nb_gray),
         ("e_map", &e_map),
         ("ro_partials", &partials),

@@ -88,7 +88,8 @@ pub struct MaterialInputs<'a> {
     pub target: &'a wgpu::Buffer,
     /// The reference view's gray image.
     pub gray: Gray<'a>,
-    /// A nearby view for L_ro: its render (F = 4), gray image and camera.
+    /// A nearby view for L_ro: its render (only its depth is read, so it needs no features),
+    /// gray image and camera.
     pub nearby: Option<(&'a RenderState, Gray<'a>, &'a Camera)>,
     /// The background the PBR image shows where nothing is rendered.
     pub background: [f32; 3],
@@ -110,6 +111,13 @@ pub struct Materials {
 
 fn gb(buffer: &wgpu::Buffer) -> ImageView<'_> {
     ImageView { buffer, stride: STRIDE, offset: 0 }
+}
+
+/// The depth channel of a render with any number of features (`[channels, features, alpha,
+/// depth, …]`).
+fn depth(state: &RenderState) -> ImageView<'_> {
+    let ch = GEOM_CHANNELS as u32 + state.num_features;
+    ImageView { buffer: &state.gbuffer, stride: ch + 3, offset: ch + 1 }
 }
 
 fn grad(buffer: &wgpu::Buffer) -> ImageView<'_> {
@@ -176,7 +184,7 @@ impl Materials {
                 gbuffer,
                 input.gray,
                 cam,
-                gb(&nb.gbuffer),
+                depth(nb),
                 nb_gray,
                 nb_cam,
                 f,

@@ -22,7 +22,7 @@ use crate::loss::geometry::{depth_normal_loss, plane_loss};
 use crate::loss::image::{bce, l1_dssim, ImageView};
 use crate::loss::multiview::{self, multiview_loss, MultiViewWeights};
 use crate::render::params::GEOM_CHANNELS;
-use crate::render::{self, Camera, GBuffer, RenderOptions};
+use crate::render::{self, Camera, GBuffer, GaussianBuffers, RenderOptions};
 use crate::rng::SplitMix64;
 use crate::shading::EnvMap;
 
@@ -280,11 +280,13 @@ impl Trainer {
         let opts = RenderOptions { background: Some(background), observe: false, ..Default::default() };
         let scene = &self.params.render;
         let state = render::render(&ctx, scene, &camera, &opts)?;
-        let render_view = |n: Option<usize>| -> Result<Option<(usize, render::RenderState)>> {
+        let render_view = |n: Option<usize>, scene| -> Result<Option<(usize, render::RenderState)>> {
             n.map(|n| Ok((n, render::render(&ctx, scene, &self.data.views[n].camera, &opts)?))).transpose()
         };
-        let nb_state = render_view(neighbour)?;
-        let nearby_state = render_view(nearby)?;
+        let nb_state = render_view(neighbour, scene)?;
+        // L_ro reads only the nearby view's depth: no material channels to blend.
+        let geometry_only = GaussianBuffers { num_features: 0, ..scene.clone() };
+        let nearby_state = render_view(nearby, &geometry_only)?;
 
         let view = self.views[vi].clone(); // handles: `self` is borrowed mutably below
         let gray = view.gray();
