@@ -35,13 +35,14 @@ struct MvParams {
     ref_size: vec2<u32>, nb_size: vec2<u32>,
     ref_gb: vec2<u32>, nb_gb: vec2<u32>,   // stride, offset of each G-buffer view
     v_ref: vec2<u32>, v_nb: vec2<u32>,     // stride, offset of each gradient view
-    num_features: u32, sample_stride: u32, num_partials: u32, patch_half: u32,
+    num_features: u32, sample_stride: u32, num_partials: u32, patch_half: u32, // features: the reference's
     geo: f32, ncc: f32, occlusion: f32, angle_factor: f32,
     max_pixel_error: f32, max_angle: f32, decay: f32, ncc_max: f32,
     min_z: f32, nb_pixels: u32, gray_stride: u32, gray_offset: u32,
     rough_weight: u32,  // 1: NCC weight × clamp(R, 0, 1)², R = feature 3
     gray_scale: u32,    // s: the gray images are [s·H, s·W]
-    _p1: u32, _p2: u32,
+    nb_features: u32,   // the neighbour render's features (its depth is channel 8 + this)
+    _p2: u32,
 }
 
 @group(0) @binding(0) var<storage, read> mp: MvParams;
@@ -115,7 +116,7 @@ fn ref_base(i: u32) -> u32 { return i * mp.ref_gb.x + mp.ref_gb.y; }
 // Neighbour depth and camera normal at a pixel.
 fn nb_tap(x: u32, y: u32) -> vec4<f32> {
     let o = (y * mp.nb_size.x + x) * mp.nb_gb.x + mp.nb_gb.y;
-    return vec4<f32>(nb_gbuf[o + 8u + mp.num_features], nb_gbuf[o + 3u], nb_gbuf[o + 4u], nb_gbuf[o + 5u]);
+    return vec4<f32>(nb_gbuf[o + 8u + mp.nb_features], nb_gbuf[o + 3u], nb_gbuf[o + 4u], nb_gbuf[o + 5u]);
 }
 
 struct Geo {
@@ -398,7 +399,7 @@ fn mv_nb_grad(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgr
         }
     }
     let vo = j * mp.v_nb.x + mp.v_nb.y;
-    v_nb[vo + 8u + mp.num_features] += acc.x;
+    v_nb[vo + 8u + mp.nb_features] += acc.x;
     v_nb[vo + 3u] += acc.y;
     v_nb[vo + 4u] += acc.z;
     v_nb[vo + 5u] += acc.w;

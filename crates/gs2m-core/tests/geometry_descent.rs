@@ -177,7 +177,7 @@ fn a_multiview_step_pulls_a_shifted_plane_back() {
             ImageView { buffer: &ns.gbuffer, stride: STRIDE, offset: 0 },
             Gray { buffer: &nb_gray, scale: 1 },
             &nc,
-            0,
+            [0, 0],
             &MultiViewWeights::default(),
             grad_view(&vr),
             grad_view(&vn),

@@ -166,12 +166,21 @@ struct Gpu {
 const F: usize = 4;
 
 fn gpu(ctx: &GpuContext, rv: &View, nv: &View, w: &MultiViewWeights) -> Gpu {
-    let vs = 9 + F;
-    let base = |n: usize| -> Vec<f32> { (0..n * vs).map(|i| (i % 5) as f32 * 0.25 - 0.5).collect() };
-    let (br, bn) = (base(rv.depth.len()), base(nv.depth.len()));
+    gpu_with(ctx, rv, nv, w, F)
+}
+
+/// [`gpu`] with the neighbour's G-buffer (and gradient) carrying `nf` features.
+fn gpu_with(ctx: &GpuContext, rv: &View, nv: &View, w: &MultiViewWeights, nf: usize) -> Gpu {
+    let (vs, ns) = (9 + F, 9 + nf);
+    // Initial gradient values by channel, the last two (alpha, depth) alike in every layout.
+    let base = |n: usize, s: usize| -> Vec<f32> {
+        let key = |c: usize| if c + 2 >= s { c + 22 - s } else { c };
+        (0..n * s).map(|i| (key(i % s) % 5) as f32 * 0.25 - 0.5).collect()
+    };
+    let (br, bn) = (base(rv.depth.len(), vs), base(nv.depth.len(), ns));
     let buf = |name, d: &[f32]| ctx.buffer_from(name, d).unwrap();
     let grays = |v: &View| v.gray.iter().map(|&g| g as f32).collect::<Vec<_>>();
-    let (rg, ng) = (buf("ref gbuffer", &rv.gbuffer(F)), buf("nb gbuffer", &nv.gbuffer(F)));
+    let (rg, ng) = (buf("ref gbuffer", &rv.gbuffer(F)), buf("nb gbuffer", &nv.gbuffer(nf)));
     let (rgray, ngray) = (buf("ref gray", &grays(rv)), buf("nb gray", &grays(nv)));
     let (vr, vn) = (buf("v_ref", &br), buf("v_nb", &bn));
     let terms = ctx.buffer_zeroed::<f32>("terms", 4).unwrap();
@@ -184,28 +193,29 @@ fn gpu(ctx: &GpuContext, rv: &View, nv: &View, w: &MultiViewWeights) -> Gpu {
         view(&rg, 10 + F),
         Gray { buffer: &rgray, scale: rv.gray_scale as u32 },
         &rc,
-        view(&ng, 10 + F),
+        view(&ng, 10 + nf),
         Gray { buffer: &ngray, scale: nv.gray_scale as u32 },
         &nc,
-        F as u32,
+        [F as u32, nf as u32],
         w,
         view(&vr, vs),
-        view(&vn, vs),
+        view(&vn, ns),
         &terms,
     )
     .unwrap();
     ctx.queue.submit([enc.finish()]);
     let t: Vec<f32> = ctx.read(&terms, 4).unwrap();
     let (ar, an): (Vec<f32>, Vec<f32>) = (ctx.read(&vr, br.len()).unwrap(), ctx.read(&vn, bn.len()).unwrap());
-    let grads = |a: &[f32], b: &[f32], dist: bool| -> Vec<[f64; 5]> {
-        (0..a.len() / vs)
+    let grads = |a: &[f32], b: &[f32], s: usize, dist: bool| -> Vec<[f64; 5]> {
+        (0..a.len() / s)
             .map(|p| {
-                let d = |c: usize| f64::from(a[p * vs + c] - b[p * vs + c]);
-                [d(8 + F), d(3), d(4), d(5), if dist { d(6) } else { 0.0 }]
+                let d = |c: usize| f64::from(a[p * s + c] - b[p * s + c]);
+                [d(s - 1), d(3), d(4), d(5), if dist { d(6) } else { 0.0 }]
             })
             .collect()
     };
-    Gpu { terms: [t[0], t[1], t[2], t[3]], g_ref: grads(&ar, &br, true), g_nb: grads(&an, &bn, false), raw: (ar, an) }
+    let (g_ref, g_nb) = (grads(&ar, &br, vs, true), grads(&an, &bn, ns, false));
+    Gpu { terms: [t[0], t[1], t[2], t[3]], g_ref, g_nb, raw: (ar, an) }
 }
 
 fn assert_terms(what: &str, g: &[f32; 4], want: &[f64; 4], atol: f64) {
@@ -503,6 +513,11 @@ fn multiview_loss_is_deterministic() {
     assert_eq!(bits(&a.raw.0), bits(&b.raw.0), "v_ref differs between runs");
     assert_eq!(bits(&a.raw.1), bits(&b.raw.1), "v_nb differs between runs");
     assert!(a.g_nb.iter().any(|g| g[0] != 0.0), "the neighbour must receive a gradient");
+    // The trainer renders the neighbour without features: the same terms and gradients, bit for bit.
+    let plain = gpu_with(&ctx, &rv, &nv, &w, 0);
+    assert_eq!(bits(&a.terms), bits(&plain.terms));
+    assert_eq!(bits(&a.raw.0), bits(&plain.raw.0), "v_ref depends on the neighbour's layout");
+    assert!(a.g_nb.iter().zip(&plain.g_nb).all(|(x, y)| x.map(f64::to_bits) == y.map(f64::to_bits)), "v_nb differs");
 }
 
 #[test]

@@ -135,7 +135,8 @@ pub struct MvParams {
     gray_offset: u32,
     rough_weight: u32,
     gray_scale: u32,
-    pad: [u32; 2],
+    nb_features: u32,
+    pad: u32,
 }
 
 /// The kernel variants of this module (for validation tests).
@@ -227,8 +228,9 @@ pub fn to_gray(
 /// samples at H·(p + o) (zero padding), H = K_n (M − t_rel nᵀ/d) K_r⁻¹ from the reference camera
 /// normal n and distance d; kept where < ncc_max; L_ncc = mean_kept(w·ncc).
 ///
-/// Gradients (ADDED): into `v_ref` depth (8 + F), normal (3..6) and distance (6); into `v_nb`
-/// depth and normal at the bilinear taps. `terms` (4 f32) = [L_pix, L_ang (with angle_factor),
+/// `num_features` = [F_r, F_n]: each render's features (the neighbour's are never read, so the
+/// trainer renders it without them). Gradients (ADDED): into `v_ref` depth (8 + F_r), normal
+/// (3..6) and distance (6); into `v_nb` depth (8 + F_n) and normal at the bilinear taps. `terms` (4 f32) = [L_pix, L_ang (with angle_factor),
 /// L_ncc, valid fraction of the reference pixels], unweighted. The gray images ([`Gray`], both at
 /// one scale s; [`to_gray`] makes them at s = 1) may be finer than the renders: the NCC taps are
 /// then gray pixels around s·p + ⌊s/2⌋, each warped from its own centre, with the plane of p.
@@ -243,7 +245,7 @@ pub fn multiview_loss(
     nb_gbuffer: ImageView,
     nb_gray: Gray,
     nb_cam: &Camera,
-    num_features: u32,
+    num_features: [u32; 2],
     w: &MultiViewWeights,
     v_ref: ImageView,
     v_nb: ImageView,
@@ -251,7 +253,8 @@ pub fn multiview_loss(
 ) -> Result<()> {
     let n = pixel_count("multiview_loss ref_cam", ref_cam)?;
     let nb = pixel_count("multiview_loss nb_cam", nb_cam)?;
-    let ch = 9 + num_features;
+    let [num_features, nb_features] = num_features;
+    let (ch, nb_ch) = (9 + num_features, 9 + nb_features);
     if w.roughness_weighted && num_features < 4 {
         return Err(Error::bad_input(
             "multiview_loss roughness_weighted",
@@ -259,9 +262,9 @@ pub fn multiview_loss(
         ));
     }
     check_view("multiview_loss ref_gbuffer", &ref_gbuffer, ch, n)?;
-    check_view("multiview_loss nb_gbuffer", &nb_gbuffer, ch, nb)?;
+    check_view("multiview_loss nb_gbuffer", &nb_gbuffer, nb_ch, nb)?;
     check_view("multiview_loss v_ref", &v_ref, ch, n)?;
-    check_view("multiview_loss v_nb", &v_nb, ch, nb)?;
+    check_view("multiview_loss v_nb", &v_nb, nb_ch, nb)?;
     let gray_scale = check_grays("multiview_loss", (&ref_gray, ref_cam), (&nb_gray, nb_cam))?;
     let (ref_gray, nb_gray) = (ref_gray.buffer, nb_gray.buffer);
     check_floats("multiview_loss terms", terms, 4)?;
@@ -310,7 +313,8 @@ pub fn multiview_loss(
         gray_offset: 0,
         rough_weight: u32::from(w.roughness_weighted),
         gray_scale,
-        pad: [0; 2],
+        nb_features,
+        pad: 0,
     };
     let mp = ctx.params("multiview_loss params", &p);
     let nu = n as usize;

@@ -211,6 +211,8 @@ pub struct GradBuffers {
     pub v_features: wgpu::Buffer,
     /// `[N, 15]`: mean2d, conic, opacity, |mean2d| sums, geometry channels.
     pub v_splats: wgpu::Buffer,
+    /// F of the render these gradients come from.
+    pub num_features: u32,
 }
 
 /// Back-propagates `v_gbuffer` (`[H, W, 7 + F + 2]`: channels, alpha, depth) through `state`'s render.
@@ -284,7 +286,7 @@ pub fn render_backward(
     )?;
     ctx.queue.submit([enc.finish()]);
     ctx.check("render_backward")?;
-    Ok(GradBuffers { v_geom, v_colors, v_features, v_splats })
+    Ok(GradBuffers { v_geom, v_colors, v_features, v_splats, num_features: f })
 }
 
 /// Uploads host arrays, renders, and reads the G-buffer back (one call, for Python and tests).

@@ -235,7 +235,7 @@ impl ParamBuffers {
     }
 
     /// Records the chain from the renderer's gradients to the raw-parameter gradients (added to
-    /// what is there; the material groups too when the render blended the material features), and
+    /// what is there; the material groups too when that render blended the material features), and
     /// (when `stats` is true) the densification statistics of this view.
     pub fn gather_grads(
         &self,
@@ -271,7 +271,7 @@ impl ParamBuffers {
             &[("tp", &u), ("v_colors", &grads.v_colors), ("g_sh_dc", &g[4]), ("g_sh_rest", &g[5])],
             Work::Threads(self.count),
         )?;
-        if self.render.num_features == MATERIAL_FEATURES {
+        if grads.num_features == MATERIAL_FEATURES {
             record(
                 ctx,
                 enc,

@@ -283,9 +283,10 @@ impl Trainer {
         let render_view = |n: Option<usize>, scene| -> Result<Option<(usize, render::RenderState)>> {
             n.map(|n| Ok((n, render::render(&ctx, scene, &self.data.views[n].camera, &opts)?))).transpose()
         };
-        let nb_state = render_view(neighbour, scene)?;
-        // L_ro reads only the nearby view's depth: no material channels to blend.
+        // L_mv reads only the neighbour's depth and normals, L_ro only the nearby view's depth: no
+        // material channels to blend (nor to back-propagate).
         let geometry_only = GaussianBuffers { num_features: 0, ..scene.clone() };
+        let nb_state = render_view(neighbour, &geometry_only)?;
         let nearby_state = render_view(nearby, &geometry_only)?;
 
         let view = self.views[vi].clone(); // handles: `self` is borrowed mutably below
@@ -365,7 +366,9 @@ impl Trainer {
                 roughness_weighted: material_stage,
                 ..Default::default()
             };
-            let nb_view = ImageView { buffer: &nb.gbuffer, stride, offset: 0 };
+            let nb_stride = GEOM_CHANNELS as u32 + 3;
+            let nb_view = ImageView { buffer: &nb.gbuffer, stride: nb_stride, offset: 0 };
+            let nb_grad = ImageView { buffer: &s.v_neighbour, stride: nb_stride - 1, offset: 0 };
             let nb_cam = &self.data.views[*n].camera;
             multiview_loss(
                 &ctx,
@@ -376,17 +379,17 @@ impl Trainer {
                 nb_view,
                 self.views[*n].gray(),
                 nb_cam,
-                f,
+                [f, 0],
                 &weights,
                 grad_view(&s.v_gbuffer),
-                grad_view(&s.v_neighbour),
+                nb_grad,
                 &s.mv_terms,
             )?;
         }
         ctx.queue.submit([enc.finish()]);
         let grads = render::render_backward(&ctx, &self.params.render, &state, &s.v_gbuffer)?;
         let nb_grads = match &nb_state {
-            Some((_, nb)) => Some((render::render_backward(&ctx, &self.params.render, nb, &s.v_neighbour)?, nb)),
+            Some((_, nb)) => Some((render::render_backward(&ctx, &geometry_only, nb, &s.v_neighbour)?, nb)),
             None => None,
         };
 
