@@ -24,7 +24,7 @@ use crate::render::Camera;
 /// Invocations per workgroup of every geometry kernel; one partial sum per workgroup.
 pub const GEO_WORKGROUP: u32 = 256;
 
-/// Uniform block of the geometry kernels; mirrors `GeoParams` in geometry.wgsl.
+/// Parameter block of the geometry kernels; mirrors `GeoParams` in geometry.wgsl.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
 pub struct GeoParams {

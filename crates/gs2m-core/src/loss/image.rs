@@ -36,7 +36,7 @@ pub struct ImageView<'a> {
     pub offset: u32,
 }
 
-/// Uniform block of every loss kernel; mirrors `LossParams` in loss_image.wgsl.
+/// Parameter block of every loss kernel; mirrors `LossParams` in loss_image.wgsl.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
 struct LossParams {

@@ -102,7 +102,7 @@ impl From<&MultiViewWeights> for MvWeights {
     }
 }
 
-/// Uniform block of the multi-view kernels; mirrors `MvParams` in multiview.wgsl.
+/// Parameter block of the multi-view kernels; mirrors `MvParams` in multiview.wgsl.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
 pub struct MvParams {

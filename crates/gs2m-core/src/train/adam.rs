@@ -35,7 +35,7 @@ impl Default for AdamParams {
     }
 }
 
-/// Uniform block of `adam_step`; mirrors `AdamBlock` in adam.wgsl.
+/// Parameter block of `adam_step`; mirrors `AdamBlock` in adam.wgsl.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
 struct AdamBlock {
