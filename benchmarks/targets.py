@@ -15,7 +15,8 @@ Runs (GS-2M's schedule compressed to --iterations):
 Prints, per run: PSNR on the train and test views, the median depth error on the test views, the
 Gaussians, the median ms per iteration of the run's second half (and the first run's host peak
 RSS); the sphere Chamfer (w/o BRDF and full) and the per-object roughness (full); the per-stage
-split of 20 profiled w/o-BRDF steps; and the issues' ratios, each against its target. Needs
+split of 20 profiled w/o-BRDF steps; and the issues' ratios, each against its target (the time
+ratios from the runs' medians and from steps resumed from one trained scene). Needs
 OpenEXR, trimesh and scipy (benchmark only). Not a test.
 """
 
@@ -62,6 +63,9 @@ def main() -> None:
             row["sphere_chamfer"] = sphere_chamfer(trainer, objs["sphere"])
         if name == "full":
             row.update({f"roughness_{k}": v for k, v in per_object_roughness(trainer, objs, radius).items()})
+            full_ms, _ = resumed_steps(trainer, train, cfg, a.adapter)
+            plain_ms, _ = resumed_steps(trainer, train, dataclasses.replace(cfg, materials=False), a.adapter)
+            row["same_scene_ratio"] = full_ms / plain_ms
         if name == "w/o BRDF":
             on, _ = resumed_steps(trainer, train, cfg, a.adapter)
             off, _ = resumed_steps(trainer, train, dataclasses.replace(cfg, geometry=False), a.adapter)
@@ -84,8 +88,10 @@ def main() -> None:
         ("issue 5: cube roughness > 0.5", full["roughness_cube"], full["roughness_cube"] > 0.5),
         ("issue 5: sphere Chamfer full / w/o BRDF < 1", full["sphere_chamfer"] / geo["sphere_chamfer"],
          full["sphere_chamfer"] < geo["sphere_chamfer"]),
-        ("issue 5: iteration time full / w/o BRDF ≤ 1.6", full["ms_per_it"] / geo["ms_per_it"],
+        ("issue 5: iteration time full / w/o BRDF ≤ 1.6 (runs)", full["ms_per_it"] / geo["ms_per_it"],
          full["ms_per_it"] <= 1.6 * geo["ms_per_it"]),
+        ("issue 5: iteration time full / w/o BRDF ≤ 1.6 (same scene)", full["same_scene_ratio"],
+         full["same_scene_ratio"] <= 1.6),
     ]
     for what, value, ok in checks:
         print(f"  {'✓' if ok else '✗'} {what}: {value:.3f}")
