@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 import gs2m
-from timing import resumed_steps, scene_parser, timed_training
+from timing import same_scene_ms, scene_parser, timed_training
 
 
 def gt_depth(scene: Path, name: str, downscale: int) -> np.ndarray:
@@ -36,13 +36,6 @@ def gt_depth(scene: Path, name: str, downscale: int) -> np.ndarray:
     z = z[: h * downscale, : w * downscale].reshape(h, downscale, w, downscale)
     # Nearest, not mean: averaging across a silhouette would invent depths.
     return z[:, downscale // 2, :, downscale // 2]
-
-
-def same_scene_ms(trainer, train, cfg, adapter) -> dict[str, float]:
-    """Median ms of a geometry-stage step and an RGB-only step from the same trained scene: the
-    runs' own timings also differ by their Gaussian counts (the geometric terms densify more)."""
-    return {name: resumed_steps(trainer, train, dataclasses.replace(cfg, geometry=on), adapter)[0]
-            for name, on in (("on", True), ("off", False))}
 
 
 def depth_error(trainer: gs2m.Trainer, test: gs2m.Dataset, scene: Path, downscale: int) -> float:
@@ -59,7 +52,8 @@ def depth_error(trainer: gs2m.Trainer, test: gs2m.Dataset, scene: Path, downscal
 def run(train, test, scene, cfg, adapter, downscale, same_scene=False):
     trainer, times = timed_training(train, cfg, adapter)
     if same_scene:
-        print(f"same scene ({trainer.num_gaussians} Gaussians), ms per step: {same_scene_ms(trainer, train, cfg, adapter)}")
+        on, off = same_scene_ms(trainer, train, cfg, adapter, geometry=False)
+        print(f"same scene ({trainer.num_gaussians} Gaussians), ms per step: on {on:.1f}, off {off:.1f}")
     late = times[len(times) // 2 :]  # the second half is in the geometry stage
     return depth_error(trainer, test, scene, downscale), 1e3 * float(np.median(late)), trainer.num_gaussians
 

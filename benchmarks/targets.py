@@ -31,7 +31,7 @@ import trimesh
 import gs2m
 from geometry import depth_error
 from materials import objects, per_object_roughness, sphere_chamfer
-from timing import commit, resumed_steps, scene_parser, stage_table, timed_training
+from timing import commit, resumed_steps, same_scene_ms, scene_parser, stage_table, timed_training
 from train import psnr
 
 
@@ -63,12 +63,10 @@ def main() -> None:
             row["sphere_chamfer"] = sphere_chamfer(trainer, objs["sphere"])
         if name == "full":
             row.update({f"roughness_{k}": v for k, v in per_object_roughness(trainer, objs, radius).items()})
-            full_ms, _ = resumed_steps(trainer, train, cfg, a.adapter)
-            plain_ms, _ = resumed_steps(trainer, train, dataclasses.replace(cfg, materials=False), a.adapter)
+            full_ms, plain_ms = same_scene_ms(trainer, train, cfg, a.adapter, materials=False)
             row["same_scene_ratio"] = full_ms / plain_ms
         if name == "w/o BRDF":
-            on, _ = resumed_steps(trainer, train, cfg, a.adapter)
-            off, _ = resumed_steps(trainer, train, dataclasses.replace(cfg, geometry=False), a.adapter)
+            on, off = same_scene_ms(trainer, train, cfg, a.adapter, geometry=False)
             row["same_scene_ratio"] = on / off
             _, per_stage = resumed_steps(trainer, train, cfg, a.adapter, profile=True)
             print(f"per stage, 20 profiled steps from the trained scene (geometric terms on):\n{stage_table(per_stage)}")

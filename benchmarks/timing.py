@@ -112,3 +112,11 @@ def resumed_steps(trainer: gs2m.Trainer, data: gs2m.Dataset, cfg: gs2m.TrainConf
             if profile:
                 per_stage.append(stages(t.last_profile(), 1e3 * times[-1]))
     return 1e3 * float(np.median(times[2:])), per_stage[2:]
+
+
+def same_scene_ms(trainer: gs2m.Trainer, data: gs2m.Dataset, cfg: gs2m.TrainConfig, adapter: str | None,
+                  **change) -> tuple[float, float]:
+    """Median ms of a step of ``cfg`` and of ``cfg`` with ``change`` (``geometry=False``, say), both
+    resumed from ``trainer``'s scene: the runs' own timings also differ by their Gaussian counts."""
+    return (resumed_steps(trainer, data, cfg, adapter)[0],
+            resumed_steps(trainer, data, dataclasses.replace(cfg, **change), adapter)[0])

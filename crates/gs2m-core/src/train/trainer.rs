@@ -280,14 +280,14 @@ impl Trainer {
         let opts = RenderOptions { background: Some(background), observe: false, ..Default::default() };
         let scene = &self.params.render;
         let state = render::render(&ctx, scene, &camera, &opts)?;
-        let render_view = |n: Option<usize>, scene| -> Result<Option<(usize, render::RenderState)>> {
-            n.map(|n| Ok((n, render::render(&ctx, scene, &self.data.views[n].camera, &opts)?))).transpose()
-        };
         // L_mv reads only the neighbour's depth and normals, L_ro only the nearby view's depth: no
         // material channels to blend (nor to back-propagate).
         let geometry_only = GaussianBuffers { num_features: 0, ..scene.clone() };
-        let nb_state = render_view(neighbour, &geometry_only)?;
-        let nearby_state = render_view(nearby, &geometry_only)?;
+        let render_view = |n: Option<usize>| -> Result<Option<(usize, render::RenderState)>> {
+            n.map(|n| Ok((n, render::render(&ctx, &geometry_only, &self.data.views[n].camera, &opts)?))).transpose()
+        };
+        let nb_state = render_view(neighbour)?;
+        let nearby_state = render_view(nearby)?;
 
         let view = self.views[vi].clone(); // handles: `self` is borrowed mutably below
         let gray = view.gray();
@@ -366,7 +366,7 @@ impl Trainer {
                 roughness_weighted: material_stage,
                 ..Default::default()
             };
-            let nb_stride = GEOM_CHANNELS as u32 + 3;
+            let nb_stride = GEOM_CHANNELS as u32 + nb.num_features + 3;
             let nb_view = ImageView { buffer: &nb.gbuffer, stride: nb_stride, offset: 0 };
             let nb_grad = ImageView { buffer: &s.v_neighbour, stride: nb_stride - 1, offset: 0 };
             let nb_cam = &self.data.views[*n].camera;
@@ -379,7 +379,7 @@ impl Trainer {
                 nb_view,
                 self.views[*n].gray(),
                 nb_cam,
-                [f, 0],
+                [f, nb.num_features],
                 &weights,
                 grad_view(&s.v_gbuffer),
                 nb_grad,
