@@ -239,7 +239,9 @@ fn the_material_stage_shades_learns_the_light_and_resumes_bit_identically() {
     let cfg = TrainConfig { geometry_from_iter: 30, material_from_iter: 30, envmap_resolution: 16, ..config(90) };
     let mut a = Trainer::new(common::gpu(), data.clone(), cfg.clone()).unwrap();
     let light_before = a.environment(32).unwrap().unwrap();
-    let mut reports: Vec<_> = (0..60).map(|_| a.step().unwrap()).collect();
+    let mut reports: Vec<_> = (0..30).map(|_| a.step().unwrap()).collect();
+    let bootstrap = a.host_params().unwrap();
+    reports.extend((0..30).map(|_| a.step().unwrap()));
     let dir = std::env::temp_dir().join(format!("gs2m-materials-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("run.ckpt");
@@ -275,6 +277,16 @@ fn the_material_stage_shades_learns_the_light_and_resumes_bit_identically() {
         .all(|((mt, r), al)| (mt - (1.0 - r).clamp(0.0, 1.0) * al).abs() < 1e-6));
     let hp = a.host_params().unwrap();
     assert!(hp.groups[7].iter().any(|&r| r != 1.0), "L_ro must move the roughness");
+    // Albedo and roughness train only in the material stage, the SH colour only before it: every
+    // Gaussian's SH is one of the bootstrap's (densification copies rows, Adam skips the groups).
+    assert!(bootstrap.groups[6..8].iter().flatten().all(|&x| x == 1.0), "bootstrap: materials untouched");
+    let sh_rows = |p: &HostParams| -> std::collections::HashSet<Vec<u32>> {
+        let (dc, rest) = (&p.groups[4], &p.groups[5]);
+        (0..p.len())
+            .map(|i| [&dc[3 * i..3 * i + 3], &rest[45 * i..45 * i + 45]].concat().iter().map(|x| x.to_bits()).collect())
+            .collect()
+    };
+    assert!(sh_rows(&hp).is_subset(&sh_rows(&bootstrap)), "the material stage must not move the SH colour");
 }
 
 #[test]

@@ -26,6 +26,26 @@ pub const GROUPS: [(&str, usize); NUM_GROUPS] = [
     ("roughness", 1),
 ];
 
+/// Whether group `g` (of [`GROUPS`]) has a gradient in a step of the material stage or (`false`)
+/// before it: L_pbr replaces L_rgb there, so the SH colour is frozen (the reference lets Adam's
+/// momentum drift it), and albedo and roughness train only there. Adam skips the other groups.
+pub fn group_trains(g: usize, material_stage: bool) -> bool {
+    match GROUPS[g].0 {
+        "sh_dc" | "sh_rest" => !material_stage,
+        "albedo" | "roughness" => material_stage,
+        _ => true,
+    }
+}
+
+/// What [`ParamBuffers::gather_grads`] takes from one render's gradients besides the geometry's.
+#[derive(Clone, Copy, Debug)]
+pub struct Gather {
+    /// The SH colour's: false where no loss read that render's colour (its gradient is zero).
+    pub colour: bool,
+    /// This view's densification statistics.
+    pub stats: bool,
+}
+
 /// Renderer features of the material stage: albedo (3), roughness (1).
 pub const MATERIAL_FEATURES: u32 = 4;
 
@@ -235,8 +255,8 @@ impl ParamBuffers {
     }
 
     /// Records the chain from the renderer's gradients to the raw-parameter gradients (added to
-    /// what is there; the material groups too when that render blended the material features), and
-    /// (when `stats` is true) the densification statistics of this view.
+    /// what is there; the material groups too when that render blended the material features, the
+    /// SH groups when `take.colour`), and (when `take.stats`) the densification statistics.
     pub fn gather_grads(
         &self,
         ctx: &GpuContext,
@@ -244,7 +264,7 @@ impl ParamBuffers {
         grads: &crate::render::GradBuffers,
         splats: &wgpu::Buffer,
         size: [u32; 2],
-        stats: bool,
+        take: Gather,
     ) -> Result<()> {
         let u = self.uniform(ctx, size[0], size[1]);
         let g = &self.grads;
@@ -264,13 +284,15 @@ impl ParamBuffers {
             ],
             Work::Threads(self.count),
         )?;
-        record(
-            ctx,
-            enc,
-            &train_spec("split_color_grads"),
-            &[("tp", &u), ("v_colors", &grads.v_colors), ("g_sh_dc", &g[4]), ("g_sh_rest", &g[5])],
-            Work::Threads(self.count),
-        )?;
+        if take.colour {
+            record(
+                ctx,
+                enc,
+                &train_spec("split_color_grads"),
+                &[("tp", &u), ("v_colors", &grads.v_colors), ("g_sh_dc", &g[4]), ("g_sh_rest", &g[5])],
+                Work::Threads(self.count),
+            )?;
+        }
         if grads.num_features == MATERIAL_FEATURES {
             record(
                 ctx,
@@ -286,7 +308,7 @@ impl ParamBuffers {
                 Work::Threads(self.count),
             )?;
         }
-        if stats {
+        if take.stats {
             record(
                 ctx,
                 enc,

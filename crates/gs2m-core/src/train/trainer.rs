@@ -15,7 +15,7 @@ use super::dataset::{self, Dataset, GpuView};
 use super::densify;
 use super::init;
 use super::materials::{MaterialInputs, MaterialMaps, MaterialTerms, Materials, MATERIAL_TERMS};
-use super::params::{composite_target, HostParams, ParamBuffers, GROUPS, MATERIAL_FEATURES};
+use super::params::{composite_target, group_trains, Gather, HostParams, ParamBuffers, GROUPS, MATERIAL_FEATURES};
 use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
 use crate::loss::geometry::{depth_normal_loss, plane_loss};
@@ -278,11 +278,15 @@ impl Trainer {
         ctx.queue.submit([enc.finish()]);
         // The step reads no visibility counts (the trim renders its own), so the atomics are skipped.
         let opts = RenderOptions { background: Some(background), observe: false, ..Default::default() };
-        let scene = &self.params.render;
-        let state = render::render(&ctx, scene, &camera, &opts)?;
+        // Colour is evaluated only where a loss reads it: in the reference view before the material
+        // stage (L_pbr replaces L_rgb). Elsewhere the DC-only colour skips the SH work.
+        let colour = !material_stage;
+        let unlit = |num_features| GaussianBuffers { num_features, sh_degree: Some(0), ..self.params.render.clone() };
+        let scene = if colour { self.params.render.clone() } else { unlit(f) };
+        let state = render::render(&ctx, &scene, &camera, &opts)?;
         // L_mv reads only the neighbour's depth and normals, L_ro only the nearby view's depth: no
         // material channels to blend (nor to back-propagate).
-        let geometry_only = GaussianBuffers { num_features: 0, ..scene.clone() };
+        let geometry_only = unlit(0);
         let render_view = |n: Option<usize>| -> Result<Option<(usize, render::RenderState)>> {
             n.map(|n| Ok((n, render::render(&ctx, &geometry_only, &self.data.views[n].camera, &opts)?))).transpose()
         };
@@ -387,7 +391,7 @@ impl Trainer {
             )?;
         }
         ctx.queue.submit([enc.finish()]);
-        let grads = render::render_backward(&ctx, &self.params.render, &state, &s.v_gbuffer)?;
+        let grads = render::render_backward(&ctx, &scene, &state, &s.v_gbuffer)?;
         let nb_grads = match &nb_state {
             Some((_, nb)) => Some((render::render_backward(&ctx, &geometry_only, nb, &s.v_neighbour)?, nb)),
             None => None,
@@ -395,10 +399,11 @@ impl Trainer {
 
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         self.params.clear_grads(&mut enc);
-        self.params.gather_grads(&ctx, &mut enc, &grads, &state.splats, [w, h], it <= cfg.densify_until)?;
+        let take = Gather { colour, stats: it <= cfg.densify_until };
+        self.params.gather_grads(&ctx, &mut enc, &grads, &state.splats, [w, h], take)?;
         if let Some((g, nb)) = &nb_grads {
             // The neighbour's screen-space gradients do not feed densification (as in GS-2M).
-            self.params.gather_grads(&ctx, &mut enc, g, &nb.splats, [w, h], false)?;
+            self.params.gather_grads(&ctx, &mut enc, g, &nb.splats, [w, h], Gather { colour: false, stats: false })?;
         }
         if plane_on {
             plane_loss(
@@ -413,7 +418,7 @@ impl Trainer {
             )?;
         }
         let lrs = cfg.learning_rates(it, self.extent);
-        for (g, (_, width)) in GROUPS.iter().enumerate() {
+        for (g, (_, width)) in GROUPS.iter().enumerate().filter(|(g, _)| group_trains(*g, material_stage)) {
             let p = AdamParams { lr: lrs[g], beta1: 0.9, beta2: 0.999, eps: cfg.adam_eps, step: it };
             let n = self.params.count * *width as u32;
             adam_step(
