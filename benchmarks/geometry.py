@@ -52,8 +52,8 @@ def depth_error(trainer: gs2m.Trainer, test: gs2m.Dataset, scene: Path, downscal
 def run(train, test, scene, cfg, adapter, downscale, same_scene=False):
     trainer, times = timed_training(train, cfg, adapter)
     if same_scene:
-        on, off = same_scene_ms(trainer, train, cfg, adapter, geometry=False)
-        print(f"same scene ({trainer.num_gaussians} Gaussians), ms per step: on {on:.1f}, off {off:.1f}")
+        on, off, ratio = same_scene_ms(trainer, train, cfg, adapter, geometry=False)
+        print(f"same scene ({trainer.num_gaussians} Gaussians), ms per step: on {on:.1f}, off {off:.1f} ({ratio:.2f}×)")
     late = times[len(times) // 2 :]  # the second half is in the geometry stage
     return depth_error(trainer, test, scene, downscale), 1e3 * float(np.median(late)), trainer.num_gaussians
 

@@ -63,11 +63,9 @@ def main() -> None:
             row["sphere_chamfer"] = sphere_chamfer(trainer, objs["sphere"])
         if name == "full":
             row.update({f"roughness_{k}": v for k, v in per_object_roughness(trainer, objs, radius).items()})
-            full_ms, plain_ms = same_scene_ms(trainer, train, cfg, a.adapter, materials=False)
-            row["same_scene_ratio"] = full_ms / plain_ms
+            row["same_scene_ratio"] = same_scene_ms(trainer, train, cfg, a.adapter, materials=False)[2]
         if name == "w/o BRDF":
-            on, off = same_scene_ms(trainer, train, cfg, a.adapter, geometry=False)
-            row["same_scene_ratio"] = on / off
+            row["same_scene_ratio"] = same_scene_ms(trainer, train, cfg, a.adapter, geometry=False)[2]
             _, per_stage = resumed_steps(trainer, train, cfg, a.adapter, profile=True)
             print(f"per stage, 20 profiled steps from the trained scene (geometric terms on):\n{stage_table(per_stage)}")
         rows[name] = row

@@ -115,8 +115,14 @@ def resumed_steps(trainer: gs2m.Trainer, data: gs2m.Dataset, cfg: gs2m.TrainConf
 
 
 def same_scene_ms(trainer: gs2m.Trainer, data: gs2m.Dataset, cfg: gs2m.TrainConfig, adapter: str | None,
-                  **change) -> tuple[float, float]:
+                  rounds: int = 3, **change) -> tuple[float, float, float]:
     """Median ms of a step of ``cfg`` and of ``cfg`` with ``change`` (``geometry=False``, say), both
-    resumed from ``trainer``'s scene: the runs' own timings also differ by their Gaussian counts."""
-    return (resumed_steps(trainer, data, cfg, adapter)[0],
-            resumed_steps(trainer, data, dataclasses.replace(cfg, **change), adapter)[0])
+    resumed from ``trainer``'s scene (the runs' own timings also differ by their Gaussian counts),
+    and the median of their ratio. The two alternate for ``rounds`` rounds and each ratio pairs
+    neighbours in time: a shared machine's speed drifts by more than the difference measured."""
+    other = dataclasses.replace(cfg, **change)
+    a, b = [], []
+    for _ in range(rounds):
+        a.append(resumed_steps(trainer, data, cfg, adapter)[0])
+        b.append(resumed_steps(trainer, data, other, adapter)[0])
+    return float(np.median(a)), float(np.median(b)), float(np.median(np.array(a) / np.array(b)))

@@ -281,12 +281,13 @@ impl Trainer {
         // Colour is evaluated only where a loss reads it: in the reference view before the material
         // stage (L_pbr replaces L_rgb). Elsewhere the DC-only colour skips the SH work.
         let colour = !material_stage;
-        let unlit = |num_features| GaussianBuffers { num_features, sh_degree: Some(0), ..self.params.render.clone() };
-        let scene = if colour { self.params.render.clone() } else { unlit(f) };
+        let dc_colour =
+            |num_features| GaussianBuffers { num_features, sh_degree: Some(0), ..self.params.render.clone() };
+        let scene = if colour { self.params.render.clone() } else { dc_colour(f) };
         let state = render::render(&ctx, &scene, &camera, &opts)?;
         // L_mv reads only the neighbour's depth and normals, L_ro only the nearby view's depth: no
         // material channels to blend (nor to back-propagate).
-        let geometry_only = unlit(0);
+        let geometry_only = dc_colour(0);
         let render_view = |n: Option<usize>| -> Result<Option<(usize, render::RenderState)>> {
             n.map(|n| Ok((n, render::render(&ctx, &geometry_only, &self.data.views[n].camera, &opts)?))).transpose()
         };
