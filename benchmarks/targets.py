@@ -9,7 +9,8 @@ a device whose time is short).
 Runs (GS-2M's schedule compressed to --iterations):
 - "w/o BRDF": geometric terms on, materials off: train.py's run, geometry.py's "on" side and
   materials.py's "w/o BRDF" side;
-- "RGB only": geometric terms and materials off: geometry.py's "off" side;
+- "RGB only": geometric terms and materials off: the training engine alone (issue 3's PSNR) and
+  geometry.py's "off" side;
 - "full": the full model (geometric terms and materials).
 
 Prints, per run: PSNR on the train and test views, the median depth error on the test views, the
@@ -73,6 +74,9 @@ def main() -> None:
 
     geo, rgb, full = rows["w/o BRDF"], rows["RGB only"], rows["full"]
     checks = [
+        # Issue 3 is the engine alone (RGB only); with issue 4's terms (w/o BRDF) for comparison.
+        ("issue 3: PSNR train ≥ 30 dB (RGB only)", rgb["psnr_train"], rgb["psnr_train"] >= 30),
+        ("issue 3: PSNR test ≥ 26 dB (RGB only)", rgb["psnr_test"], rgb["psnr_test"] >= 26),
         ("issue 3: PSNR train ≥ 30 dB (w/o BRDF)", geo["psnr_train"], geo["psnr_train"] >= 30),
         ("issue 3: PSNR test ≥ 26 dB (w/o BRDF)", geo["psnr_test"], geo["psnr_test"] >= 26),
         ("issue 4: depth error on/off ≤ 0.5", geo["depth_error"] / rgb["depth_error"],
