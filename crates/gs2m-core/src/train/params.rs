@@ -26,9 +26,10 @@ pub const GROUPS: [(&str, usize); NUM_GROUPS] = [
     ("roughness", 1),
 ];
 
-/// Whether group `g` (of [`GROUPS`]) has a gradient in a step of the material stage or (`false`)
-/// before it: L_pbr replaces L_rgb there, so the SH colour is frozen (the reference lets Adam's
-/// momentum drift it), and albedo and roughness train only there. Adam skips the other groups.
+/// Whether Adam steps group `g` (of [`GROUPS`]) in a step of the material stage
+/// (`material_stage`) or of the stages before it. L_pbr replaces L_rgb in the material stage, so
+/// the SH colour is frozen there (the reference lets Adam's momentum drift it); albedo and
+/// roughness have gradients only there.
 pub fn group_trains(g: usize, material_stage: bool) -> bool {
     match GROUPS[g].0 {
         "sh_dc" | "sh_rest" => !material_stage,
