@@ -14,11 +14,11 @@ Runs (GS-2M's schedule compressed to --iterations):
 - "full": the full model (geometric terms and materials).
 
 Prints, per run: PSNR on the train and test views, the median depth error on the test views, the
-Gaussians, the median ms per iteration of the run's second half (and the first run's host peak
-RSS); the sphere Chamfer (w/o BRDF and full) and the per-object roughness (full); the per-stage
-split of 20 profiled w/o-BRDF steps; and the issues' ratios, each against its target (the time
-ratios from the runs' medians and from steps resumed from one trained scene). Needs
-OpenEXR, trimesh and scipy (benchmark only). Not a test.
+Gaussians, the median ms per iteration of the run's second half (and the first run's host peak RSS);
+the sphere Chamfer (w/o BRDF and full) and the per-object roughness (full); the per-stage split of
+20 profiled w/o-BRDF and full steps; and the issues' ratios, each against its target (the time
+ratios from the runs' medians and from steps resumed from one trained scene). Needs OpenEXR, trimesh
+and scipy (benchmark only). Not a test.
 """
 
 from __future__ import annotations
@@ -65,6 +65,8 @@ def main() -> None:
         if name == "full":
             row.update({f"roughness_{k}": v for k, v in per_object_roughness(trainer, objs, radius).items()})
             row["same_scene_ratio"] = same_scene_ms(trainer, train, cfg, a.adapter, materials=False)[2]
+            _, per_stage = resumed_steps(trainer, train, cfg, a.adapter, profile=True)
+            print(f"per stage, 20 profiled steps from the trained scene (full model):\n{stage_table(per_stage)}")
         if name == "w/o BRDF":
             row["same_scene_ratio"] = same_scene_ms(trainer, train, cfg, a.adapter, geometry=False)[2]
             _, per_stage = resumed_steps(trainer, train, cfg, a.adapter, profile=True)
