@@ -36,6 +36,10 @@ from timing import commit, resumed_steps, same_scene_ms, scene_parser, stage_tab
 from train import psnr
 
 
+# The runs timed against a variant on their own trained scene: what each issue's time target compares.
+SAME_SCENE = {"full": {"materials": False}, "w/o BRDF": {"geometry": False}}
+
+
 def main() -> None:
     p = scene_parser(__doc__)
     p.add_argument("--lambda-ref", type=float, default=0.9)
@@ -64,13 +68,10 @@ def main() -> None:
             row["sphere_chamfer"] = sphere_chamfer(trainer, objs["sphere"])
         if name == "full":
             row.update({f"roughness_{k}": v for k, v in per_object_roughness(trainer, objs, radius).items()})
-            row["same_scene_ratio"] = same_scene_ms(trainer, train, cfg, a.adapter, materials=False)[2]
+        if name in SAME_SCENE:
+            row["same_scene_ratio"] = same_scene_ms(trainer, train, cfg, a.adapter, **SAME_SCENE[name])[2]
             _, per_stage = resumed_steps(trainer, train, cfg, a.adapter, profile=True)
-            print(f"per stage, 20 profiled steps from the trained scene (full model):\n{stage_table(per_stage)}")
-        if name == "w/o BRDF":
-            row["same_scene_ratio"] = same_scene_ms(trainer, train, cfg, a.adapter, geometry=False)[2]
-            _, per_stage = resumed_steps(trainer, train, cfg, a.adapter, profile=True)
-            print(f"per stage, 20 profiled steps from the trained scene (geometric terms on):\n{stage_table(per_stage)}")
+            print(f"per stage, 20 profiled steps from the trained {name} scene:\n{stage_table(per_stage)}")
         rows[name] = row
         print(f"{name:9s}: " + ", ".join(f"{k} {v:.4g}" for k, v in row.items()), flush=True)
 
