@@ -229,11 +229,12 @@ pub fn to_gray(
 /// normal n and distance d; kept where < ncc_max; L_ncc = mean_kept(w·ncc).
 ///
 /// `num_features` = [F_r, F_n]: each render's features (the neighbour's are never read, so the
-/// trainer renders it without them). Gradients (ADDED): into `v_ref` depth (8 + F_r), normal
-/// (3..6) and distance (6); into `v_nb` depth (8 + F_n) and normal at the bilinear taps. `terms` (4 f32) = [L_pix, L_ang (with angle_factor),
-/// L_ncc, valid fraction of the reference pixels], unweighted. The gray images ([`Gray`], both at
-/// one scale s; [`to_gray`] makes them at s = 1) may be finer than the renders: the NCC taps are
-/// then gray pixels around s·p + ⌊s/2⌋, each warped from its own centre, with the plane of p.
+/// trainer renders it without them). Gradients (ADDED): into `v_ref` depth (8 + F_r), normal (3..6)
+/// and distance (6); into `v_nb` depth (8 + F_n) and normal at the bilinear taps. `terms` (4 f32) =
+/// [L_pix, L_ang (with angle_factor), L_ncc, valid fraction of the reference pixels], unweighted.
+/// The gray images ([`Gray`], both at one scale s; [`to_gray`] makes them at s = 1) may be finer
+/// than the renders: the NCC taps are then gray pixels around s·p + ⌊s/2⌋, each warped from its own
+/// centre, with the plane of p.
 /// Nothing runs until the caller submits `enc`.
 #[allow(clippy::too_many_arguments)]
 pub fn multiview_loss(

@@ -96,15 +96,15 @@ fn relative_pose(r: &Camera, n: &Camera) -> ([[f32; 4]; 3], [f32; 4]) {
     (rel.map(|row| [row[0] as f32, row[1] as f32, row[2] as f32, 0.0]), [t[0] as f32, t[1] as f32, t[2] as f32, 0.0])
 }
 
-/// Records L_ro = mean over kept pixels of e·R (method §2.8) for the reference render
-/// `ref_gbuffer` (a view whose `offset` is channel 0 of the G-buffer layout; roughness = feature 3,
-/// so F ≥ 4) with its GT gray image `ref_gray` against a nearby view (`nb_gbuffer` for its depth
-/// in the occlusion test — a view whose `offset` is the depth channel, so the nearby render may
-/// carry any number of features —, `nb_gray` at the same scale), with patches of half-size `patch_radius`
-/// (1 = 3×3 as the paper, 3 = 7×7 as the code; gs2m uses [`RO_PATCH_RADIUS`]). ADDS weight·e/kept
-/// into the roughness slot (7 + 3) of `v_gbuffer` (gradient layout, `offset` = its channel 0) and writes
-/// [`RO_TERMS`] floats into `terms`: the unweighted L_ro, the kept and valid pixel counts and the
-/// mean NCC error over valid pixels. Typical values: λ_ref 0.6–1.0, k_ro = 8, weight 1e-4.
+/// Records L_ro = mean over kept pixels of e·R (method §2.8) for the reference render `ref_gbuffer`
+/// (a view whose `offset` is channel 0 of the G-buffer layout; roughness = feature 3, so F ≥ 4)
+/// with its GT gray image `ref_gray` against a nearby view: `nb_depth`, a view of its depth channel
+/// for the occlusion test (so the nearby render may carry any number of features), and `nb_gray` at
+/// the same scale. Patches have half-size `patch_radius` (1 = 3×3 as the paper, 3 = 7×7 as the
+/// code; gs2m uses [`RO_PATCH_RADIUS`]). ADDS weight·e/kept into the roughness slot (7 + 3) of
+/// `v_gbuffer` (gradient layout, `offset` = its channel 0) and writes [`RO_TERMS`] floats into
+/// `terms`: the unweighted L_ro, the kept and valid pixel counts and the mean NCC error over valid
+/// pixels. Typical values: λ_ref 0.6–1.0, k_ro = 8, weight 1e-4.
 #[allow(clippy::too_many_arguments)]
 pub fn roughness_loss(
     ctx: &GpuContext,

@@ -15,7 +15,7 @@ pub use params::{Camera, RenderOptions, RenderParams};
 
 use crate::error::Result;
 use crate::gpu::{record, scan, shaders, sort, GpuContext, KernelSpec, Work};
-use params::{GEOM_CHANNELS, MAX_FEATURES, SPLAT_STRIDE, V_SPLAT_STRIDE};
+use params::{gbuffer_stride, GEOM_CHANNELS, MAX_FEATURES, SPLAT_STRIDE, V_SPLAT_STRIDE};
 
 fn spec(source: &'static str, entry: &'static str) -> KernelSpec {
     KernelSpec::new(source, entry)
@@ -133,8 +133,7 @@ pub fn render(ctx: &GpuContext, scene: &GaussianBuffers, camera: &Camera, opts: 
     let [tx, ty] = camera.tile_count();
     let tile_ranges = ctx.buffer_zeroed::<u32>("tile_ranges", 2 * (tx * ty) as usize)?;
     let pixels = (camera.width * camera.height) as usize;
-    let num_ch = GEOM_CHANNELS + f as usize;
-    let gbuffer = ctx.buffer_zeroed::<f32>("gbuffer", pixels * (num_ch + 3))?;
+    let gbuffer = ctx.buffer_zeroed::<f32>("gbuffer", pixels * gbuffer_stride(f) as usize)?;
     let observe = ctx.buffer_zeroed::<u32>("observe", nu)?;
 
     let mut enc = ctx.device.create_command_encoder(&Default::default());

@@ -1,7 +1,7 @@
 //! Host-side views of render results: the G-buffer maps, their upstream gradients, and the
 //! per-Gaussian gradients, converted from the packed GPU layouts.
 
-use super::params::{GEOM_CHANNELS, V_SPLAT_STRIDE};
+use super::params::{gbuffer_stride, GEOM_CHANNELS, V_SPLAT_STRIDE};
 use super::{GaussianBuffers, GradBuffers, RenderState};
 use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
@@ -37,7 +37,7 @@ impl GBuffer {
         let [w, h] = state.params.image_size.map(|v| v as usize);
         let f = state.num_features as usize;
         let num_ch = GEOM_CHANNELS + f;
-        let stride = num_ch + 3;
+        let stride = gbuffer_stride(state.num_features) as usize;
         let packed: Vec<f32> = ctx.read(&state.gbuffer, w * h * stride)?;
         let n = state.params.num_gaussians as usize;
         let splats: Vec<f32> = ctx.read(&state.splats, n * super::params::SPLAT_STRIDE)?;

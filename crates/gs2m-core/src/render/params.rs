@@ -74,6 +74,12 @@ pub const T_MIN: f32 = 1e-4;
 pub const COV_BLUR: f32 = 0.3;
 /// Geometry channels produced by `project`: colour (3), camera normal (3), plane distance (1).
 pub const GEOM_CHANNELS: usize = 7;
+
+/// Floats per pixel of a G-buffer with `num_features` features: the geometry channels, the
+/// features, alpha, depth and the replay count.
+pub const fn gbuffer_stride(num_features: u32) -> u32 {
+    GEOM_CHANNELS as u32 + num_features + 3
+}
 /// Floats per projected splat record.
 pub const SPLAT_STRIDE: usize = 8;
 /// Floats per per-Gaussian gradient record.

@@ -17,7 +17,7 @@ use crate::loss::image::l1_dssim;
 use crate::loss::roughness::{roughness_loss, RO_PATCH_RADIUS, RO_TERMS};
 use crate::loss::smoothness::{brdf_smoothness, normal_tv};
 use crate::loss::{Gray, ImageView};
-use crate::render::params::GEOM_CHANNELS;
+use crate::render::params::gbuffer_stride;
 use crate::render::{Camera, GBuffer, RenderState};
 use crate::shading::shade::SHADE_STRIDE;
 use crate::shading::{brdf_lut, build_mips, build_mips_backward, equirect, shade, shade_backward, EnvMap, EnvMips};
@@ -31,7 +31,7 @@ pub const ENV_ADAM_EPS: f32 = 1e-8;
 const ENV_SEED: u64 = 0x5eed_0e17;
 
 /// The G-buffer stride of a material-stage render (channels, alpha, depth, replay count).
-const STRIDE: u32 = GEOM_CHANNELS as u32 + MATERIAL_FEATURES + 3;
+const STRIDE: u32 = gbuffer_stride(MATERIAL_FEATURES);
 
 /// Floats [`Materials::copy_terms`] writes.
 pub const MATERIAL_TERMS: usize = 6;
@@ -116,8 +116,8 @@ fn gb(buffer: &wgpu::Buffer) -> ImageView<'_> {
 /// The depth channel of a render with any number of features (`[channels, features, alpha,
 /// depth, …]`).
 fn depth(state: &RenderState) -> ImageView<'_> {
-    let ch = GEOM_CHANNELS as u32 + state.num_features;
-    ImageView { buffer: &state.gbuffer, stride: ch + 3, offset: ch + 1 }
+    let stride = gbuffer_stride(state.num_features);
+    ImageView { buffer: &state.gbuffer, stride, offset: stride - 2 }
 }
 
 fn grad(buffer: &wgpu::Buffer) -> ImageView<'_> {

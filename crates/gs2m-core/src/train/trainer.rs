@@ -21,7 +21,7 @@ use crate::gpu::GpuContext;
 use crate::loss::geometry::{depth_normal_loss, plane_loss};
 use crate::loss::image::{bce, l1_dssim, ImageView};
 use crate::loss::multiview::{self, multiview_loss, MultiViewWeights};
-use crate::render::params::GEOM_CHANNELS;
+use crate::render::params::{gbuffer_stride, GEOM_CHANNELS};
 use crate::render::{self, Camera, GBuffer, GaussianBuffers, RenderOptions};
 use crate::rng::SplitMix64;
 use crate::shading::EnvMap;
@@ -308,7 +308,7 @@ impl Trainer {
             mv_terms: s.mv_terms.clone(),
             readback: s.readback.clone(),
         };
-        let stride = GEOM_CHANNELS as u32 + f + 3;
+        let stride = gbuffer_stride(f);
         let grad_view = |b| ImageView { buffer: b, stride: stride - 1, offset: 0 };
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         enc.clear_buffer(&s.v_gbuffer, 0, None);
@@ -371,7 +371,7 @@ impl Trainer {
                 roughness_weighted: material_stage,
                 ..Default::default()
             };
-            let nb_stride = GEOM_CHANNELS as u32 + nb.num_features + 3;
+            let nb_stride = gbuffer_stride(nb.num_features);
             let nb_view = ImageView { buffer: &nb.gbuffer, stride: nb_stride, offset: 0 };
             let nb_grad = ImageView { buffer: &s.v_neighbour, stride: nb_stride - 1, offset: 0 };
             let nb_cam = &self.data.views[*n].camera;
