@@ -87,11 +87,27 @@ fn max_error_voxels(mesh: &m::Mesh, sdf: &dyn Fn([f64; 3]) -> f64, voxel: f64) -
     mesh.vertices.iter().map(|&p| sdf(f64v(p)).abs() / voxel).fold(0.0, f64::max)
 }
 
-fn tmp_dir(name: &str) -> PathBuf {
+/// A fresh temporary folder, removed (with what the test wrote) when dropped, pass or fail.
+struct TmpDir(PathBuf);
+
+impl std::ops::Deref for TmpDir {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl Drop for TmpDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+fn tmp_dir(name: &str) -> TmpDir {
     let d = std::env::temp_dir().join(format!("mesh-crate-test-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).expect("temp dir");
-    d
+    TmpDir(d)
 }
 
 fn dir_entries(d: &Path) -> Vec<String> {
