@@ -73,24 +73,34 @@ fn dir_face(d: vec3<f32>) -> u32 {
 }
 
 // Bilinear footprint of a direction on one level (clamped to its face, no seam filtering):
-// the four texel indices (relative to the level's first texel) and their weights.
+// the four texel indices (relative to the level's first texel), their weights, and the
+// derivatives of the continuous texel coordinate (t.x, t.y) by the direction (zero where clamped).
 struct Footprint {
     idx: vec4<u32>,
     w: vec4<f32>,
+    tu: vec3<f32>,
+    tv: vec3<f32>,
 }
 
 fn footprint(d: vec3<f32>, res: u32) -> Footprint {
     let f = dir_face(d);
-    let pa = dot(d, face_axis(f));
+    let ax = face_axis(f);
+    let pa = dot(d, ax);
     let uv = vec2<f32>(dot(d, face_eu(f)), dot(d, face_ev(f))) / pa;
     let n = f32(res);
-    let t = clamp((uv + 1.0) * 0.5 * n - 0.5, vec2<f32>(0.0), vec2<f32>(n - 1.0));
+    let traw = (uv + 1.0) * 0.5 * n - 0.5;
+    let t = clamp(traw, vec2<f32>(0.0), vec2<f32>(n - 1.0));
     let i0 = min(vec2<u32>(floor(t)), vec2<u32>(res - 2u));
     let fr = t - vec2<f32>(i0);
     let base = f * res * res + i0.y * res + i0.x;
     var fp: Footprint;
     fp.idx = vec4<u32>(base, base + 1u, base + res, base + res + 1u);
     fp.w = vec4<f32>((1.0 - fr.x) * (1.0 - fr.y), fr.x * (1.0 - fr.y), (1.0 - fr.x) * fr.y, fr.x * fr.y);
+    // uv = (d·eu, d·ev)/(d·ax): ∂u/∂d = (eu − u·ax)/pa; the clamp passes on the closed interval.
+    let inside = (traw >= vec2<f32>(0.0)) & (traw <= vec2<f32>(n - 1.0));
+    let k = 0.5 * n / pa;
+    fp.tu = select(vec3<f32>(0.0), k * (face_eu(f) - uv.x * ax), inside.x);
+    fp.tv = select(vec3<f32>(0.0), k * (face_ev(f) - uv.y * ax), inside.y);
     return fp;
 }
 

@@ -9,8 +9,9 @@
 //   r = 0.04 + 0.96·clamp(R, 0, 1), m = clamp(1 − R, 0, 1)·alpha, F0 = 0.04(1 − m) + a·m,
 //   diffuse = Irr(n)·a, specular = Pref(refl, mip(r))·(F0·LUT_A + LUT_B), pbr = clamp(Σ, 0, 1).
 // Background (alpha ≤ 1e-4 or |N|² ≤ 1e-12): pbr = background, diffuse = specular = 0.
-// Backward: gradients reach the albedo and the maps only (normal, roughness, metallic and alpha
-// are detached, method §4.1). Each pixel emits 12 (texel key, contribution) entries — 4 bilinear
+// Backward: gradients reach the albedo and the maps; the normal and the roughness (through the mip
+// level, the LUT row and the metallic) only where `grads` asks — the method detaches both (§4.1);
+// alpha is always detached. Each pixel emits 12 (texel key, contribution) entries — 4 bilinear
 // taps of the irradiance map, 2 × 4 trilinear taps of the specular levels — which are sorted by key
 // (stable radix sort, pixel order kept) and summed run by run in `shade_gather`: deterministic.
 
@@ -30,8 +31,13 @@ struct ShadeParams {
     vp_stride: u32, vp_offset: u32,   // dL/dpbr view
     vg_stride: u32, vg_offset: u32,   // v_gbuffer view (channel 0 of its layout)
     background: vec4<f32>,
-    num_entries: u32, _p0: u32, _p1: u32, _p2: u32,
+    num_entries: u32,
+    grads: u32,                       // bit 0: the normal's gradient, bit 1: the roughness's
+    _p1: u32, _p2: u32,
 }
+
+const GRAD_NORMAL: u32 = 1u;
+const GRAD_ROUGHNESS: u32 = 2u;
 
 @group(0) @binding(0) var<storage, read> sp: ShadeParams;
 @group(0) @binding(1) var<storage, read> ep: EnvParams;
@@ -54,13 +60,19 @@ struct Shaded {
     raw_a: vec3<f32>,  // albedo before the clamp
     a: vec3<f32>,
     m: f32,
+    alpha: f32,
+    raw_r: f32,        // roughness feature before the clamp
+    r: f32,            // perceptual roughness 0.04 + 0.96·clamp(R, 0, 1)
     n: vec3<f32>,
+    n_len: f32,        // |Rᵀ·N_cam| before the normalisation
+    v: vec3<f32>,
+    nv: f32,
     refl: vec3<f32>,
     l0: u32,           // lower specular level
     fl: f32,           // weight of level l0 + 1
     irr: vec3<f32>,
     pref: vec3<f32>,
-    ab: vec2<f32>,     // LUT (A, B)
+    lut: Lut,
     diff: vec3<f32>,
     spec: vec3<f32>,
 }
@@ -82,10 +94,29 @@ fn sample_level(offset: u32, res: u32, d: vec3<f32>) -> vec3<f32> {
     return c;
 }
 
+// dL/dd of Σ_c gc_c·(a level's bilinear lookup at direction d)_c.
+fn sample_level_grad(offset: u32, res: u32, d: vec3<f32>, gc: vec3<f32>) -> vec3<f32> {
+    let fp = footprint(d, res);
+    let c = vec4<f32>(dot(gc, map3(offset + fp.idx.x)), dot(gc, map3(offset + fp.idx.y)),
+                      dot(gc, map3(offset + fp.idx.z)), dot(gc, map3(offset + fp.idx.w)));
+    let fr = vec2<f32>(fp.w.y + fp.w.w, fp.w.z + fp.w.w);
+    let dx = (1.0 - fr.y) * (c.y - c.x) + fr.y * (c.w - c.z);
+    let dy = (1.0 - fr.x) * (c.z - c.x) + fr.x * (c.w - c.y);
+    return dx * fp.tu + dy * fp.tv;
+}
+
+// The split-sum LUT (A, B) at (n·v, r) and its derivatives (zero where the coordinate is clamped).
+struct Lut {
+    ab: vec2<f32>,
+    d_nov: vec2<f32>,
+    d_r: vec2<f32>,
+}
+
 // nvdiffrast-style bilinear lookup, texel coordinate = uv·256 − 0.5 clamped.
-fn lut_sample(nov: f32, r: f32) -> vec2<f32> {
+fn lut_sample(nov: f32, r: f32) -> Lut {
     let n = f32(LUT_N);
-    let t = clamp(vec2<f32>(nov, r) * n - 0.5, vec2<f32>(0.0), vec2<f32>(n - 1.0));
+    let traw = vec2<f32>(nov, r) * n - 0.5;
+    let t = clamp(traw, vec2<f32>(0.0), vec2<f32>(n - 1.0));
     let i0 = min(vec2<u32>(floor(t)), vec2<u32>(LUT_N - 2u));
     let f = t - vec2<f32>(i0);
     let b = i0.y * LUT_N + i0.x;
@@ -93,30 +124,47 @@ fn lut_sample(nov: f32, r: f32) -> vec2<f32> {
     let t10 = vec2<f32>(lut[2u * b + 2u], lut[2u * b + 3u]);
     let t01 = vec2<f32>(lut[2u * (b + LUT_N)], lut[2u * (b + LUT_N) + 1u]);
     let t11 = vec2<f32>(lut[2u * (b + LUT_N) + 2u], lut[2u * (b + LUT_N) + 3u]);
-    return mix(mix(t00, t10, f.x), mix(t01, t11, f.x), f.y);
+    let inside = (traw >= vec2<f32>(0.0)) & (traw <= vec2<f32>(n - 1.0));
+    var o: Lut;
+    o.ab = mix(mix(t00, t10, f.x), mix(t01, t11, f.x), f.y);
+    o.d_nov = select(vec2<f32>(0.0), n * mix(t10 - t00, t11 - t01, f.y), inside.x);
+    o.d_r = select(vec2<f32>(0.0), n * (mix(t01, t11, f.x) - mix(t00, t10, f.x)), inside.y);
+    return o;
+}
+
+// d mip_level / dr (the clamps pass on the closed interval, as PyTorch's).
+fn mip_level_grad(r: f32, num_levels: u32) -> f32 {
+    if num_levels < 2u {
+        return 0.0;
+    }
+    if r < 0.5 {
+        return select(0.0, f32(num_levels - 2u) / 0.46, r >= 0.04);
+    }
+    return select(0.0, 2.0, r <= 1.0);
 }
 
 fn shade_pixel(p: u32) -> Shaded {
     var s: Shaded;
     let b = p * sp.gb_stride + sp.gb_offset;
     let nc = vec3<f32>(gb(b, 3u), gb(b, 4u), gb(b, 5u));
-    let alpha = gb(b, GEOM_CHANNELS + NUM_FEATURES);
-    s.fg = alpha > SHADE_ALPHA_MIN && dot(nc, nc) > NORMAL_MIN_SQ;
+    s.alpha = gb(b, GEOM_CHANNELS + NUM_FEATURES);
+    s.fg = s.alpha > SHADE_ALPHA_MIN && dot(nc, nc) > NORMAL_MIN_SQ;
     if !s.fg { return s; }
-    s.n = normalize(to_world(nc));
+    let u = to_world(nc);
+    s.n_len = length(u);
+    s.n = u / s.n_len;
     let px = vec2<f32>(f32(p % sp.width), f32(p / sp.width));
     let ray = vec3<f32>((px + 0.5 - sp.principal) / sp.focal, 1.0);
-    let v = -normalize(to_world(ray));
-    let nv = dot(s.n, v);
-    let nov = clamp(nv, 1e-4, 1.0);
-    s.refl = 2.0 * max(nv, 0.0) * s.n - v;
+    s.v = -normalize(to_world(ray));
+    s.nv = dot(s.n, s.v);
+    s.refl = 2.0 * max(s.nv, 0.0) * s.n - s.v;
     s.raw_a = vec3<f32>(gb(b, 7u), gb(b, 8u), gb(b, 9u));
     s.a = clamp(s.raw_a, vec3<f32>(0.0), vec3<f32>(1.0));
-    let rraw = gb(b, 10u);
-    let r = 0.04 + 0.96 * clamp(rraw, 0.0, 1.0);
-    s.m = clamp(1.0 - rraw, 0.0, 1.0) * alpha;
+    s.raw_r = gb(b, 10u);
+    s.r = 0.04 + 0.96 * clamp(s.raw_r, 0.0, 1.0);
+    s.m = clamp(1.0 - s.raw_r, 0.0, 1.0) * s.alpha;
     s.irr = sample_level(ep.diffuse_offset, ep.lv[ep.num_levels - 1u].x, s.n);
-    let mip = mip_level(r, ep.num_levels);
+    let mip = mip_level(s.r, ep.num_levels);
     let top = max(ep.num_levels, 2u) - 2u;
     s.l0 = min(u32(floor(mip)), top);
     s.fl = select(mip - f32(s.l0), 0.0, ep.num_levels < 2u);
@@ -126,10 +174,10 @@ fn shade_pixel(p: u32) -> Shaded {
         let hi = ep.lv[s.l0 + 1u];
         s.pref += s.fl * sample_level(hi.y, hi.x, s.refl);
     }
-    s.ab = lut_sample(nov, r);
+    s.lut = lut_sample(clamp(s.nv, 1e-4, 1.0), s.r);
     let f0 = 0.04 * (1.0 - s.m) + s.a * s.m;
     s.diff = s.irr * s.a;
-    s.spec = s.pref * (f0 * s.ab.x + s.ab.y);
+    s.spec = s.pref * (f0 * s.lut.ab.x + s.lut.ab.y);
     return s;
 }
 
@@ -180,7 +228,7 @@ fn shade_backward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_wo
     let g = select(vec3<f32>(0.0), vec3<f32>(v_pbr[vb], v_pbr[vb + 1u], v_pbr[vb + 2u]), inside);
     // Albedo: through diffuse = Irr·a and F0 = 0.04(1 − m) + a·m; the clamp passes [0, 1].
     let a_in = (s.raw_a >= vec3<f32>(0.0)) & (s.raw_a <= vec3<f32>(1.0));
-    let da = select(vec3<f32>(0.0), g * (s.irr + s.pref * (s.ab.x * s.m)), a_in);
+    let da = select(vec3<f32>(0.0), g * (s.irr + s.pref * (s.lut.ab.x * s.m)), a_in);
     let gbo = p * sp.vg_stride + sp.vg_offset + GEOM_CHANNELS;
     v_gbuffer[gbo] += da.x;
     v_gbuffer[gbo + 1u] += da.y;
@@ -188,7 +236,8 @@ fn shade_backward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_wo
     // The maps: dL/dIrr = g·a, dL/dPref = g·(F0·A + B), spread over the lookup taps.
     let d_irr = g * s.a;
     let f0 = 0.04 * (1.0 - s.m) + s.a * s.m;
-    let d_pref = g * (f0 * s.ab.x + s.ab.y);
+    let d_pref = g * (f0 * s.lut.ab.x + s.lut.ab.y);
+    let d_ab = vec2<f32>(dot(g, s.pref * f0), dot(g, s.pref));
     let fd = footprint(s.n, ep.lv[ep.num_levels - 1u].x);
     for (var j = 0u; j < 4u; j++) {
         emit(e0 + j, ep.diffuse_offset + fd.idx[j], fd.w[j] * d_irr);
@@ -208,6 +257,38 @@ fn shade_backward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_wo
         for (var j = 0u; j < 4u; j++) {
             emit(e0 + 8u + j, KEY_NONE, vec3<f32>(0.0));
         }
+    }
+    if (sp.grads & GRAD_ROUGHNESS) != 0u && s.raw_r >= 0.0 && s.raw_r <= 1.0 {
+        // r = 0.04 + 0.96·R picks the mip blend and the LUT row; m = (1 − R)·alpha mixes F0.
+        var d_r = dot(d_ab, s.lut.d_r);
+        if ep.num_levels >= 2u {
+            let hi = ep.lv[s.l0 + 1u];
+            let d_fl = dot(d_pref, sample_level(hi.y, hi.x, s.refl) - sample_level(lo.y, lo.x, s.refl));
+            d_r += d_fl * mip_level_grad(s.r, ep.num_levels);
+        }
+        let d_m = dot(g, s.pref * (s.a - 0.04)) * s.lut.ab.x;
+        v_gbuffer[gbo + 3u] += 0.96 * d_r - s.alpha * d_m;
+    }
+    if (sp.grads & GRAD_NORMAL) != 0u {
+        // n reaches the irradiance lookup, refl = 2·max(n·v, 0)·n − v and the LUT column n·v.
+        var d_n = sample_level_grad(ep.diffuse_offset, ep.lv[ep.num_levels - 1u].x, s.n, d_irr);
+        var d_refl = (1.0 - s.fl) * sample_level_grad(lo.y, lo.x, s.refl, d_pref);
+        if ep.num_levels >= 2u {
+            let hi = ep.lv[s.l0 + 1u];
+            d_refl += s.fl * sample_level_grad(hi.y, hi.x, s.refl, d_pref);
+        }
+        if s.nv > 0.0 {
+            d_n += 2.0 * (dot(s.n, d_refl) * s.v + s.nv * d_refl);
+        }
+        if s.nv >= 1e-4 && s.nv <= 1.0 {
+            d_n += dot(d_ab, s.lut.d_nov) * s.v;
+        }
+        // n = u/|u|, u = Rᵀ·N_cam: dL/dN_cam = R·(dL/dn − n(n·dL/dn))/|u|.
+        let d_u = (d_n - s.n * dot(s.n, d_n)) / s.n_len;
+        let gn = p * sp.vg_stride + sp.vg_offset + 3u;
+        v_gbuffer[gn] += dot(sp.rot[0].xyz, d_u);
+        v_gbuffer[gn + 1u] += dot(sp.rot[1].xyz, d_u);
+        v_gbuffer[gn + 2u] += dot(sp.rot[2].xyz, d_u);
     }
 }
 

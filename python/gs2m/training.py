@@ -76,6 +76,8 @@ class TrainConfig:
     material_from_iter: int = 5000
     lambda_ref: float = 0.9  # 0.9–1.1 mirror-like, 0.6–0.9 semi-glossy; ≥ 1: everything diffuse
     lambda_ro: float = 1e-4
+    pbr_normal_grad: bool = False  # L_pbr reaches the normals (the method detaches them)
+    pbr_roughness_grad: bool = False  # L_pbr reaches the roughness (the method: only L_ro and L_sm)
     lambda_normal_tv: float = 0.1
     lambda_smooth: float = 0.0
     lambda_albedo_tv: float = 0.01

@@ -15,7 +15,7 @@ use gs2m_core::reference as r;
 use gs2m_core::reference::shading as rs;
 use gs2m_core::render::Camera;
 use gs2m_core::rng::SplitMix64;
-use gs2m_core::shading::{self, envmap, EnvMap, EnvMips};
+use gs2m_core::shading::{self, envmap, EnvMap, EnvMips, ShadeGrads};
 
 fn f64s(v: &[f32]) -> Vec<f64> {
     v.iter().map(|&x| f64::from(x)).collect()
@@ -264,7 +264,7 @@ struct GpuRun {
     grad_base: Vec<f32>,
 }
 
-fn gpu_shade(ctx: &GpuContext, s: &Scene, lut: &wgpu::Buffer, v_init: &[f32]) -> GpuRun {
+fn gpu_shade(ctx: &GpuContext, s: &Scene, lut: &wgpu::Buffer, v_init: &[f32], grads: ShadeGrads) -> GpuRun {
     let (env, mips) = gpu_mips(ctx, 32, &s.texels);
     let gb = ctx.buffer_from("gb", &s.gb).unwrap();
     let n = s.cam.width * s.cam.height;
@@ -279,7 +279,7 @@ fn gpu_shade(ctx: &GpuContext, s: &Scene, lut: &wgpu::Buffer, v_init: &[f32]) ->
         shading::shade(ctx, enc, view, s.f as u32, &s.gcam, &mips, lut, [0.1, 0.2, 0.3], &out).unwrap();
         let vpv = ImageView { buffer: &vp, stride: 3, offset: 0 };
         let vgv = ImageView { buffer: &vg, stride: vs, offset: 0 };
-        shading::shade_backward(ctx, enc, view, s.f as u32, &s.gcam, &mips, lut, vpv, vgv).unwrap();
+        shading::shade_backward(ctx, enc, view, s.f as u32, &s.gcam, &mips, lut, vpv, vgv, grads).unwrap();
         envmap::build_mips_backward(ctx, enc, &env, &mips, &env.grad).unwrap();
     });
     GpuRun {
@@ -309,7 +309,7 @@ fn shade_matches_reference_and_finite_differences() {
         let vs = 7 + f + 2;
         let mut rng = SplitMix64::new(seed + 100);
         let v_init: Vec<f32> = (0..vs * n).map(|_| rng.uniform(-1.0, 1.0) as f32).collect();
-        let g = gpu_shade(&ctx, &s, &lut_buf, &v_init);
+        let g = gpu_shade(&ctx, &s, &lut_buf, &v_init, ShadeGrads::default());
         let mips = rs::build_mips(32, &f64s(&s.texels));
         let gb = f64s(&s.gb);
         let want = rs::shade(&gb, s.stride, s.offset, f, &s.cam, &mips, &lut, [0.1, 0.2, 0.3]);
@@ -318,7 +318,8 @@ fn shade_matches_reference_and_finite_differences() {
         eprintln!("shade {w}×{h} F={f}: max abs err {err:.2e}");
         assert!(err < 2e-5, "shade vs reference: {err}");
 
-        let (vg, gm) = rs::shade_backward(&gb, s.stride, s.offset, f, &s.cam, &mips, &lut, &f64s(&s.v_pbr));
+        let (vg, gm) =
+            rs::shade_backward(&gb, s.stride, s.offset, f, &s.cam, &mips, &lut, &f64s(&s.v_pbr), ShadeGrads::default());
         let got_vg: Vec<f64> = g.v_gbuffer.iter().zip(&v_init).map(|(a, b)| f64::from(*a) - f64::from(*b)).collect();
         // The detached slots (colour, normal, distance, roughness, other features, alpha, depth)
         // are untouched bit for bit; only the albedo slots 7..10 move.
@@ -381,6 +382,75 @@ fn shade_matches_reference_and_finite_differences() {
     }
 }
 
+/// The normal and roughness gradients the method detaches, when asked for: GPU vs the f64
+/// reference on every pixel, and both vs central finite differences of the f64 shading where the
+/// loss is smooth (one-sided differences agree: no texel, face, level or clamp boundary inside).
+#[test]
+fn shade_normal_and_roughness_gradients_match_reference_and_finite_differences() {
+    let ctx = common::gpu();
+    let lut_buf = shading::brdf_lut(&ctx).unwrap();
+    let lut = f64s(&ctx.read::<f32>(&lut_buf, 2 * 256 * 256).unwrap());
+    let all = ShadeGrads { normal: true, roughness: true };
+    for (seed, w, h, f, offset) in [(3u64, 29usize, 17usize, 4usize, 1usize), (4, 13, 31, 5, 0)] {
+        let s = scene(seed, w, h, f, offset, 1.5);
+        let (n, vs) = (w * h, 7 + f + 2);
+        let v_init = vec![0.0f32; vs * n];
+        let g = gpu_shade(&ctx, &s, &lut_buf, &v_init, all);
+        let mips = rs::build_mips(32, &f64s(&s.texels));
+        let gb = f64s(&s.gb);
+        let (vg, _) = rs::shade_backward(&gb, s.stride, s.offset, f, &s.cam, &mips, &lut, &f64s(&s.v_pbr), all);
+        let got = f64s(&g.v_gbuffer);
+        let slots = [3usize, 4, 5, 7, 8, 9, 10];
+        for p in 0..n {
+            for c in (0..vs).filter(|c| !slots.contains(c)) {
+                assert_eq!(g.v_gbuffer[vs * p + c], 0.0, "slot {c} of pixel {p}: detached");
+            }
+        }
+        for c in slots {
+            let want: Vec<f64> = (0..n).map(|p| vg[vs * p + c]).collect();
+            let have: Vec<f64> = (0..n).map(|p| got[vs * p + c]).collect();
+            let err = max_abs_diff(&have, &want) / max_abs(&want).max(1e-9);
+            eprintln!("{w}×{h} slot {c}: max |GPU − reference| {err:.2e} of max {:.3e}", max_abs(&want));
+            assert!(max_abs(&want) > 1e-3, "slot {c}: no gradient to check");
+            assert!(err < 2e-4, "slot {c}: GPU vs reference {err}");
+        }
+        let h_fd = 1e-6;
+        let (mut checked, mut kinks) = (0, 0);
+        for p in 0..n {
+            let b = p * s.stride + s.offset;
+            for c in [3usize, 4, 5, 10] {
+                let at = |dx: f64| {
+                    let mut x = gb[b..b + 7 + f + 2].to_vec();
+                    x[c] += dx;
+                    pixel_loss(&s, &x, &mips, &lut, p)
+                };
+                let (l0, up, dn) = (at(0.0), at(h_fd), at(-h_fd));
+                let (fwd, bwd) = ((up - l0) / h_fd, (l0 - dn) / h_fd);
+                if (fwd - bwd).abs() > 1e-4 * (1.0 + fwd.abs()) {
+                    kinks += 1;
+                    continue;
+                }
+                let fd = (up - dn) / (2.0 * h_fd);
+                let (r, gpu) = (vg[vs * p + c], got[vs * p + c]);
+                assert!((fd - r).abs() < 1e-5 * (1.0 + fd.abs()), "slot {c} pixel {p}: FD {fd} vs reference {r}");
+                assert!((fd - gpu).abs() < 2e-3 * (1.0 + fd.abs()), "slot {c} pixel {p}: FD {fd} vs GPU {gpu}");
+                checked += 1;
+            }
+        }
+        eprintln!("{w}×{h}: {checked} finite differences checked, {kinks} at kinks skipped");
+        assert!(checked > 3 * n, "too few smooth points: {checked} of {}", 4 * n);
+    }
+}
+
+/// Σ_c v_pbr·pbr of pixel p alone (`gb` = that pixel's channels from channel 0 of the layout).
+fn pixel_loss(s: &Scene, gb: &[f64], mips: &rs::Mips, lut: &[f64], p: usize) -> f64 {
+    let sh = rs::shade_pixel(gb, s.f, &s.cam, &mips.chain, &mips.maps, lut, p);
+    let bg = [0.1, 0.2, 0.3];
+    (0..3)
+        .map(|c| f64::from(s.v_pbr[3 * p + c]) * if sh.fg { (sh.diff[c] + sh.spec[c]).clamp(0.0, 1.0) } else { bg[c] })
+        .sum()
+}
+
 fn loss_px(s: &Scene, gb: &[f64], mips: &rs::Mips, lut: &[f64]) -> f64 {
     let out = rs::shade(gb, s.stride, s.offset, s.f, &s.cam, mips, lut, [0.1, 0.2, 0.3]);
     (0..s.cam.width * s.cam.height)
@@ -394,8 +464,8 @@ fn shading_is_deterministic() {
     let lut = shading::brdf_lut(&ctx).unwrap();
     let s = scene(7, 45, 31, 4, 0, 1.0);
     let v_init = vec![0.0f32; (7 + 4 + 2) * 45 * 31];
-    let a = gpu_shade(&ctx, &s, &lut, &v_init);
-    let b = gpu_shade(&ctx, &s, &lut, &v_init);
+    let a = gpu_shade(&ctx, &s, &lut, &v_init, ShadeGrads { normal: true, roughness: true });
+    let b = gpu_shade(&ctx, &s, &lut, &v_init, ShadeGrads { normal: true, roughness: true });
     let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
     assert_eq!(bits(&a.out), bits(&b.out));
     assert_eq!(bits(&a.v_gbuffer), bits(&b.v_gbuffer));

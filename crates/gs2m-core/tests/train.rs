@@ -290,6 +290,34 @@ fn the_material_stage_shades_learns_the_light_and_resumes_bit_identically() {
 }
 
 #[test]
+fn pbr_gradients_reach_the_normals_and_roughness_only_when_asked() {
+    // Without L_ro (and L_sm off by default) the method leaves the roughness at its initial logit:
+    // the shading detaches it. The two options let L_pbr reach it and the normals (rotations).
+    let data = dataset(16);
+    let base = TrainConfig {
+        geometry_from_iter: 20,
+        material_from_iter: 20,
+        envmap_resolution: 16,
+        lambda_ro: 0.0,
+        ..config(40)
+    };
+    let run = |cfg: TrainConfig| {
+        let mut t = Trainer::new(common::gpu(), data.clone(), cfg).unwrap();
+        let reports: Vec<_> = (0..40).map(|_| t.step().unwrap()).collect();
+        (reports, t.host_params().unwrap())
+    };
+    let (off_reports, off) = run(base.clone());
+    let (normal_reports, normal) = run(TrainConfig { pbr_normal_grad: true, ..base.clone() });
+    let (_, rough) = run(TrainConfig { pbr_roughness_grad: true, ..base });
+    assert_eq!(off_reports[..20], normal_reports[..20], "the options change nothing before the material stage");
+    assert!(off.groups[7].iter().all(|&r| r == 1.0), "detached: the roughness must not move");
+    assert!(normal.groups[7].iter().all(|&r| r == 1.0), "pbr_normal_grad alone leaves the roughness");
+    assert_ne!(off.groups[1], normal.groups[1], "pbr_normal_grad: L_pbr must move the rotations");
+    assert!(rough.groups[7].iter().any(|&r| r != 1.0), "pbr_roughness_grad: L_pbr must move the roughness");
+    assert!(normal_reports.iter().all(|r| r.loss.is_finite()));
+}
+
+#[test]
 fn a_profiled_run_times_every_stage_and_trains_identically() {
     let data = dataset(16);
     let cfg =

@@ -76,6 +76,8 @@ fn config(d: &Bound<'_, PyDict>) -> PyResult<TrainConfig> {
             material_from_iter,
             lambda_ref,
             lambda_ro,
+            pbr_normal_grad,
+            pbr_roughness_grad,
             lambda_normal_tv,
             lambda_smooth,
             lambda_albedo_tv,

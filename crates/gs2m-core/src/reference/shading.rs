@@ -15,6 +15,7 @@ use super::Camera;
 use crate::shading::envmap::{
     level_resolutions, level_roughness, lobe_cutoff, ndf_ggx, source_levels, texel_solid_angle, LIGHT_MIN_RES,
 };
+use crate::shading::ShadeGrads;
 
 /// Cut-off of the irradiance cosine (as nvdiffrec).
 pub const DIFFUSE_COS_MAX: f64 = 0.999;
@@ -66,6 +67,21 @@ pub fn footprint(d: DVec3, res: usize) -> [(usize, f64); 4] {
     [(b, (1.0 - fx) * (1.0 - fy)), (b + 1, fx * (1.0 - fy)), (b + res, (1.0 - fx) * fy), (b + res + 1, fx * fy)]
 }
 
+/// The derivatives of [`footprint`]'s continuous texel coordinates (t.x, t.y) by the direction
+/// (zero where the coordinate is clamped; closed interval).
+pub fn footprint_dt(d: DVec3, res: usize) -> (DVec3, DVec3) {
+    let f = dir_face(d);
+    let (ax, eu, ev) = (face_axis(f), face_eu(f), face_ev(f));
+    let pa = d.dot(ax);
+    let (u, v) = (d.dot(eu) / pa, d.dot(ev) / pa);
+    let n = res as f64;
+    let k = 0.5 * n / pa;
+    let inside = |c: f64| (0.0..=n - 1.0).contains(&((c + 1.0) * 0.5 * n - 0.5));
+    let tu = if inside(u) { k * (eu - u * ax) } else { DVec3::ZERO };
+    let tv = if inside(v) { k * (ev - v * ax) } else { DVec3::ZERO };
+    (tu, tv)
+}
+
 /// Specular mip level of roughness r for `num_levels` levels.
 pub fn mip_level(r: f64, num_levels: usize) -> f64 {
     if num_levels < 2 {
@@ -76,6 +92,23 @@ pub fn mip_level(r: f64, num_levels: usize) -> f64 {
         (r.clamp(0.04, 0.5) - 0.04) / 0.46 * m
     } else {
         (r.clamp(0.5, 1.0) - 0.5) / 0.5 + m
+    }
+}
+
+/// d [`mip_level`] / dr (clamps pass on the closed interval).
+pub fn mip_level_grad(r: f64, num_levels: usize) -> f64 {
+    if num_levels < 2 {
+        0.0
+    } else if r < 0.5 {
+        if r >= 0.04 {
+            (num_levels - 2) as f64 / 0.46
+        } else {
+            0.0
+        }
+    } else if r <= 1.0 {
+        2.0
+    } else {
+        0.0
     }
 }
 
@@ -361,6 +394,27 @@ pub fn lut_sample(lut: &[f64], nov: f64, r: f64) -> (f64, f64) {
     (lerp(0), lerp(1))
 }
 
+/// The derivatives of [`lut_sample`] by n·v and by r: ((dA, dB)/dnov, (dA, dB)/dr), zero where
+/// the coordinate is clamped (closed interval).
+pub fn lut_grad(lut: &[f64], nov: f64, r: f64) -> ((f64, f64), (f64, f64)) {
+    let n = LUT_RES as f64;
+    let (rx, ry) = (nov * n - 0.5, r * n - 0.5);
+    let (tx, ty) = (rx.clamp(0.0, n - 1.0), ry.clamp(0.0, n - 1.0));
+    let (x0, y0) = ((tx.floor() as usize).min(LUT_RES - 2), (ty.floor() as usize).min(LUT_RES - 2));
+    let (fx, fy) = (tx - x0 as f64, ty - y0 as f64);
+    let at = |y: usize, x: usize, c: usize| lut[2 * (y * LUT_RES + x) + c];
+    let inside = |t: f64| if (0.0..=n - 1.0).contains(&t) { n } else { 0.0 };
+    let dx = |c| {
+        inside(rx)
+            * ((at(y0, x0 + 1, c) - at(y0, x0, c)) * (1.0 - fy) + (at(y0 + 1, x0 + 1, c) - at(y0 + 1, x0, c)) * fy)
+    };
+    let dy = |c| {
+        inside(ry)
+            * ((at(y0 + 1, x0, c) - at(y0, x0, c)) * (1.0 - fx) + (at(y0 + 1, x0 + 1, c) - at(y0, x0 + 1, c)) * fx)
+    };
+    ((dx(0), dx(1)), (dy(0), dy(1)))
+}
+
 /// Everything the shading of one pixel computes.
 #[derive(Clone, Debug, Default)]
 pub struct Shaded {
@@ -372,8 +426,20 @@ pub struct Shaded {
     pub a: [f64; 3],
     /// Metallic.
     pub m: f64,
+    /// Alpha (the shading detaches it).
+    pub alpha: f64,
+    /// The roughness feature before the clamp.
+    pub raw_r: f64,
+    /// r = 0.04 + 0.96·clamp(R, 0, 1).
+    pub r: f64,
     /// World normal.
     pub n: DVec3,
+    /// |Rᵀ·N_cam| before the normalisation.
+    pub n_len: f64,
+    /// Unit direction to the camera.
+    pub v: DVec3,
+    /// n·v.
+    pub nv: f64,
     /// Reflection direction.
     pub refl: DVec3,
     /// Lower level and weight of the upper one.
@@ -400,36 +466,47 @@ fn sample(maps: &[f64], offset: usize, res: usize, d: DVec3) -> [f64; 3] {
     c
 }
 
+/// dL/dd of Σ_c gc_c·sample(d)_c: the bilinear weights' derivatives through [`footprint_dt`].
+fn sample_grad(maps: &[f64], offset: usize, res: usize, d: DVec3, gc: [f64; 3]) -> DVec3 {
+    let taps = footprint(d, res);
+    let c: [f64; 4] = std::array::from_fn(|j| (0..3).map(|k| gc[k] * maps[3 * (offset + taps[j].0) + k]).sum());
+    let (fx, fy) = (taps[1].1 + taps[3].1, taps[2].1 + taps[3].1);
+    let (tu, tv) = footprint_dt(d, res);
+    ((1.0 - fy) * (c[1] - c[0]) + fy * (c[3] - c[2])) * tu + ((1.0 - fx) * (c[2] - c[0]) + fx * (c[3] - c[1])) * tv
+}
+
 /// Shades pixel p of a G-buffer (`gb` = that pixel's channels from channel 0 of the layout).
 pub fn shade_pixel(gb: &[f64], f: usize, cam: &Camera, chain: &Chain, maps: &[f64], lut: &[f64], p: usize) -> Shaded {
     let mut s = Shaded::default();
     let nc = DVec3::new(gb[3], gb[4], gb[5]);
-    let alpha = gb[7 + f];
-    s.fg = alpha > SHADE_ALPHA_MIN && nc.length_squared() > 1e-12;
+    s.alpha = gb[7 + f];
+    s.fg = s.alpha > SHADE_ALPHA_MIN && nc.length_squared() > 1e-12;
     if !s.fg {
         return s;
     }
     let rt = cam.rotation().transpose();
-    s.n = (rt * nc).normalize();
+    s.n_len = (rt * nc).length();
+    s.n = rt * nc / s.n_len;
     let (x, y) = ((p % cam.width) as f64, (p / cam.width) as f64);
     let ray = DVec3::new((x + 0.5 - cam.cx()) / cam.fx(), (y + 0.5 - cam.cy()) / cam.fy(), 1.0);
-    let v = -(rt * ray).normalize();
-    let nv = s.n.dot(v);
-    let nov = nv.clamp(1e-4, 1.0);
-    s.refl = 2.0 * nv.max(0.0) * s.n - v;
+    s.v = -(rt * ray).normalize();
+    s.nv = s.n.dot(s.v);
+    let nov = s.nv.clamp(1e-4, 1.0);
+    s.refl = 2.0 * s.nv.max(0.0) * s.n - s.v;
     s.raw_a = [gb[7], gb[8], gb[9]];
     s.a = s.raw_a.map(|v| v.clamp(0.0, 1.0));
-    let r = 0.04 + 0.96 * gb[10].clamp(0.0, 1.0);
-    s.m = (1.0 - gb[10]).clamp(0.0, 1.0) * alpha;
+    s.raw_r = gb[10];
+    s.r = 0.04 + 0.96 * s.raw_r.clamp(0.0, 1.0);
+    s.m = (1.0 - s.raw_r).clamp(0.0, 1.0) * s.alpha;
     let l = chain.levels.len();
     s.irr = sample(maps, chain.diffuse_offset, LIGHT_MIN_RES as usize, s.n);
-    let mip = mip_level(r, l);
+    let mip = mip_level(s.r, l);
     s.l0 = (mip.floor() as usize).min(l.max(2) - 2);
     s.fl = if l < 2 { 0.0 } else { mip - s.l0 as f64 };
     let lo = sample(maps, chain.offsets[s.l0], chain.levels[s.l0], s.refl);
     let hi = if l >= 2 { sample(maps, chain.offsets[s.l0 + 1], chain.levels[s.l0 + 1], s.refl) } else { [0.0; 3] };
     s.pref = std::array::from_fn(|c| (1.0 - s.fl) * lo[c] + s.fl * hi[c]);
-    s.ab = lut_sample(lut, nov, r);
+    s.ab = lut_sample(lut, nov, s.r);
     for c in 0..3 {
         let f0 = 0.04 * (1.0 - s.m) + s.a[c] * s.m;
         s.diff[c] = s.irr[c] * s.a[c];
@@ -469,7 +546,8 @@ pub fn shade(
 }
 
 /// The reference `shade_backward` for dL/dpbr `v_pbr` `[P, 3]`: (dL/dgbuffer `[P, 7 + F + 2]`
-/// — albedo slots only —, dL/dmaps `[total_texels, 3]`).
+/// — the albedo slots, and the normal and roughness slots where `grads` asks —, dL/dmaps
+/// `[total_texels, 3]`).
 #[allow(clippy::too_many_arguments)]
 pub fn shade_backward(
     gbuffer: &[f64],
@@ -480,6 +558,7 @@ pub fn shade_backward(
     mips: &Mips,
     lut: &[f64],
     v_pbr: &[f64],
+    grads: ShadeGrads,
 ) -> (Vec<f64>, Vec<f64>) {
     let n = cam.width * cam.height;
     let vs = 7 + f + 2;
@@ -493,14 +572,49 @@ pub fn shade_backward(
         }
         let mut d_irr = [0.0; 3];
         let mut d_pref = [0.0; 3];
+        let (mut d_ab, mut d_m) = ((0.0, 0.0), 0.0);
         for c in 0..3 {
             let rgb = s.diff[c] + s.spec[c];
             let g = if (0.0..=1.0).contains(&rgb) { v_pbr[3 * p + c] } else { 0.0 };
             if (0.0..=1.0).contains(&s.raw_a[c]) {
                 vg[vs * p + 7 + c] += g * (s.irr[c] + s.pref[c] * s.ab.0 * s.m);
             }
+            let f0 = 0.04 * (1.0 - s.m) + s.a[c] * s.m;
             d_irr[c] = g * s.a[c];
-            d_pref[c] = g * ((0.04 * (1.0 - s.m) + s.a[c] * s.m) * s.ab.0 + s.ab.1);
+            d_pref[c] = g * (f0 * s.ab.0 + s.ab.1);
+            d_ab.0 += g * s.pref[c] * f0;
+            d_ab.1 += g * s.pref[c];
+            d_m += g * s.pref[c] * (s.a[c] - 0.04) * s.ab.0;
+        }
+        let nov = s.nv.clamp(1e-4, 1.0);
+        let (lut_nov, lut_r) = lut_grad(lut, nov, s.r);
+        let levels = ch.levels.len();
+        let (lo, hi) = (s.l0, (s.l0 + 1).min(levels - 1));
+        if grads.roughness && (0.0..=1.0).contains(&s.raw_r) {
+            let mut d_r = d_ab.0 * lut_r.0 + d_ab.1 * lut_r.1;
+            if levels >= 2 {
+                let (a, b) = (
+                    sample(&mips.maps, ch.offsets[lo], ch.levels[lo], s.refl),
+                    sample(&mips.maps, ch.offsets[hi], ch.levels[hi], s.refl),
+                );
+                d_r += (0..3).map(|c| d_pref[c] * (b[c] - a[c])).sum::<f64>() * mip_level_grad(s.r, levels);
+            }
+            vg[vs * p + 10] += 0.96 * d_r - s.alpha * d_m;
+        }
+        if grads.normal {
+            let mut d_n = sample_grad(&mips.maps, ch.diffuse_offset, LIGHT_MIN_RES as usize, s.n, d_irr);
+            let mut d_refl = (1.0 - s.fl) * sample_grad(&mips.maps, ch.offsets[lo], ch.levels[lo], s.refl, d_pref);
+            if levels >= 2 {
+                d_refl += s.fl * sample_grad(&mips.maps, ch.offsets[hi], ch.levels[hi], s.refl, d_pref);
+            }
+            if s.nv > 0.0 {
+                d_n += 2.0 * (s.n.dot(d_refl) * s.v + s.nv * d_refl);
+            }
+            if (1e-4..=1.0).contains(&s.nv) {
+                d_n += (d_ab.0 * lut_nov.0 + d_ab.1 * lut_nov.1) * s.v;
+            }
+            let d_nc = cam.rotation() * ((d_n - s.n * s.n.dot(d_n)) / s.n_len);
+            (0..3).for_each(|k| vg[vs * p + 3 + k] += d_nc[k]);
         }
         let mut add = |offset: usize, taps: [(usize, f64); 4], scale: f64, d: [f64; 3]| {
             for (t, w) in taps {

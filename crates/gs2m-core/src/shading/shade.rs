@@ -10,11 +10,12 @@
 //! bit-identical run to run, no float atomics. Scratch: 20 bytes per entry (12 per pixel) plus the
 //! sort's ping-pong copy.
 //!
-//! Detached (method §4.1), each an explicit choice: the normal (no gradient into the normal slots
-//! of `v_gbuffer`, nor into the view/reflection directions), the roughness (no gradient through the
-//! mip level, the LUT row or the metallic), the metallic and the alpha inside it. So the only
+//! The method detaches the normal and the roughness in the shading (§4.1), so by default the only
 //! G-buffer gradient is the albedo's: dL/da = g·(Irr + Pref·LUT_A·m), zero where the albedo or
-//! the colour was clamped (PyTorch's clamp passes on the closed interval).
+//! the colour was clamped (PyTorch's clamp passes on the closed interval). [`ShadeGrads`] turns
+//! on the two others: the normal's (through the irradiance lookup, the reflection direction and
+//! the LUT's n·v column) and the roughness's (through the mip blend, the LUT's roughness row and
+//! the metallic 1 − R). The alpha inside the metallic is always detached.
 
 use bytemuck::{Pod, Zeroable};
 
@@ -52,7 +53,25 @@ struct ShadeParams {
     vg_offset: u32,
     background: [f32; 4],
     num_entries: u32,
-    pad: [u32; 3],
+    grads: u32,
+    pad: [u32; 2],
+}
+
+/// Which detached G-buffer inputs of the shading get gradients besides the albedo (both off in
+/// the method).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct ShadeGrads {
+    /// dL/dnormal into the normal slots.
+    pub normal: bool,
+    /// dL/droughness into the roughness slot.
+    pub roughness: bool,
+}
+
+impl ShadeGrads {
+    /// shade.wgsl's `grads` bits.
+    fn bits(self) -> u32 {
+        u32::from(self.normal) | u32::from(self.roughness) << 1
+    }
 }
 
 fn spec(entry: &'static str, num_features: u32) -> KernelSpec {
@@ -108,7 +127,8 @@ fn setup(
         vg_offset: 0,
         background: [0.0; 4],
         num_entries: pixels * ENTRIES_PER_PIXEL,
-        pad: [0; 3],
+        grads: 0,
+        pad: [0; 2],
     };
     Ok((p, pixels))
 }
@@ -151,9 +171,9 @@ pub fn shade(
 
 /// Records the backward of [`shade`] for dL/dpbr `v_pbr` (3 channels at `v_pbr.offset`): ADDS
 /// dL/dalbedo into `v_gbuffer` (a view whose `offset` is channel 0 of the gradient layout
-/// `[7 + F channels, alpha, depth]`; only the albedo slots 7..10 change — normals, roughness,
-/// metallic and alpha are detached) and dL/dmaps into `mips.grad_maps` (see the module doc for
-/// the deterministic scheme). `build_mips_backward` then carries `grad_maps` to the texels.
+/// `[7 + F channels, alpha, depth]`: the albedo slots 7..10, plus the normal slots 3..6 and the
+/// roughness slot 10 where `grads` asks) and dL/dmaps into `mips.grad_maps` (see the module doc
+/// for the deterministic scheme). `build_mips_backward` then carries `grad_maps` to the texels.
 #[allow(clippy::too_many_arguments)]
 pub fn shade_backward(
     ctx: &GpuContext,
@@ -165,8 +185,10 @@ pub fn shade_backward(
     lut: &wgpu::Buffer,
     v_pbr: ImageView,
     v_gbuffer: ImageView,
+    grads: ShadeGrads,
 ) -> Result<()> {
     let (mut p, pixels) = setup("shade_backward", &gbuffer, num_features, camera, lut)?;
+    p.grads = grads.bits();
     check_view("shade_backward v_pbr", &v_pbr, 3, pixels)?;
     check_view("shade_backward v_gbuffer", &v_gbuffer, GEOM_CHANNELS as u32 + num_features + 2, pixels)?;
     check_distinct(

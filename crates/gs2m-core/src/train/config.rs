@@ -104,6 +104,11 @@ pub struct TrainConfig {
     pub lambda_ref: f32,
     /// Weight of L_ro.
     pub lambda_ro: f32,
+    /// Let L_pbr's gradient reach the rendered normals (the method detaches them, §4.1).
+    pub pbr_normal_grad: bool,
+    /// Let L_pbr's gradient reach the roughness (the method detaches it: L_ro and L_sm alone
+    /// train it, §4.1).
+    pub pbr_roughness_grad: bool,
     /// Weight λ_n of the roughness-weighted normal TV.
     pub lambda_normal_tv: f32,
     /// Weight λ_sm of the roughness TV².
@@ -168,6 +173,8 @@ impl Default for TrainConfig {
             material_from_iter: 5000,
             lambda_ref: 0.9,
             lambda_ro: 1e-4,
+            pbr_normal_grad: false,
+            pbr_roughness_grad: false,
             lambda_normal_tv: 0.1,
             lambda_smooth: 0.0,
             lambda_albedo_tv: 0.01,

@@ -4,7 +4,8 @@
 //! the trainer's encoder, gradients ADDED into its G-buffer gradient.
 //!
 //! L_pbr replaces L_rgb (the reference drops the SH loss in this stage). The shading detaches the
-//! normal, roughness and metallic, so the roughness learns only from L_ro and L_sm (method §4.1).
+//! normal, roughness and metallic, so the roughness learns only from L_ro and L_sm (method §4.1),
+//! unless `pbr_normal_grad` / `pbr_roughness_grad` let L_pbr reach them.
 
 use std::collections::HashMap;
 
@@ -20,7 +21,9 @@ use crate::loss::{Gray, ImageView};
 use crate::render::params::gbuffer_stride;
 use crate::render::{Camera, GBuffer, RenderState};
 use crate::shading::shade::SHADE_STRIDE;
-use crate::shading::{brdf_lut, build_mips, build_mips_backward, equirect, shade, shade_backward, EnvMap, EnvMips};
+use crate::shading::{
+    brdf_lut, build_mips, build_mips_backward, equirect, shade, shade_backward, EnvMap, EnvMips, ShadeGrads,
+};
 
 /// k_ro of L_ro (hard-coded in the reference).
 pub const K_RO: f32 = 8.0;
@@ -176,7 +179,8 @@ impl Materials {
         let pbr = ImageView { buffer: &shaded, stride: SHADE_STRIDE, offset: 0 };
         let v_pbr_view = ImageView { buffer: &v_pbr, stride: 3, offset: 0 };
         l1_dssim(ctx, enc, pbr, target, v_pbr_view, None, w, h, cfg.lambda_dssim, 1.0, &self.terms[0])?;
-        shade_backward(ctx, enc, gbuffer, f, cam, &self.mips, &self.lut, v_pbr_view, v_gbuffer)?;
+        let grads = ShadeGrads { normal: cfg.pbr_normal_grad, roughness: cfg.pbr_roughness_grad };
+        shade_backward(ctx, enc, gbuffer, f, cam, &self.mips, &self.lut, v_pbr_view, v_gbuffer, grads)?;
         if let Some((nb, nb_gray, nb_cam)) = input.nearby {
             roughness_loss(
                 ctx,
