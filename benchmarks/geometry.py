@@ -38,15 +38,26 @@ def gt_depth(scene: Path, name: str, downscale: int) -> np.ndarray:
     return z[:, downscale // 2, :, downscale // 2]
 
 
-def depth_error(trainer: gs2m.Trainer, test: gs2m.Dataset, scene: Path, downscale: int) -> float:
-    """Median absolute depth error over the test views' object pixels (mask ≈ 1, finite GT)."""
-    errors = []
+def depth_residuals(trainer: gs2m.Trainer, test: gs2m.Dataset, scene: Path,
+                    downscale: int) -> tuple[np.ndarray, np.ndarray]:
+    """Rendered minus true z-depth over the test views' object pixels (mask ≈ 1, finite GT;
+    positive = behind the true surface), and those pixels' true surface points in world space."""
+    residuals, points = [], []
     for cam, mask in zip(test.cameras, test.masks):
         depth = trainer.render(cam)["depth"]
         gt = gt_depth(scene, Path(cam.name).stem, downscale)
         ok = (mask > 0.99) & (gt < 1e3) & (depth > 0)
-        errors.append(np.abs(depth[ok] - gt[ok]))
-    return float(np.median(np.concatenate(errors)))
+        residuals.append(depth[ok] - gt[ok])
+        v, u = np.nonzero(ok)
+        k, view = np.asarray(cam.K, np.float64), np.asarray(cam.viewmat, np.float64)
+        x_cam = np.stack([(u + 0.5 - k[0, 2]) / k[0, 0], (v + 0.5 - k[1, 2]) / k[1, 1], np.ones(len(u))], 1) * gt[ok][:, None]
+        points.append((x_cam - view[:3, 3]) @ view[:3, :3])  # Rᵀ(x − t) as row vectors
+    return np.concatenate(residuals), np.concatenate(points)
+
+
+def depth_error(trainer: gs2m.Trainer, test: gs2m.Dataset, scene: Path, downscale: int) -> float:
+    """Median absolute depth error over the test views' object pixels (mask ≈ 1, finite GT)."""
+    return float(np.median(np.abs(depth_residuals(trainer, test, scene, downscale)[0])))
 
 
 def run(train, test, scene, cfg, adapter, downscale, same_scene=False):

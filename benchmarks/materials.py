@@ -23,6 +23,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 import gs2m
+from geometry import depth_residuals
 from timing import scene_parser, timed_training
 
 
@@ -79,6 +80,19 @@ def per_object_roughness(trainer: gs2m.Trainer, objs: dict[str, trimesh.Trimesh]
     return out
 
 
+def per_object_depth(trainer: gs2m.Trainer, test: gs2m.Dataset, scene: Path, downscale: int,
+                     objs: dict[str, trimesh.Trimesh], radius: float) -> dict[str, tuple[float, float]]:
+    """Per object: the median absolute and the median signed depth error on the test views (signed
+    > 0: the learned surface lies behind the true one, as where a mirror's reflections are fitted
+    by Gaussians inside it). A pixel belongs to the object whose surface its true point is on."""
+    residuals, points = depth_residuals(trainer, test, scene, downscale)
+    dists = np.stack([cKDTree(trimesh.sample.sample_surface(m, 20_000, seed=0)[0]).query(points)[0]
+                      for m in objs.values()], 1)
+    owner = np.where(dists.min(1) < radius, dists.argmin(1), -1)
+    return {name: (float(np.median(np.abs(residuals[owner == k]))), float(np.median(residuals[owner == k])))
+            for k, name in enumerate(objs) if (owner == k).any()}
+
+
 def sphere_chamfer(trainer: gs2m.Trainer, sphere: trimesh.Trimesh) -> float:
     try:
         mesh = gs2m.extract_mesh(trainer)
@@ -101,6 +115,7 @@ def main() -> None:
     p.add_argument("--only", choices=("full", "w/o BRDF"), default=None, help="run one variant (no ratio)")
     a = p.parse_args()
     data = gs2m.load_dataset(a.scene, split="train", downscale=a.downscale, ncc_scale=a.ncc_scale)
+    test = gs2m.load_dataset(a.scene, split="test", downscale=a.downscale)
     gt = trimesh.load(a.scene / "gt_mesh.ply", process=False)
     objs = objects(gt)
     radius = 0.02 * float(np.linalg.norm(gt.bounds[1] - gt.bounds[0]))
@@ -117,8 +132,11 @@ def main() -> None:
         rough = per_object_roughness(trainer, objs, radius) if materials else {}
         rows[name] = (late, rough, sphere_chamfer(trainer, objs["sphere"]), trainer.num_gaussians)
         r = ", ".join(f"{k} {v:.3f}" for k, v in rough.items())
+        depth = per_object_depth(trainer, test, a.scene, a.downscale, objs, radius)
+        d = ", ".join(f"{k} {abs_e:.4f} ({e:+.4f})" for k, (abs_e, e) in depth.items())
         print(f"{name:9s}: {late:8.1f} ms/it after {stage}, {trainer.num_gaussians} Gaussians, "
-              f"sphere Chamfer {rows[name][2]:.4f}" + (f", roughness {r}" if r else ""), flush=True)
+              f"sphere Chamfer {rows[name][2]:.4f}" + (f", roughness {r}" if r else "")
+              + f", depth error |e| (signed e) {d}", flush=True)
     if a.only:
         return
     ratio = rows["full"][0] / rows["w/o BRDF"][0]

@@ -31,7 +31,7 @@ import trimesh
 
 import gs2m
 from geometry import depth_error
-from materials import objects, per_object_roughness, sphere_chamfer
+from materials import objects, per_object_depth, per_object_roughness, sphere_chamfer
 from timing import commit, resumed_steps, same_scene_ms, scene_parser, stage_table, timed_training
 from train import psnr
 
@@ -64,6 +64,8 @@ def main() -> None:
                "ms_per_it": 1e3 * float(np.median(times[len(times) // 2:]))}
         if not rows:  # later runs' peaks would include the mesh extractions before them
             row["peak_rss_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        for k, (abs_e, e) in per_object_depth(trainer, test, a.scene, a.downscale, objs, radius).items():
+            row[f"depth_{k}"], row[f"depth_signed_{k}"] = abs_e, e
         if name != "RGB only":
             row["sphere_chamfer"] = sphere_chamfer(trainer, objs["sphere"])
         if name == "full":
