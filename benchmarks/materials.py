@@ -5,7 +5,7 @@ Chamfer with materials, full iteration ≤ 1.6× a w/o-BRDF one).
 
     python benchmarks/materials.py [--scene ../shared/scenes/shiny_courtyard_256] [--iterations 7000]
                                    [--downscale 1] [--ncc-scale S] [--init-points 100000] [--adapter cpu]
-                                   [--lambda-ref 0.9] [--only full|"w/o BRDF"]
+                                   [--lambda-ref 0.7] [--only full|"w/o BRDF"]
 
 The objects are the connected components of ``gt_mesh.ply`` (the sphere is the roundest); a
 Gaussian belongs to the object whose surface is nearest, within 2 % of the scene's size, and the
@@ -25,6 +25,12 @@ from scipy.spatial import cKDTree
 import gs2m
 from geometry import depth_residuals
 from timing import scene_parser, timed_training
+
+
+# λ_ref of the full model here. GS-2M picks it per scene (its Shiny runs: 0.1–0.5; TrainConfig's
+# default 0.9). Measured on shiny_courtyard at 128², 1500 iterations: 0.9 leaves every object rough
+# (sphere / cube / Suzanne 0.96 / 0.90 / 0.88 at iteration 500), 0.7 separates them (0.10 / 0.93).
+LAMBDA_REF = 0.7
 
 
 def read_splats(path: Path) -> dict[str, np.ndarray]:
@@ -111,7 +117,7 @@ def sphere_chamfer(trainer: gs2m.Trainer, sphere: trimesh.Trimesh) -> float:
 
 def main() -> None:
     p = scene_parser(__doc__)
-    p.add_argument("--lambda-ref", type=float, default=0.9)
+    p.add_argument("--lambda-ref", type=float, default=LAMBDA_REF)
     p.add_argument("--only", choices=("full", "w/o BRDF"), default=None, help="run one variant (no ratio)")
     a = p.parse_args()
     data = gs2m.load_dataset(a.scene, split="train", downscale=a.downscale, ncc_scale=a.ncc_scale)

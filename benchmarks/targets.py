@@ -4,7 +4,7 @@ a device whose time is short).
 
     python benchmarks/targets.py [--scene ../shared/scenes/shiny_courtyard_256] [--iterations 7000]
                                  [--downscale 1] [--ncc-scale S] [--init-points 100000] [--adapter A]
-                                 [--lambda-ref 0.9]
+                                 [--lambda-ref 0.7]
 
 Runs (GS-2M's schedule compressed to --iterations):
 - "w/o BRDF": geometric terms on, materials off: train.py's run, geometry.py's "on" side and
@@ -31,7 +31,7 @@ import trimesh
 
 import gs2m
 from geometry import depth_error
-from materials import objects, per_object_depth, per_object_roughness, sphere_chamfer
+from materials import LAMBDA_REF, objects, per_object_depth, per_object_roughness, sphere_chamfer
 from timing import commit, resumed_steps, same_scene_ms, scene_parser, stage_table, timed_training
 from train import psnr
 
@@ -42,7 +42,7 @@ SAME_SCENE = {"full": {"materials": False}, "w/o BRDF": {"geometry": False}}
 
 def main() -> None:
     p = scene_parser(__doc__)
-    p.add_argument("--lambda-ref", type=float, default=0.9)
+    p.add_argument("--lambda-ref", type=float, default=LAMBDA_REF)
     a = p.parse_args()
     train = gs2m.load_dataset(a.scene, split="train", downscale=a.downscale, ncc_scale=a.ncc_scale)
     test = gs2m.load_dataset(a.scene, split="test", downscale=a.downscale)
