@@ -61,6 +61,13 @@ def objects(gt: trimesh.Trimesh) -> dict[str, trimesh.Trimesh]:
     return {"sphere": sphere, "cube": cube, "suzanne": next(p for p in rest if p is not cube)}
 
 
+def owners(points: np.ndarray, objs: dict[str, trimesh.Trimesh], radius: float) -> np.ndarray:
+    """Per point, the index of the object whose surface is nearest (within ``radius``), else −1."""
+    d = np.stack([cKDTree(trimesh.sample.sample_surface(m, 20_000, seed=0)[0]).query(points)[0]
+                  for m in objs.values()], 1)
+    return np.where(d.min(1) < radius, d.argmin(1), -1)
+
+
 def per_object_roughness(trainer: gs2m.Trainer, objs: dict[str, trimesh.Trimesh], radius: float) -> dict[str, float]:
     with tempfile.TemporaryDirectory() as tmp:
         trainer.export_splats(Path(tmp) / "s.ply")
@@ -68,12 +75,7 @@ def per_object_roughness(trainer: gs2m.Trainer, objs: dict[str, trimesh.Trimesh]
     xyz = np.stack([s["x"], s["y"], s["z"]], 1)
     opacity = 1 / (1 + np.exp(-s["opacity"]))
     rough = 1 / (1 + np.exp(-s["roughness"]))
-    dists = []
-    for m in objs.values():
-        pts, _ = trimesh.sample.sample_surface(m, 20_000, seed=0)
-        dists.append(cKDTree(pts).query(xyz)[0])
-    d = np.stack(dists, 1)
-    owner = np.where(d.min(1) < radius, d.argmin(1), -1)
+    owner = owners(xyz, objs, radius)
     out = {}
     for k, name in enumerate(objs):
         sel = (owner == k) & (opacity > 0.2)
@@ -92,9 +94,7 @@ def per_object_depth(trainer: gs2m.Trainer, test: gs2m.Dataset, scene: Path, dow
     > 0: the learned surface lies behind the true one, as where a mirror's reflections are fitted
     by Gaussians inside it). A pixel belongs to the object whose surface its true point is on."""
     residuals, points = depth_residuals(trainer, test, scene, downscale)
-    dists = np.stack([cKDTree(trimesh.sample.sample_surface(m, 20_000, seed=0)[0]).query(points)[0]
-                      for m in objs.values()], 1)
-    owner = np.where(dists.min(1) < radius, dists.argmin(1), -1)
+    owner = owners(points, objs, radius)
     return {name: (float(np.median(np.abs(residuals[owner == k]))), float(np.median(residuals[owner == k])))
             for k, name in enumerate(objs) if (owner == k).any()}
 

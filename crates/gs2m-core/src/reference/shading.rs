@@ -53,11 +53,16 @@ pub fn dir_face(d: DVec3) -> usize {
     }
 }
 
-/// Bilinear taps of a direction on one level (clamped inside the face): (texel index, weight).
-pub fn footprint(d: DVec3, res: usize) -> [(usize, f64); 4] {
+/// A direction's face f, d·axis_f and face coordinates (u, v) ∈ [−1, 1].
+fn face_coords(d: DVec3) -> (usize, f64, f64, f64) {
     let f = dir_face(d);
     let pa = d.dot(face_axis(f));
-    let (u, v) = (d.dot(face_eu(f)) / pa, d.dot(face_ev(f)) / pa);
+    (f, pa, d.dot(face_eu(f)) / pa, d.dot(face_ev(f)) / pa)
+}
+
+/// Bilinear taps of a direction on one level (clamped inside the face): (texel index, weight).
+pub fn footprint(d: DVec3, res: usize) -> [(usize, f64); 4] {
+    let (f, _, u, v) = face_coords(d);
     let n = res as f64;
     let tx = ((u + 1.0) * 0.5 * n - 0.5).clamp(0.0, n - 1.0);
     let ty = ((v + 1.0) * 0.5 * n - 0.5).clamp(0.0, n - 1.0);
@@ -70,10 +75,8 @@ pub fn footprint(d: DVec3, res: usize) -> [(usize, f64); 4] {
 /// The derivatives of [`footprint`]'s continuous texel coordinates (t.x, t.y) by the direction
 /// (zero where the coordinate is clamped; closed interval).
 pub fn footprint_dt(d: DVec3, res: usize) -> (DVec3, DVec3) {
-    let f = dir_face(d);
+    let (f, pa, u, v) = face_coords(d);
     let (ax, eu, ev) = (face_axis(f), face_eu(f), face_ev(f));
-    let pa = d.dot(ax);
-    let (u, v) = (d.dot(eu) / pa, d.dot(ev) / pa);
     let n = res as f64;
     let k = 0.5 * n / pa;
     let inside = |c: f64| (0.0..=n - 1.0).contains(&((c + 1.0) * 0.5 * n - 0.5));
