@@ -60,12 +60,18 @@ fn face_coords(d: DVec3) -> (usize, f64, f64, f64) {
     (f, pa, d.dot(face_eu(f)) / pa, d.dot(face_ev(f)) / pa)
 }
 
+/// The continuous texel coordinate of face coordinate c ∈ [−1, 1] on a face n texels wide
+/// (texel centres at integers), before clamping.
+fn texel_coord(c: f64, n: f64) -> f64 {
+    (c + 1.0) * 0.5 * n - 0.5
+}
+
 /// Bilinear taps of a direction on one level (clamped inside the face): (texel index, weight).
 pub fn footprint(d: DVec3, res: usize) -> [(usize, f64); 4] {
     let (f, _, u, v) = face_coords(d);
     let n = res as f64;
-    let tx = ((u + 1.0) * 0.5 * n - 0.5).clamp(0.0, n - 1.0);
-    let ty = ((v + 1.0) * 0.5 * n - 0.5).clamp(0.0, n - 1.0);
+    let tx = texel_coord(u, n).clamp(0.0, n - 1.0);
+    let ty = texel_coord(v, n).clamp(0.0, n - 1.0);
     let (x0, y0) = ((tx.floor() as usize).min(res - 2), (ty.floor() as usize).min(res - 2));
     let (fx, fy) = (tx - x0 as f64, ty - y0 as f64);
     let b = f * res * res + y0 * res + x0;
@@ -79,7 +85,7 @@ pub fn footprint_dt(d: DVec3, res: usize) -> (DVec3, DVec3) {
     let (ax, eu, ev) = (face_axis(f), face_eu(f), face_ev(f));
     let n = res as f64;
     let k = 0.5 * n / pa;
-    let inside = |c: f64| (0.0..=n - 1.0).contains(&((c + 1.0) * 0.5 * n - 0.5));
+    let inside = |c: f64| (0.0..=n - 1.0).contains(&texel_coord(c, n));
     let tu = if inside(u) { k * (eu - u * ax) } else { DVec3::ZERO };
     let tv = if inside(v) { k * (ev - v * ax) } else { DVec3::ZERO };
     (tu, tv)
