@@ -4,7 +4,7 @@ time ≤ 2.2×). Ground truth: the scene's EXR ``Depth`` pass, which is z-depth 
 
     python benchmarks/geometry.py [--scene ../shared/scenes/shiny_courtyard_256] [--iterations 7000]
                                   [--downscale 1] [--ncc-scale S] [--adapter cpu] [--init-points 100000]
-                                  [--set lambda_plane=0 ...] [--only on|off] [--materials]
+                                  [--set lambda_plane=0 ...] [--only on|off] [--materials] [--checkpoints DIR]
 
 ``--set`` overrides TrainConfig fields of the geometry-on run (ablations: ``lambda_dn=0``,
 ``lambda_mv=0``, ``lambda_plane=0``, ``geometry_from_iter=...`` after scaling); ``--only`` runs
@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 import gs2m
-from timing import same_scene_ms, scene_parser, timed_training
+from timing import checkpoint_for, same_scene_ms, scene_parser, timed_training
 
 
 def gt_depth(scene: Path, name: str, downscale: int) -> np.ndarray:
@@ -60,8 +60,8 @@ def depth_error(trainer: gs2m.Trainer, test: gs2m.Dataset, scene: Path, downscal
     return float(np.median(np.abs(depth_residuals(trainer, test, scene, downscale)[0])))
 
 
-def run(train, test, scene, cfg, adapter, downscale, same_scene=False):
-    trainer, times = timed_training(train, cfg, adapter)
+def run(train, test, scene, cfg, adapter, downscale, checkpoint=None, same_scene=False):
+    trainer, times = timed_training(train, cfg, adapter, checkpoint)
     if same_scene:
         on, off, ratio = same_scene_ms(trainer, train, cfg, adapter, geometry=False)
         print(f"same scene ({trainer.num_gaussians} Gaussians), ms per step: on {on:.1f}, off {off:.1f} ({ratio:.2f}×)")
@@ -94,9 +94,11 @@ def main() -> None:
         print(f"geometry-on overrides: {overrides}")
     res = {}
     if a.only != "off":
-        res["geometry_on"] = run(train, test, a.scene, cfg_on, a.adapter, a.downscale, same_scene=True)
+        res["geometry_on"] = run(train, test, a.scene, cfg_on, a.adapter, a.downscale, checkpoint_for(a, "on"),
+                                 same_scene=True)
     if a.only != "on":
-        res["geometry_off"] = run(train, test, a.scene, dataclasses.replace(base, geometry=False), a.adapter, a.downscale)
+        res["geometry_off"] = run(train, test, a.scene, dataclasses.replace(base, geometry=False), a.adapter,
+                                  a.downscale, checkpoint_for(a, "off"))
     print(json.dumps({k: {"median_depth_error": v[0], "ms_per_it": v[1], "gaussians": v[2]} for k, v in res.items()},
                      indent=1))
     if len(res) == 2:

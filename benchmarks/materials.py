@@ -5,7 +5,7 @@ Chamfer with materials, full iteration ≤ 1.6× a w/o-BRDF one).
 
     python benchmarks/materials.py [--scene ../shared/scenes/shiny_courtyard_256] [--iterations 7000]
                                    [--downscale 1] [--ncc-scale S] [--init-points 100000] [--adapter cpu]
-                                   [--lambda-ref 0.7] [--only full|"w/o BRDF"]
+                                   [--lambda-ref 0.7] [--only full|"w/o BRDF"] [--checkpoints DIR]
 
 The objects are the connected components of ``gt_mesh.ply`` (the sphere is the roundest); a
 Gaussian belongs to the object whose surface is nearest, within 2 % of the scene's size, and the
@@ -24,7 +24,7 @@ from scipy.spatial import cKDTree
 
 import gs2m
 from geometry import depth_residuals
-from timing import scene_parser, timed_training
+from timing import checkpoint_for, scene_parser, timed_training
 
 
 # λ_ref of the full model here. GS-2M picks it per scene (its Shiny runs: 0.1–0.5; TrainConfig's
@@ -44,7 +44,22 @@ def read_splats(path: Path) -> dict[str, np.ndarray]:
     return {n: table[:, i] for i, n in enumerate(names)}
 
 
-def objects(gt: trimesh.Trimesh) -> dict[str, trimesh.Trimesh]:
+@dataclasses.dataclass
+class Objects:
+    """The scene's objects by name, and what assigns points to them: a KD-tree of samples of each
+    surface and the radius (2 % of the scene's size) within which a point belongs to the nearest."""
+
+    meshes: dict[str, trimesh.Trimesh]
+    radius: float
+    trees: list[cKDTree]
+
+    def owners(self, points: np.ndarray) -> np.ndarray:
+        """Per point, the index of the object whose surface is nearest (within the radius), else −1."""
+        d = np.stack([tree.query(points)[0] for tree in self.trees], 1)
+        return np.where(d.min(1) < self.radius, d.argmin(1), -1)
+
+
+def objects(gt: trimesh.Trimesh) -> Objects:
     """The scene's three objects: the roundest component is the sphere, the most box-like the cube."""
     parts = sorted(gt.split(only_watertight=False), key=lambda m: -len(m.faces))[:3]
 
@@ -58,26 +73,21 @@ def objects(gt: trimesh.Trimesh) -> dict[str, trimesh.Trimesh]:
     sphere = min(parts, key=sphericity)
     rest = [p for p in parts if p is not sphere]
     cube = max(rest, key=boxiness)
-    return {"sphere": sphere, "cube": cube, "suzanne": next(p for p in rest if p is not cube)}
+    meshes = {"sphere": sphere, "cube": cube, "suzanne": next(p for p in rest if p is not cube)}
+    trees = [cKDTree(trimesh.sample.sample_surface(m, 20_000, seed=0)[0]) for m in meshes.values()]
+    return Objects(meshes, 0.02 * float(np.linalg.norm(gt.bounds[1] - gt.bounds[0])), trees)
 
 
-def owners(points: np.ndarray, objs: dict[str, trimesh.Trimesh], radius: float) -> np.ndarray:
-    """Per point, the index of the object whose surface is nearest (within ``radius``), else −1."""
-    d = np.stack([cKDTree(trimesh.sample.sample_surface(m, 20_000, seed=0)[0]).query(points)[0]
-                  for m in objs.values()], 1)
-    return np.where(d.min(1) < radius, d.argmin(1), -1)
-
-
-def per_object_roughness(trainer: gs2m.Trainer, objs: dict[str, trimesh.Trimesh], radius: float) -> dict[str, float]:
+def per_object_roughness(trainer: gs2m.Trainer, objs: Objects) -> dict[str, float]:
     with tempfile.TemporaryDirectory() as tmp:
         trainer.export_splats(Path(tmp) / "s.ply")
         s = read_splats(Path(tmp) / "s.ply")
     xyz = np.stack([s["x"], s["y"], s["z"]], 1)
     opacity = 1 / (1 + np.exp(-s["opacity"]))
     rough = 1 / (1 + np.exp(-s["roughness"]))
-    owner = owners(xyz, objs, radius)
+    owner = objs.owners(xyz)
     out = {}
-    for k, name in enumerate(objs):
+    for k, name in enumerate(objs.meshes):
         sel = (owner == k) & (opacity > 0.2)
         if not sel.any():
             out[name] = float("nan")
@@ -89,14 +99,14 @@ def per_object_roughness(trainer: gs2m.Trainer, objs: dict[str, trimesh.Trimesh]
 
 
 def per_object_depth(trainer: gs2m.Trainer, test: gs2m.Dataset, scene: Path, downscale: int,
-                     objs: dict[str, trimesh.Trimesh], radius: float) -> dict[str, tuple[float, float]]:
+                     objs: Objects) -> dict[str, tuple[float, float]]:
     """Per object: the median absolute and the median signed depth error on the test views (signed
     > 0: the learned surface lies behind the true one, as where a mirror's reflections are fitted
     by Gaussians inside it). A pixel belongs to the object whose surface its true point is on."""
     residuals, points = depth_residuals(trainer, test, scene, downscale)
-    owner = owners(points, objs, radius)
+    owner = objs.owners(points)
     return {name: (float(np.median(np.abs(residuals[owner == k]))), float(np.median(residuals[owner == k])))
-            for k, name in enumerate(objs) if (owner == k).any()}
+            for k, name in enumerate(objs.meshes) if (owner == k).any()}
 
 
 def sphere_chamfer(trainer: gs2m.Trainer, sphere: trimesh.Trimesh) -> float:
@@ -122,9 +132,7 @@ def main() -> None:
     a = p.parse_args()
     data = gs2m.load_dataset(a.scene, split="train", downscale=a.downscale, ncc_scale=a.ncc_scale)
     test = gs2m.load_dataset(a.scene, split="test", downscale=a.downscale)
-    gt = trimesh.load(a.scene / "gt_mesh.ply", process=False)
-    objs = objects(gt)
-    radius = 0.02 * float(np.linalg.norm(gt.bounds[1] - gt.bounds[0]))
+    objs = objects(trimesh.load(a.scene / "gt_mesh.ply", process=False))
     base = gs2m.TrainConfig(init_points=a.init_points, lambda_ref=a.lambda_ref).scaled(a.iterations)
     stage = base.material_from_iter
     print(f"{a.scene.name} at {data.cameras[0].width}×{data.cameras[0].height}, {a.iterations} iterations "
@@ -133,12 +141,13 @@ def main() -> None:
     for name, materials in (("w/o BRDF", False), ("full", True)):
         if a.only not in (None, name):
             continue
-        trainer, times = timed_training(data, dataclasses.replace(base, materials=materials), a.adapter)
+        trainer, times = timed_training(data, dataclasses.replace(base, materials=materials), a.adapter,
+                                        checkpoint_for(a, name))
         late = 1e3 * float(np.median(times[stage:])) if len(times) > stage else float("nan")
-        rough = per_object_roughness(trainer, objs, radius) if materials else {}
-        rows[name] = (late, rough, sphere_chamfer(trainer, objs["sphere"]), trainer.num_gaussians)
+        rough = per_object_roughness(trainer, objs) if materials else {}
+        rows[name] = (late, rough, sphere_chamfer(trainer, objs.meshes["sphere"]), trainer.num_gaussians)
         r = ", ".join(f"{k} {v:.3f}" for k, v in rough.items())
-        depth = per_object_depth(trainer, test, a.scene, a.downscale, objs, radius)
+        depth = per_object_depth(trainer, test, a.scene, a.downscale, objs)
         d = ", ".join(f"{k} {abs_e:.4f} ({e:+.4f})" for k, (abs_e, e) in depth.items())
         print(f"{name:9s}: {late:8.1f} ms/it after {stage}, {trainer.num_gaussians} Gaussians, "
               f"sphere Chamfer {rows[name][2]:.4f}" + (f", roughness {r}" if r else "")

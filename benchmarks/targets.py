@@ -4,7 +4,7 @@ a device whose time is short).
 
     python benchmarks/targets.py [--scene ../shared/scenes/shiny_courtyard_256] [--iterations 7000]
                                  [--downscale 1] [--ncc-scale S] [--init-points 100000] [--adapter A]
-                                 [--lambda-ref 0.7]
+                                 [--lambda-ref 0.7] [--checkpoints DIR]
 
 Runs (GS-2M's schedule compressed to --iterations):
 - "w/o BRDF": geometric terms on, materials off: train.py's run, geometry.py's "on" side and
@@ -17,8 +17,10 @@ Prints, per run: PSNR on the train and test views, the median depth error on the
 Gaussians, the median ms per iteration of the run's second half (and the first run's host peak RSS);
 the sphere Chamfer (w/o BRDF and full) and the per-object roughness (full); the per-stage split of
 20 profiled w/o-BRDF and full steps; and the issues' ratios, each against its target (the time
-ratios from the runs' medians and from steps resumed from one trained scene). Needs OpenEXR, trimesh
-and scipy (benchmark only). Not a test.
+ratios from the runs' medians and from steps resumed from one trained scene). ``--checkpoints DIR``
+checkpoints each run every 250 iterations and continues it when the same command runs again (three
+256² runs take about 6 hours on two CPU cores). Needs OpenEXR, trimesh and scipy (benchmark only).
+Not a test.
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ import trimesh
 import gs2m
 from geometry import depth_error
 from materials import LAMBDA_REF, objects, per_object_depth, per_object_roughness, sphere_chamfer
-from timing import commit, resumed_steps, same_scene_ms, scene_parser, stage_table, timed_training
+from timing import checkpoint_for, commit, resumed_steps, same_scene_ms, scene_parser, stage_table, timed_training
 from train import psnr
 
 
@@ -46,9 +48,7 @@ def main() -> None:
     a = p.parse_args()
     train = gs2m.load_dataset(a.scene, split="train", downscale=a.downscale, ncc_scale=a.ncc_scale)
     test = gs2m.load_dataset(a.scene, split="test", downscale=a.downscale)
-    gt = trimesh.load(a.scene / "gt_mesh.ply", process=False)
-    objs = objects(gt)
-    radius = 0.02 * float(np.linalg.norm(gt.bounds[1] - gt.bounds[0]))
+    objs = objects(trimesh.load(a.scene / "gt_mesh.ply", process=False))
     info = gs2m.adapter_info(a.adapter)
     print(f"gs2m targets — {a.scene.name} at {train.cameras[0].width}×{train.cameras[0].height}, {a.iterations} "
           f"iterations, adapter {info['name']} ({info['backend']}), commit {commit()}", flush=True)
@@ -58,18 +58,18 @@ def main() -> None:
             "full": base}
     rows: dict[str, dict[str, float]] = {}
     for name, cfg in runs.items():
-        trainer, times = timed_training(train, cfg, a.adapter)
+        trainer, times = timed_training(train, cfg, a.adapter, checkpoint_for(a, name))
         row = {"psnr_train": psnr(trainer, train), "psnr_test": psnr(trainer, test),
                "depth_error": depth_error(trainer, test, a.scene, a.downscale), "gaussians": trainer.num_gaussians,
                "ms_per_it": 1e3 * float(np.median(times[len(times) // 2:]))}
         if not rows:  # later runs' peaks would include the mesh extractions before them
             row["peak_rss_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-        for k, (abs_e, e) in per_object_depth(trainer, test, a.scene, a.downscale, objs, radius).items():
+        for k, (abs_e, e) in per_object_depth(trainer, test, a.scene, a.downscale, objs).items():
             row[f"depth_{k}"], row[f"depth_signed_{k}"] = abs_e, e
         if name != "RGB only":
-            row["sphere_chamfer"] = sphere_chamfer(trainer, objs["sphere"])
+            row["sphere_chamfer"] = sphere_chamfer(trainer, objs.meshes["sphere"])
         if name == "full":
-            row.update({f"roughness_{k}": v for k, v in per_object_roughness(trainer, objs, radius).items()})
+            row.update({f"roughness_{k}": v for k, v in per_object_roughness(trainer, objs).items()})
         if name in SAME_SCENE:
             row["same_scene_ratio"] = same_scene_ms(trainer, train, cfg, a.adapter, **SAME_SCENE[name])[2]
             _, per_stage = resumed_steps(trainer, train, cfg, a.adapter, profile=True)

@@ -5,6 +5,10 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
+import json
+import os
+import re
 import subprocess
 import tempfile
 import time
@@ -34,7 +38,22 @@ def scene_parser(doc: str | None) -> argparse.ArgumentParser:
     p.add_argument("--ncc-scale", type=int, default=None, help="NCC gray images' scale (default: load_dataset's)")
     p.add_argument("--init-points", type=int, default=100_000)
     p.add_argument("--adapter", default=None)
+    p.add_argument("--checkpoints", type=Path, default=None,
+                   help="folder where each run checkpoints every 250 iterations and continues from (a run longer "
+                        "than a session; re-run the same command)")
     return p
+
+
+def checkpoint_for(args: argparse.Namespace, run: str) -> Path | None:
+    """Where ``--checkpoints`` keeps the run named ``run`` of these arguments (None without it);
+    the name carries a digest of the arguments, so a changed command starts afresh. The adapter and
+    ``--only`` are left out: a run may continue on another device, or in a run of both sides."""
+    if args.checkpoints is None:
+        return None
+    same = {k: str(v) for k, v in vars(args).items() if k not in ("checkpoints", "adapter", "only")}
+    digest = hashlib.sha1(json.dumps(same, sort_keys=True).encode()).hexdigest()[:10]
+    args.checkpoints.mkdir(parents=True, exist_ok=True)
+    return args.checkpoints / f"{re.sub(r'[^a-z0-9]+', '-', run.lower()).strip('-')}-{digest}.ckpt"
 
 
 # Kernel name prefixes of each stage of a step (Trainer.last_profile labels), first match wins.
@@ -82,14 +101,28 @@ def stage_table(per_step: list[dict[str, float]]) -> str:
     return "\n".join(lines)
 
 
-def timed_training(data: gs2m.Dataset, cfg: gs2m.TrainConfig, adapter: str | None) -> tuple[gs2m.Trainer, list[float]]:
-    """Trains ``cfg.iterations`` iterations; returns the trainer and each iteration's seconds."""
-    trainer = gs2m.Trainer(data, cfg, adapter=adapter)
-    times = []
+def timed_training(data: gs2m.Dataset, cfg: gs2m.TrainConfig, adapter: str | None,
+                   checkpoint: Path | None = None, every: int = 250) -> tuple[gs2m.Trainer, list[float]]:
+    """Trains ``cfg.iterations`` iterations; returns the trainer and each iteration's seconds. With
+    ``checkpoint``, saves the state and the times there every ``every`` iterations and at the end,
+    and continues from them when they exist (resuming is bit-identical)."""
+    times_path = None if checkpoint is None else checkpoint.with_suffix(".times.npy")
+    if checkpoint is not None and checkpoint.exists():
+        trainer = gs2m.Trainer.resume(checkpoint, data, cfg, adapter=adapter)
+        times = np.load(times_path).tolist()[: trainer.iteration]
+    else:
+        trainer, times = gs2m.Trainer(data, cfg, adapter=adapter), []
     while trainer.iteration < cfg.iterations:
         t0 = time.perf_counter()
         trainer.step()
         times.append(time.perf_counter() - t0)
+        if checkpoint is not None and (trainer.iteration % every == 0 or trainer.iteration == cfg.iterations):
+            # Times first: a crash between the two leaves times ahead of the checkpoint, which resuming trims.
+            tmp = times_path.with_name(times_path.name + ".tmp")
+            with open(tmp, "wb") as f:
+                np.save(f, np.array(times))
+            os.replace(tmp, times_path)
+            trainer.save_checkpoint(checkpoint)
     return trainer, times
 
 
