@@ -5,9 +5,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import hashlib
 import json
-import os
 import re
 import subprocess
 import tempfile
@@ -17,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 import gs2m
+from gs2m.workdir import fingerprint, write_atomic
 
 def commit() -> str:
     """The checkout's short commit hash, or "unknown" (a copy without git or .git)."""
@@ -50,8 +49,7 @@ def checkpoint_for(args: argparse.Namespace, run: str) -> Path | None:
     ``--only`` are left out: a run may continue on another device, or in a run of both sides."""
     if args.checkpoints is None:
         return None
-    same = {k: str(v) for k, v in vars(args).items() if k not in ("checkpoints", "adapter", "only")}
-    digest = hashlib.sha1(json.dumps(same, sort_keys=True).encode()).hexdigest()[:10]
+    digest = fingerprint({k: v for k, v in vars(args).items() if k not in ("checkpoints", "adapter", "only")})
     args.checkpoints.mkdir(parents=True, exist_ok=True)
     return args.checkpoints / f"{re.sub(r'[^a-z0-9]+', '-', run.lower()).strip('-')}-{digest}.ckpt"
 
@@ -106,10 +104,10 @@ def timed_training(data: gs2m.Dataset, cfg: gs2m.TrainConfig, adapter: str | Non
     """Trains ``cfg.iterations`` iterations; returns the trainer and each iteration's seconds. With
     ``checkpoint``, saves the state and the times there every ``every`` iterations and at the end,
     and continues from them when they exist (resuming is bit-identical)."""
-    times_path = None if checkpoint is None else checkpoint.with_suffix(".times.npy")
+    times_path = None if checkpoint is None else checkpoint.with_suffix(".times.json")
     if checkpoint is not None and checkpoint.exists():
         trainer = gs2m.Trainer.resume(checkpoint, data, cfg, adapter=adapter)
-        times = np.load(times_path).tolist()[: trainer.iteration]
+        times = json.loads(times_path.read_text())[: trainer.iteration]
     else:
         trainer, times = gs2m.Trainer(data, cfg, adapter=adapter), []
     while trainer.iteration < cfg.iterations:
@@ -118,10 +116,7 @@ def timed_training(data: gs2m.Dataset, cfg: gs2m.TrainConfig, adapter: str | Non
         times.append(time.perf_counter() - t0)
         if checkpoint is not None and (trainer.iteration % every == 0 or trainer.iteration == cfg.iterations):
             # Times first: a crash between the two leaves times ahead of the checkpoint, which resuming trims.
-            tmp = times_path.with_name(times_path.name + ".tmp")
-            with open(tmp, "wb") as f:
-                np.save(f, np.array(times))
-            os.replace(tmp, times_path)
+            write_atomic(times_path, json.dumps(times))
             trainer.save_checkpoint(checkpoint)
     return trainer, times
 
