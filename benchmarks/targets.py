@@ -26,12 +26,12 @@ Not a test.
 from __future__ import annotations
 
 import dataclasses
-import resource
 
 import numpy as np
 import trimesh
 
 import gs2m
+from gs2m.memory import peak_rss_mib
 from geometry import depth_error
 from materials import LAMBDA_REF, objects, per_object_depth, per_object_roughness, sphere_chamfer
 from timing import checkpoint_for, commit, resumed_steps, same_scene_ms, scene_parser, stage_table, timed_training
@@ -63,7 +63,7 @@ def main() -> None:
                "depth_error": depth_error(trainer, test, a.scene, a.downscale), "gaussians": trainer.num_gaussians,
                "ms_per_it": 1e3 * float(np.median(times[len(times) // 2:]))}
         if not rows:  # later runs' peaks would include the mesh extractions before them
-            row["peak_rss_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+            row["peak_rss_mib"] = peak_rss_mib()
         for k, (abs_e, e) in per_object_depth(trainer, test, a.scene, a.downscale, objs).items():
             row[f"depth_{k}"], row[f"depth_signed_{k}"] = abs_e, e
         if name != "RGB only":

@@ -10,12 +10,12 @@ The schedule is GS-2M's compressed to --iterations (TrainConfig.scaled). Not a t
 
 from __future__ import annotations
 
-import resource
 import time
 
 import numpy as np
 
 import gs2m
+from gs2m.memory import peak_rss_mib
 import gs2m.metrics
 from timing import commit, scene_parser, stage_table, stages
 
@@ -55,7 +55,7 @@ def main() -> None:
                   f"{1e3 * np.median(times[-50:]):7.1f} ms/it")
     wall = time.perf_counter() - start
     ms = 1e3 * np.array(times)
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    peak = peak_rss_mib()
     print(f"iterations {cfg.iterations}, wall {wall:.1f} s; ms/it median {np.median(ms):.1f}, p10 {np.percentile(ms, 10):.1f}, "
           f"p90 {np.percentile(ms, 90):.1f} (densification iterations included)")
     print("iteration time (median, per stage; GPU pass time, the host's share is the rest)")

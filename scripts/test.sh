@@ -14,7 +14,6 @@ if ! ls /usr/share/vulkan/icd.d/lvp_icd.*.json >/dev/null 2>&1; then
     DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq mesa-vulkan-drivers libvulkan1 >/dev/null
 fi
 export GS2M_ADAPTER="${GS2M_ADAPTER:-cpu}"
-export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-/tmp}"
 
 # 2. Python: a virtualenv with the test tools and gs2m itself (built by maturin, release).
 if [ -z "${VIRTUAL_ENV:-}" ]; then

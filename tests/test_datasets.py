@@ -324,6 +324,7 @@ def test_camera_scaled_keeps_pixel_centres() -> None:
         (np.diag([1.0, 1.0, -1.0]), None, "not a rotation"),
         (np.full((3, 3), np.nan), None, "NaN"),
         (np.eye(3), np.diag([-1.0, 1.0, 1.0]), "focal"),
+        (np.eye(3), np.array([[100.0, 0, 100.0], [0, 100.0, 32.0], [0, 0, 1]]), "principal point .* outside"),
     ],
 )
 def test_camera_validation(R: np.ndarray, K: np.ndarray | None, match: str) -> None:
@@ -382,8 +383,10 @@ def test_nerf_bad_matrix(tmp_path: Path, bad: str) -> None:
     matrix = np.eye(4) * (np.nan if bad == "nan" else 2.0)
     matrix[3, 3] = 1.0
     _nerf_file(tmp_path, [{"file_path": "a", "transform_matrix": matrix.tolist()}])
-    with pytest.raises(InputError, match=r"transforms_train\.json frame 0"):
+    with pytest.raises(InputError, match=r"transforms_train\.json frame 0") as info:
         load_dataset(tmp_path, read_image=read_png)
+    if bad == "nan":  # the cause is the value, not the shape
+        assert "not finite" in str(info.value) and "shape" not in str(info.value)
 
 
 def test_mixed_image_sizes(tmp_path: Path) -> None:
@@ -420,6 +423,35 @@ def test_colmap_size_mismatch(tmp_path: Path) -> None:
     root = _colmap_workspace(tmp_path, _truth()[:3])
     with pytest.raises(InputError, match=r"r_000\.png: image is 128x128"):
         load_dataset(root, read_image=_fake_reader({"r_000.png": (128, 128)}))
+
+
+@needs_scene
+@pytest.mark.parametrize("name", ["cameras.bin", "images.bin", "points3D.bin"])
+def test_a_truncated_binary_model_is_refused(tmp_path: Path, name: str) -> None:
+    """pycolmap reads a binary file cut short without complaint (cameras come back with cx, cy = f), or
+    allocates gigabytes when the cut falls in a count: the loader walks each file first and names it."""
+    import pycolmap
+
+    root = _colmap_workspace(tmp_path, _truth()[:3])
+    sparse = root / "sparse" / "0"
+    pycolmap.Reconstruction(str(sparse)).write_binary(str(sparse))
+    for text in sparse.glob("*.txt"):
+        text.unlink()
+    assert len(load_dataset(root, read_image=_fake_reader()).cameras) == 3  # intact, it loads
+    path = sparse / name
+    path.write_bytes(path.read_bytes()[:-12])
+    with pytest.raises(InputError, match=rf"{name}: the file is \d+ bytes and does not hold what it declares"):
+        load_dataset(root, read_image=_fake_reader())
+
+
+@needs_scene
+def test_implausible_colmap_intrinsics_are_refused(tmp_path: Path) -> None:
+    """A focal length of 1000 image widths (COLMAP's own plausibility test) names cameras.txt."""
+    root = _colmap_workspace(tmp_path, _truth()[:3])
+    cameras = root / "sparse" / "0" / "cameras.txt"
+    cameras.write_text("1 PINHOLE 256 256 256000 256000 128 128\n")
+    with pytest.raises(InputError, match=r"cameras\.txt: camera 1 \(PINHOLE 256x256.*implausible intrinsics"):
+        load_dataset(root, read_image=_fake_reader())
 
 
 @needs_scene

@@ -8,7 +8,11 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import re
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -35,11 +39,15 @@ CHAMFER_BOUND = 0.35
 
 @pytest.fixture(scope="module")
 def e2e(tmp_path_factory):
-    """One CLI run of the cut-down sample; returns (tmp dir, exit code)."""
+    """One run of the cut-down sample as a user starts it: the `gs2m` command in a process of its own
+    on a headless machine (no XDG_RUNTIME_DIR), its console kept. Returns (tmp dir, exit code)."""
     tmp = tmp_path_factory.mktemp("e2e")
-    code = main(["reconstruct", str(SAMPLE), "--out", str(tmp / "mesh.ply"), *FAST,
-                 "--log-json", str(tmp / "log.jsonl")])
-    return tmp, code
+    env = {k: v for k, v in os.environ.items() if k != "XDG_RUNTIME_DIR"}
+    args = ["reconstruct", str(SAMPLE), "--out", str(tmp / "mesh.ply"), *FAST[:-1], "--log-json", str(tmp / "log.jsonl")]
+    done = subprocess.run([sys.executable, "-m", "gs2m.cli", *args], env=env, capture_output=True, text=True,
+                          timeout=900)
+    (tmp / "console.txt").write_text(done.stdout + done.stderr)
+    return tmp, done.returncode
 
 
 def test_sample_is_small_photos_only():
@@ -77,6 +85,32 @@ def test_end_to_end_mesh_outputs_and_report(e2e):
     last = [e for e in events if e["event"] == "progress" and e["iteration"] == 30]
     assert len(last) == 1 and 5.0 < last[0]["psnr"] < 60.0, last  # the training bar's running PSNR
     assert events[-1]["event"] == "summary"
+
+
+def test_the_console_shows_gs2m_and_no_library_noise(e2e):
+    """No line says "error" on a successful run (the Vulkan loader's XDG_RUNTIME_DIR complaint) and
+    no COLMAP glog line reaches the console: they are in sfm/colmap.log."""
+    tmp, code = e2e
+    console = (tmp / "console.txt").read_text()
+    assert code == 0, console
+    glog = re.compile(r"^[IWEF]\d{8} \d\d:\d\d:\d\d", re.M)
+    assert not re.search(r"error", console, re.I), console
+    assert not glog.search(console), console
+    assert "gs2m: done in" in console and "train-view PSNR" in console
+    log = (tmp / "mesh_gs2m" / "sfm" / "colmap.log").read_text()
+    assert len(glog.findall(log)) > 50 and "Feature extraction" in log
+
+
+def test_sfm_is_repeatable_with_the_same_seed(e2e, tmp_path):
+    """A second structure from motion of the sample, seed 0 as in the e2e run: the same model, bit for bit."""
+    from gs2m.sfm import run
+
+    tmp, code = e2e
+    assert code == 0
+    again = run(SAMPLE, tmp_path / "sfm", quiet=True, seed=0)
+    first = tmp / "mesh_gs2m" / "sfm" / "undistorted" / "sparse"
+    for name in ("cameras.bin", "images.bin", "points3D.bin"):
+        assert (again.model_path / "sparse" / name).read_bytes() == (first / name).read_bytes(), name
 
 
 @pytest.mark.skipif(SCENE is None, reason="shared/scenes/ground_checker_256 not found")
@@ -195,7 +229,9 @@ def test_ctrl_c_checkpoints_then_resume_finishes(e2e, tmp_path, monkeypatch, cap
     assert json.loads((wd / "report.json").read_text())["status"] == "interrupted"
     monkeypatch.setattr(gs2m.Trainer, "step", real_step)
     result = gs2m.reconstruct(SAMPLE, tmp_path / "m.ply", workdir=str(wd), preset="fast", iterations=10,
-                              resolution=64, quiet=True, resume=True)
+                              resolution=64, resume=True)
+    bar = capsys.readouterr().err
+    assert "psnr=" in bar and "psnr=nan" not in bar  # the resumed bar measures at once
     assert result.trainer.iteration == 10 and (tmp_path / "m.ply").is_file()
     assert {s["name"]: s["note"] for s in result.report["stages"]}["train"] == "resumed at iteration 5"
     assert isinstance(result, gs2m.Result) and len(result.cameras) == 24 and len(result.mesh.faces) > 0
@@ -218,6 +254,55 @@ def test_nan_loss_stops_with_a_pointer_to_resume(e2e, tmp_path, monkeypatch, cap
     assert code == 2 and "loss became NaN" in err and "--resume" in err and "iteration 4" in err
     assert not (tmp_path / "m.ply").exists()
     assert json.loads((wd / "report.json").read_text())["status"] == "failed"
+
+
+@pytest.mark.parametrize("error, code, needle", [
+    (gs2m.DeviceLostError("the GPU device was lost (driver reset)"), 5, "--resume"),
+    (gs2m.GpuError("shader validation failed"), 1, "internal error"),
+    (RuntimeError("an unexpected failure"), 1, "please report it"),
+])
+def test_device_loss_and_internal_errors_have_their_own_exit_codes(e2e, tmp_path, monkeypatch, capsys, error, code,
+                                                                   needle):
+    """Exit 2 means bad input (``--help``); a lost device and a bug in gs2m say what they are."""
+    wd = _copy_sfm(e2e, tmp_path / "wd")
+
+    def failing(self):
+        raise error
+
+    monkeypatch.setattr(gs2m.Trainer, "step", failing)
+    assert main(["reconstruct", str(SAMPLE), "--out", str(tmp_path / "m.ply"), "--workdir", str(wd), "--preset", "fast",
+                 "--iterations", "4", "--resolution", "64", "--quiet"]) == code
+    err = capsys.readouterr().err
+    assert str(error) in err and needle in err
+
+
+def test_help_lists_every_exit_code(capsys):
+    from gs2m.cli import Exit
+
+    with pytest.raises(SystemExit):
+        main(["reconstruct", "--help"])
+    help_text = " ".join(capsys.readouterr().out.split())
+    for member in Exit:
+        assert f"{member.value} " in help_text.split("Exit codes:")[1], member
+
+
+def test_import_does_not_need_posix_modules():
+    """``import gs2m`` on Windows: no POSIX-only module (``resource``, ``fcntl``) at import time."""
+    code = "import sys; sys.modules['resource'] = sys.modules['fcntl'] = None; import gs2m, gs2m.cli; print('ok')"
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0 and done.stdout.strip() == "ok", done.stderr
+
+
+def test_a_truncated_cameras_bin_is_refused(e2e, tmp_path, capsys):
+    """The SfM workspace with its cameras.bin cut inside the parameters: exit 2 naming the file, nothing trained."""
+    tmp, code = e2e
+    assert code == 0
+    ws = tmp_path / "ws"
+    shutil.copytree(tmp / "mesh_gs2m" / "sfm" / "undistorted", ws)
+    cameras = ws / "sparse" / "cameras.bin"
+    cameras.write_bytes(cameras.read_bytes()[:-16])
+    _fails(capsys, [str(ws), "--out", str(tmp_path / "m.ply"), *FAST], 2, "cameras.bin", "truncated")
+    _no_output(tmp_path)
 
 
 # --------------------------------------------------------------------------- bad input

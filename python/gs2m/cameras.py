@@ -46,8 +46,9 @@ class Camera:
 
         Raises:
             InputError: wrong shapes, non-finite values, non-positive focal
-                length or image size, or a rotation that is not orthonormal
-                with determinant +1 (within 1e-4).
+                length or image size, a principal point outside the image, or
+                a rotation that is not orthonormal with determinant +1 (within
+                1e-4).
         """
         self.K = np.array(self.K, dtype=np.float64)
         self.viewmat = np.array(self.viewmat, dtype=np.float64)
@@ -98,10 +99,15 @@ class Camera:
             InputError: as in the constructor.
         """
         c2w = np.asarray(c2w, dtype=np.float64)
-        if c2w.shape not in ((4, 4), (3, 4)) or not np.all(np.isfinite(c2w)):
+        if c2w.shape not in ((4, 4), (3, 4)):
             raise InputError(
-                f"camera {name!r}: camera-to-world matrix must be finite 3x4 or 4x4, "
-                f"got shape {c2w.shape}; fix the pose in the input file"
+                f"camera {name!r}: camera-to-world matrix must be 3x4 or 4x4, got shape "
+                f"{c2w.shape}; fix the pose in the input file"
+            )
+        if not np.all(np.isfinite(c2w)):
+            raise InputError(
+                f"camera {name!r}: the camera-to-world matrix has values that are not finite "
+                f"(NaN or inf at {np.argwhere(~np.isfinite(c2w)).tolist()}); fix the pose in the input file"
             )
         rot = c2w[:3, :3]
         return cls.from_rt(K, rot.T, -rot.T @ c2w[:3, 3], width, height, name)
@@ -189,6 +195,12 @@ class Camera:
             raise InputError(
                 f"{where}: focal lengths must be positive, got fx={self.K[0, 0]}, "
                 f"fy={self.K[1, 1]}; check the intrinsics in the input file"
+            )
+        cx, cy = self.K[0, 2], self.K[1, 2]
+        if not (0.0 <= cx <= self.width and 0.0 <= cy <= self.height):
+            raise InputError(
+                f"{where}: the principal point ({cx:g}, {cy:g}) lies outside the {self.width}x{self.height} "
+                "image; the intrinsics are corrupt or belong to another image size"
             )
         if not np.allclose(self.K[2], [0.0, 0.0, 1.0], atol=1e-9) or abs(self.K[1, 0]) > 1e-9:
             raise InputError(f"{where}: K must be upper triangular with K[2] = (0, 0, 1)")

@@ -4,14 +4,46 @@ from __future__ import annotations
 
 import argparse
 import sys
+from enum import IntEnum
 from typing import Optional, Sequence
 
-from .errors import AdapterError, GpuMemoryError, InputError, SfmError
+from .errors import AdapterError, DeviceLostError, InputError
 
-__all__ = ["main"]
+__all__ = ["main", "build_parser", "Exit"]
 
-#: Exit codes of ``gs2m reconstruct``.
-EXIT_INPUT, EXIT_ADAPTER, EXIT_MEMORY, EXIT_INTERRUPTED, EXIT_OTHER = 2, 3, 4, 130, 1
+
+class Exit(IntEnum):
+    """Exit codes of every ``gs2m`` command (scripts and ``gs2m batch`` branch on them)."""
+
+    DONE = 0
+    INTERNAL = 1  #: a bug in gs2m: please report it with the work directory's report.json
+    INPUT = 2  #: bad input: the message names the file or option and the fix
+    ADAPTER = 3  #: no GPU adapter
+    MEMORY = 4  #: out of (GPU) memory: the message names the option to lower
+    DEVICE_LOST = 5  #: the GPU device was lost (driver reset or hang): re-run with --resume
+    INTERRUPTED = 130  #: Ctrl-C: re-run with --resume
+
+
+_EXIT_HELP = ("Exit codes: 0 done, 1 internal error (a bug), 2 bad input, 3 no GPU adapter, 4 out of memory, "
+              "5 GPU device lost, 130 interrupted.")
+
+
+def _exit_code(err: BaseException) -> tuple[Exit, str]:
+    """The exit code of a failure and the line that tells the user about it."""
+    if isinstance(err, KeyboardInterrupt):
+        return Exit.INTERRUPTED, ("gs2m: interrupted; the checkpoint (if training had started) is in the work "
+                                  "directory; re-run the same command with --resume to continue")
+    if isinstance(err, InputError):  # SfmError included
+        return Exit.INPUT, f"gs2m: error: {err}"
+    if isinstance(err, AdapterError):
+        return Exit.ADAPTER, f"gs2m: error: {err}"
+    if isinstance(err, MemoryError):  # GpuMemoryError included
+        return Exit.MEMORY, f"gs2m: error: out of memory: {err}"
+    if isinstance(err, DeviceLostError):
+        return Exit.DEVICE_LOST, (f"gs2m: error: {err}. The last checkpoint is in the work directory: re-run the "
+                                  "same command with --resume")
+    return Exit.INTERNAL, (f"gs2m: internal error: {type(err).__name__}: {err}. This is a bug in gs2m; please "
+                           "report it with the command and the work directory's report.json")
 
 
 def _devices(args: argparse.Namespace) -> int:
@@ -24,7 +56,7 @@ def _devices(args: argparse.Namespace) -> int:
             "apt-get install mesa-vulkan-drivers libvulkan1",
             file=sys.stderr,
         )
-        return 1
+        return Exit.ADAPTER
     for a in adapters:
         print(f"{a['name']}  [{a['backend']}, {a['device_type']}]  driver: {a['driver'] or '-'}")
         if a["features_available"]:
@@ -38,23 +70,16 @@ def _evaluate(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from .mesh import evaluate
-
     from .metrics import DtuProtocol
 
     for what, path in (("mesh", args.mesh), ("--gt", args.gt)):
         if not Path(path).is_file():
-            print(f"gs2m: error: {what} file {path} does not exist; check the path", file=sys.stderr)
-            return 2
+            raise InputError(f"{what} file {path} does not exist; check the path")
     if (args.dtu_obs_mask is None) != (args.dtu_plane is None):
-        print("gs2m: error: the DTU protocol needs both --dtu-obs-mask ObsMask{scan}_10.mat and "
-              "--dtu-plane Plane{scan}.mat", file=sys.stderr)
-        return 2
+        raise InputError("the DTU protocol needs both --dtu-obs-mask ObsMask{scan}_10.mat and "
+                         "--dtu-plane Plane{scan}.mat")
     dtu = None if args.dtu_obs_mask is None else DtuProtocol(args.dtu_obs_mask, args.dtu_plane)
-    try:
-        r = evaluate(args.mesh, args.gt, threshold=args.threshold, samples=args.samples, dtu=dtu)
-    except InputError as e:
-        print(f"gs2m: error: {e}", file=sys.stderr)
-        return 2
+    r = evaluate(args.mesh, args.gt, threshold=args.threshold, samples=args.samples, dtu=dtu)
     keys = ["accuracy", "completeness", "chamfer", "precision", "recall", "f1", "threshold"]
     if dtu is not None:
         keys[2:3] = ["overall"]
@@ -71,27 +96,15 @@ def _reconstruct(args: argparse.Namespace) -> int:
 
     options: dict = load_config(args.config) if args.config else {}
     for key in ("preset", "input_format", "iterations", "resolution", "max_gaussians", "masks", "voxel_size",
-                "materials", "lambda_ref", "seed", "adapter", "workdir", "checkpoint_every", "matcher", "log_json"):
+                "materials", "lambda_ref", "seed", "adapter", "workdir", "checkpoint_every", "matcher", "sfm_threads",
+                "log_json"):
         value = getattr(args, key)
         if value is not None:
             options[key] = value
     options["resume"] = bool(args.resume)
     options["quiet"] = bool(args.quiet)
-    try:
-        reconstruct(args.input, args.out, **options)
-    except KeyboardInterrupt:
-        print("gs2m: interrupted; the checkpoint (if training had started) is in the work directory; "
-              "re-run the same command with --resume to continue", file=sys.stderr)
-        return EXIT_INTERRUPTED
-    except (SfmError, InputError) as e:
-        print(f"gs2m: error: {e}", file=sys.stderr)
-        return EXIT_INPUT
-    except AdapterError as e:
-        print(f"gs2m: error: {e}", file=sys.stderr)
-        return EXIT_ADAPTER
-    except (GpuMemoryError, MemoryError) as e:
-        print(f"gs2m: error: out of memory: {e}", file=sys.stderr)
-        return EXIT_MEMORY
+    options["verbose"] = bool(args.verbose)
+    reconstruct(args.input, args.out, **options)
     return 0
 
 
@@ -101,7 +114,7 @@ def _add_reconstruct(sub: "argparse._SubParsersAction[argparse.ArgumentParser]")
         help="photos (or a COLMAP / NeRF / DTU dataset) to a coloured mesh: sfm, train, extract, export",
         description="Reconstruct a triangle mesh from photos with Gaussian splatting. Stages: sfm (pycolmap) -> "
         "train -> extract (TSDF fusion) -> export. The work directory keeps every stage's output; a re-run skips "
-        "finished stages. Exit codes: 0 done, 2 bad input, 3 no GPU adapter, 4 out of memory, 130 interrupted.",
+        "finished stages. " + _EXIT_HELP,
     )
     rc.add_argument("input", help="folder of photos, COLMAP workspace, NeRF transforms folder or DTU folder")
     rc.add_argument("--out", default=None, help="the mesh (.ply) or a folder for it (default: only in the work directory)")
@@ -119,21 +132,28 @@ def _add_reconstruct(sub: "argparse._SubParsersAction[argparse.ArgumentParser]")
                     help="GS-2M materials: albedo/roughness under a learned light (default: on, except --preset fast)")
     rc.add_argument("--lambda-ref", type=float, default=None,
                     help="roughness supervision threshold: 0.9-1.1 mirror-like, 0.6-0.9 semi-glossy, >=1 diffuse (default 0.9)")
-    rc.add_argument("--seed", type=int, default=None, help="training seed (default 0)")
+    rc.add_argument("--seed", type=int, default=None,
+                    help="seed of structure from motion and training: the same seed gives the same mesh (default 0)")
     rc.add_argument("--adapter", default=None, help="auto, cpu or part of an adapter name (default: $GS2M_ADAPTER or auto)")
     rc.add_argument("--workdir", default=None, help="work directory (default: <out stem>_gs2m next to --out)")
     rc.add_argument("--resume", action="store_true", help="continue an interrupted training from its checkpoint")
     rc.add_argument("--checkpoint-every", type=int, default=None, help="iterations between checkpoints (default: a tenth)")
     rc.add_argument("--matcher", choices=("auto", "exhaustive", "sequential"), default=None, help="SfM feature matching")
+    rc.add_argument("--sfm-threads", type=int, default=None,
+                    help="threads of structure from motion: 1 (default) is repeatable run to run; 0 uses every core, "
+                         "faster on large photo sets but the poses vary slightly between runs")
     rc.add_argument("--config", default=None, help="a config.toml (flat key = value; train.<field> for TrainConfig)")
     rc.add_argument("--quiet", action="store_true", help="no progress bars, notices or summary")
+    rc.add_argument("--verbose", action="store_true",
+                    help="show COLMAP's own log on the console (default: WORKDIR/sfm/colmap.log, shown on failure)")
     rc.add_argument("--log-json", default=None, metavar="FILE", help="write JSON events (one a line) to FILE ('-': stdout)")
     rc.set_defaults(run=_reconstruct)
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
-    """Entry point of the ``gs2m`` command; returns the exit code."""
-    parser = argparse.ArgumentParser(prog="gs2m", description="Photos of an object to a mesh with materials (GS-2M).")
+def build_parser() -> argparse.ArgumentParser:
+    """The ``gs2m`` parser with every subcommand (``docs/cli.md`` is generated from it)."""
+    parser = argparse.ArgumentParser(prog="gs2m", description="Photos of an object to a mesh with materials (GS-2M).",
+                                     epilog=_EXIT_HELP)
     sub = parser.add_subparsers(dest="command", required=True)
     devices = sub.add_parser("devices", help="list the GPU adapters gs2m can use")
     devices.add_argument("--adapter", default=None, help="auto, cpu or part of an adapter name (default: $GS2M_ADAPTER or auto)")
@@ -153,12 +173,18 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ev.add_argument("--samples", type=int, default=200_000, help="points sampled on each mesh (default 200000; not used by the DTU protocol)")
     ev.set_defaults(run=_evaluate)
     _add_reconstruct(sub)
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Entry point of the ``gs2m`` command; returns the exit code."""
+    args = build_parser().parse_args(argv)
     try:
         return args.run(args)
-    except (AdapterError, ValueError, MemoryError, RuntimeError) as e:
-        print(f"gs2m: error: {e}", file=sys.stderr)
-        return 2
+    except (KeyboardInterrupt, Exception) as err:
+        code, message = _exit_code(err)
+        print(message, file=sys.stderr)
+        return code
 
 
 if __name__ == "__main__":

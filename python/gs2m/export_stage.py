@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Optional, Union
 
@@ -11,39 +10,48 @@ import numpy as np
 from .datasets import Dataset
 from .inputs import Inputs
 from .training import Trainer
-from .workdir import copy_atomic
+from .workdir import copy_atomic, write_atomic
 
 
 def _rotmat_to_qvec(R: np.ndarray) -> np.ndarray:
-    """COLMAP (w, x, y, z) quaternion of a rotation matrix."""
-    m = np.asarray(R, np.float64)
-    w = math.sqrt(max(0.0, 1 + m[0, 0] + m[1, 1] + m[2, 2])) / 2
-    x = math.copysign(math.sqrt(max(0.0, 1 + m[0, 0] - m[1, 1] - m[2, 2])) / 2, m[2, 1] - m[1, 2])
-    y = math.copysign(math.sqrt(max(0.0, 1 - m[0, 0] + m[1, 1] - m[2, 2])) / 2, m[0, 2] - m[2, 0])
-    z = math.copysign(math.sqrt(max(0.0, 1 - m[0, 0] - m[1, 1] + m[2, 2])) / 2, m[1, 0] - m[0, 1])
-    q = np.array([w, x, y, z])
-    return q / np.linalg.norm(q)
+    """COLMAP's (w, x, y, z) quaternion of a rotation matrix (pycolmap's conversion, which keeps the
+    axis signs of half turns)."""
+    import pycolmap
+
+    x, y, z, w = pycolmap.Rotation3d(np.asarray(R, np.float64)).quat
+    return np.array([w, x, y, z])
+
+
+def _num(value: float) -> str:
+    """A number as COLMAP's text reader takes it: the shortest repr that round-trips, never
+    numpy's ``np.float64(...)`` repr."""
+    return repr(float(value))
 
 
 def write_cameras(folder: Union[str, Path], dataset: Dataset) -> Path:
-    """The cameras as a COLMAP text model (``cameras.txt``, ``images.txt``, ``points3D.txt``)."""
+    """The cameras as a COLMAP text model (``cameras.txt``, ``images.txt``, ``points3D.txt``).
+
+    One PINHOLE camera per image at gs2m's working resolution, world-to-camera poses, and the
+    dataset's sparse points (without tracks). COLMAP, pycolmap, nerfstudio and Brush read it; the
+    numbers round-trip exactly (float64 repr). The files are written atomically.
+    """
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     cams = ["# Camera list: CAMERA_ID, MODEL, WIDTH, HEIGHT, fx, fy, cx, cy (gs2m working resolution)"]
     ims = ["# Image list: IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME (world-to-camera)"]
     for i, c in enumerate(dataset.cameras, start=1):
         K = c.K
-        cams.append(f"{i} PINHOLE {c.width} {c.height} {K[0, 0]!r} {K[1, 1]!r} {K[0, 2]!r} {K[1, 2]!r}")
-        q, t = _rotmat_to_qvec(c.viewmat[:3, :3]), c.viewmat[:3, 3]
-        ims.append(f"{i} {' '.join(repr(float(v)) for v in q)} {' '.join(repr(float(v)) for v in t)} {i} {c.name}")
+        cams.append(f"{i} PINHOLE {c.width} {c.height} {' '.join(map(_num, (K[0, 0], K[1, 1], K[0, 2], K[1, 2])))}")
+        pose = (*_rotmat_to_qvec(c.viewmat[:3, :3]), *c.viewmat[:3, 3])
+        ims.append(f"{i} {' '.join(map(_num, pose))} {i} {c.name}")
         ims.append("")
     pts = ["# 3D point list: POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[]"]
     if dataset.points is not None and dataset.point_colors is not None:
         rgb = (np.clip(dataset.point_colors, 0, 1) * 255).round().astype(int)
         for j, (p, col) in enumerate(zip(dataset.points, rgb), start=1):
-            pts.append(f"{j} {p[0]!r} {p[1]!r} {p[2]!r} {col[0]} {col[1]} {col[2]} 0")
+            pts.append(f"{j} {' '.join(map(_num, p))} {col[0]} {col[1]} {col[2]} 0")
     for name, lines in (("cameras.txt", cams), ("images.txt", ims), ("points3D.txt", pts)):
-        (folder / name).write_text("\n".join(lines) + "\n")
+        write_atomic(folder / name, "\n".join(lines) + "\n")
     return folder
 
 

@@ -204,7 +204,8 @@ def prepare_inputs(path: Union[str, Path], workdir: Union[str, Path], options: O
     resolution = preset_value(opts, "resolution")
     if kind == "images":
         names, (width, height), alpha = check_photos(path, opts.masks)
-        result = sfm.run(path, workdir / "sfm", matcher=opts.matcher, min_registered=opts.min_registered, quiet=True)
+        result = sfm.run(path, workdir / "sfm", matcher=opts.matcher, min_registered=opts.min_registered, seed=opts.seed,
+                         num_threads=opts.sfm_threads or -1)
         for line in result.log:
             logger.info("sfm: %s", line)
         share = len(result.registered) / len(names)

@@ -1,10 +1,12 @@
-"""Device memory of a training run, estimated before anything is allocated, and the Gaussian cap."""
+"""Device memory of a training run, estimated before anything is allocated, the Gaussian cap, and
+the process's peak host memory."""
 
 from __future__ import annotations
 
 import math
 import os
-from typing import Callable
+import sys
+from typing import Callable, Optional
 
 from .datasets import Dataset
 from .errors import GpuMemoryError
@@ -74,3 +76,16 @@ def fit_memory(dataset: Dataset, opts: ReconstructOptions, adapter: dict, notice
                 "or --resolution"
             )
     return cap
+
+
+def peak_rss_mib() -> Optional[float]:
+    """The process's peak resident memory in MiB (None where the platform does not say).
+
+    ``resource`` exists on POSIX only, so it is imported here, not when gs2m is (Windows).
+    """
+    try:
+        import resource
+    except ImportError:
+        return None
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return peak / 2**20 if sys.platform == "darwin" else peak / 1024  # bytes on macOS, KiB on Linux

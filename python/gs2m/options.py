@@ -36,7 +36,7 @@ PRESETS: dict[str, dict[str, Any]] = {
 #: Runs shorter than this (any preset) get the short-run schedule of ``fast``.
 _SHORT_RUN = 3000
 #: Options that belong to one invocation, not to the reconstruction: not read from a config file.
-_PER_RUN = ("quiet", "log_json", "resume")
+_PER_RUN = ("quiet", "verbose", "log_json", "resume")
 
 
 @dataclass
@@ -71,7 +71,9 @@ class ReconstructOptions:
     view-dependent (glossy). 0.9–1.1 for mirror-like objects, 0.6–0.9 semi-glossy, ≥ 1 treats
     everything as diffuse. Default 0.9."""
     seed: int = 0
-    """Seed of the training (initialisation, view order, densification)."""
+    """Seed of the whole pipeline: structure from motion (with ``sfm_threads=1``) and training
+    (initialisation, view order, densification). The same seed, inputs and adapter give the same
+    mesh, bit for bit."""
     adapter: Optional[str] = None
     """``auto``, ``cpu`` or part of an adapter name; default ``$GS2M_ADAPTER`` or auto."""
     workdir: Optional[str] = None
@@ -82,10 +84,17 @@ class ReconstructOptions:
     """Iterations between checkpoints; default a tenth of the run (at least 50)."""
     matcher: str = "auto"
     """SfM matching: ``auto``, ``exhaustive`` or ``sequential`` (video frames)."""
+    sfm_threads: int = 1
+    """Threads of structure from motion. 1 makes it repeatable (the same poses every run); more
+    (0: every core) is faster on large photo sets, but COLMAP's multi-threaded steps then vary
+    slightly from run to run."""
     min_registered: int = MIN_IMAGES
     """Fewest images SfM must register to go on."""
     quiet: bool = False
     """No progress bars, notices or summary (errors are still printed)."""
+    verbose: bool = False
+    """Show the libraries' own log (COLMAP) on the console; otherwise it goes to
+    ``WORKDIR/sfm/colmap.log``, and its last lines are shown if a stage fails."""
     log_json: Optional[str] = None
     """Write machine-readable events, one JSON object a line, to this file (``-``: stdout)."""
     train: dict = field(default_factory=dict)
@@ -123,7 +132,8 @@ def resolve_options(options: dict) -> ReconstructOptions:
         raise InputError(f"--preset must be one of {', '.join(PRESETS)}, got {opts.preset!r}")
     if opts.input_format not in _FORMATS:
         raise InputError(f"--input-format must be one of {', '.join(_FORMATS)}, got {opts.input_format!r}")
-    for name, low in (("iterations", 1), ("max_gaussians", 1), ("resolution", 0), ("checkpoint_every", 1), ("min_registered", 2)):
+    for name, low in (("iterations", 1), ("max_gaussians", 1), ("resolution", 0), ("checkpoint_every", 1), ("min_registered", 2),
+                      ("sfm_threads", 0)):
         value = getattr(opts, name)
         if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < low):
             raise InputError(f"--{name.replace('_', '-')} must be an integer >= {low}, got {value!r}")

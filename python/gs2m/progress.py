@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import sys
 import time
-from contextlib import contextmanager
-from typing import Any, Iterator, Optional
+from contextlib import ExitStack, contextmanager, suppress
+from pathlib import Path
+from typing import Any, Iterator, Optional, TextIO
 
 from .errors import InputError
 
@@ -20,10 +22,13 @@ class Run:
     Args:
         quiet: no progress bars and no notices on stderr (they are still logged and recorded).
         log_json: write one JSON object a line to this file (``-``: stdout).
+        verbose: show what the native libraries print (COLMAP's log) on the console instead of
+            sending it to a file (:meth:`library_log`).
     """
 
-    def __init__(self, quiet: bool = False, log_json: Optional[str] = None) -> None:
+    def __init__(self, quiet: bool = False, log_json: Optional[str] = None, verbose: bool = False) -> None:
         self.quiet = quiet
+        self.verbose = verbose
         self.notices: list[str] = []
         self.stages: list[dict] = []
         self.start = time.perf_counter()
@@ -68,7 +73,67 @@ class Run:
             self.stages.append(record)
             self.event("stage_end", stage=name, seconds=record["seconds"], note=record["note"])
 
+    @contextmanager
+    def library_log(self, path: Path) -> Iterator[None]:
+        """Send what native code prints on the process's stdout and stderr (COLMAP's glog lines) to
+        ``path`` for the duration, keeping gs2m's own output on the console.
+
+        On a failure the log's last lines are shown; with ``verbose`` nothing is redirected. An
+        empty log file is removed.
+        """
+        if self.verbose:
+            yield
+            return
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(path, "ab") as log:
+            try:
+                with ExitStack() as stack:
+                    for fd, name in ((1, "stdout"), (2, "stderr")):
+                        stack.enter_context(_redirect_fd(fd, name, log.fileno()))
+                    yield
+            except BaseException:
+                log.flush()
+                tail = path.read_text(errors="replace").splitlines()[-_LOG_TAIL:]
+                if tail and not self.quiet:
+                    print(f"gs2m: the libraries' log ({path.name}) ended with:\n  " + "\n  ".join(tail),
+                          file=sys.stderr, flush=True)
+                raise
+        if path.stat().st_size == 0:
+            path.unlink()
+            with suppress(OSError):  # a folder made only for the log
+                path.parent.rmdir()
+
     def close(self) -> None:
         if self._json is not None and self._json is not sys.stdout:
             self._json.close()
         self._json = None
+
+
+#: Lines of a library log shown when a stage fails.
+_LOG_TAIL = 15
+
+
+@contextmanager
+def _redirect_fd(fd: int, name: str, target: int) -> Iterator[None]:
+    """Point file descriptor ``fd`` at ``target``; Python's ``sys.<name>``, when it writes to
+    ``fd`` itself (a console, not a test's capture), moves to a copy of the old descriptor."""
+    stream: TextIO = getattr(sys, name)
+    stream.flush()
+    saved = os.dup(fd)
+    try:
+        own = stream.fileno() == fd
+    except (AttributeError, OSError, ValueError):  # a capture object without a descriptor
+        own = False
+    console = os.fdopen(os.dup(saved), "w", buffering=1, encoding=stream.encoding, errors="backslashreplace") if own else None
+    os.dup2(target, fd)
+    if console is not None:
+        setattr(sys, name, console)
+    try:
+        yield
+    finally:
+        if console is not None:
+            console.flush()
+            setattr(sys, name, stream)
+            console.close()
+        os.dup2(saved, fd)
+        os.close(saved)

@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import resource
 import shutil
 import sys
 import time
@@ -50,7 +49,7 @@ from .errors import InputError
 from .export_stage import export_stage, write_cameras
 from .extract_stage import extract_stage
 from .inputs import Inputs, check_photos, detect_input, load_test_split, prepare_inputs, reload_sfm
-from .memory import estimate_memory, fit_memory
+from .memory import estimate_memory, fit_memory, peak_rss_mib
 from .mesh import MASKED_MIN_FACES
 from .metrics import evaluate_views
 from .options import (
@@ -136,7 +135,7 @@ def reconstruct(input: Union[str, Path], out: Optional[Union[str, Path]] = None,
         >>> result.mesh.is_watertight, result.report["training"]["num_gaussians"]  # doctest: +SKIP
     """
     opts = resolve_options(options)
-    run = Run(opts.quiet, opts.log_json)
+    run = Run(opts.quiet, opts.log_json, opts.verbose)
     try:
         return _reconstruct(Path(input), out, opts, run)
     finally:
@@ -158,7 +157,7 @@ def _reconstruct(input_path: Path, out: Optional[Union[str, Path]], opts: Recons
         "command": " ".join(sys.argv) if sys.argv and sys.argv[0].endswith("gs2m") else None,
         "adapter": {k: adapter.get(k) for k in ("name", "backend", "device_type", "driver")},
         "load_average": " / ".join(f"{v:.2f}" for v in os.getloadavg()) if hasattr(os, "getloadavg") else None,
-        "config": {k: v for k, v in dataclasses.asdict(opts).items() if k not in ("quiet", "log_json")},
+        "config": {k: v for k, v in dataclasses.asdict(opts).items() if k not in ("quiet", "verbose", "log_json")},
     }
     run.event("start", input=str(input_path), input_kind=kind, workdir=str(workdir), adapter=report["adapter"])
     write_config(workdir / "config.toml", opts)
@@ -166,8 +165,9 @@ def _reconstruct(input_path: Path, out: Optional[Union[str, Path]], opts: Recons
     try:
         inputs_key = fingerprint({"input": str(input_path.resolve()), "kind": kind, "masks": opts.masks,
                                   "resolution": preset_value(opts, "resolution"),
-                                  "matcher": opts.matcher, "min_registered": opts.min_registered})
-        with run.stage("sfm" if kind == "images" else "load") as rec:
+                                  "matcher": opts.matcher, "min_registered": opts.min_registered,
+                                  "seed": opts.seed, "sfm_threads": opts.sfm_threads})
+        with run.stage("sfm" if kind == "images" else "load") as rec, run.library_log(workdir / "sfm" / "colmap.log"):
             sfm_done = state.get("inputs", {}).get("key") == inputs_key and (workdir / "sfm" / "undistorted").is_dir()
             if kind == "images" and sfm_done:
                 inputs = reload_sfm(input_path, workdir, state["inputs"], run.notice)
@@ -312,7 +312,8 @@ def _finish_report(report: dict, run: Run, est: Optional[dict]) -> None:
     report["stages"] = run.stages
     report["total_seconds"] = round(time.perf_counter() - run.start, 2)
     report["notices"] = run.notices
-    mem: dict[str, Any] = {"peak_rss_mib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, 1)}
+    peak = peak_rss_mib()
+    mem: dict[str, Any] = {"peak_rss_mib": None if peak is None else round(peak, 1)}
     if est is not None:
         mem["estimated_gpu_mib"] = round(est["total_bytes"] / (1 << 20), 1)
         mem["estimate"] = "max_gaussians x %d B + images + per-view scratch" % est["gaussian_bytes"]

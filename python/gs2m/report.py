@@ -183,7 +183,7 @@ def render_markdown(report: dict) -> str:
     a = r.get("adapter") or {}
     lines += ["## Machine", "",
               f"- adapter: {a.get('name')} [{a.get('backend')}, {a.get('device_type')}], driver: {a.get('driver') or '-'}",
-              f"- peak host memory (max RSS): {r.get('memory', {}).get('peak_rss_mib', 0):.0f} MiB; "
+              f"- peak host memory (max RSS): {r.get('memory', {}).get('peak_rss_mib') or 0:.0f} MiB; "
               f"estimated GPU memory of the scene: {r.get('memory', {}).get('estimated_gpu_mib', 0):.0f} MiB",
               f"- CPU load at start (1/5/15 min): {r.get('load_average', '-')}",
               ""]

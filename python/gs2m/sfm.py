@@ -62,6 +62,8 @@ def run(
     matcher: str = "auto",
     min_registered: int = 3,
     quiet: bool = False,
+    seed: int = 0,
+    num_threads: int = 1,
 ) -> SfmResult:
     """Recover camera poses and sparse points from a folder of photos.
 
@@ -76,6 +78,12 @@ def run(
             ``"exhaustive"`` or ``"sequential"`` (for ordered video frames).
         min_registered: fewest registered images accepted (≥ 2).
         quiet: silence COLMAP's own log below errors.
+        seed: seed of COLMAP's random sampling (RANSAC, mapper).
+        num_threads: threads of every step. 1 (the default) makes the result repeatable: the
+            same photos and seed give the same poses, bit for bit. More threads (-1: all
+            cores) are faster on large photo sets, but COLMAP's multi-threaded feature
+            extraction and matching vary slightly from run to run (on the 24-image sample:
+            camera parameters up to 0.07 px apart, point counts 2361 against 2371).
 
     Returns:
         The result; ``model_path`` is ``workdir/undistorted``.
@@ -102,14 +110,16 @@ def run(
     workdir = Path(workdir)
     paths = _fresh_workdir(workdir)
     log: list[str] = []
+    pycolmap.set_random_seed(seed)
     with _colmap_quiet(pycolmap, quiet):
-        _extract(pycolmap, paths["database"], image_dir, names, log)
-        _match(pycolmap, paths["database"], len(names), matcher, log)
-        index, rec = _map(pycolmap, paths, image_dir, log)
+        _extract(pycolmap, paths["database"], image_dir, names, num_threads, log)
+        _match(pycolmap, paths["database"], len(names), matcher, num_threads, log)
+        index, rec = _map(pycolmap, paths, image_dir, seed, num_threads, log)
         registered = sorted(im.name for im in rec.images.values() if im.has_pose)
         unregistered = sorted(set(names) - set(registered))
         _check_registered(image_dir, names, registered, unregistered, min_registered)
-        _undistort(pycolmap, paths, index, image_dir, log)
+        _check_intrinsics(image_dir, rec)
+        _undistort(pycolmap, paths, index, image_dir, num_threads, log)
     return SfmResult(paths["undistorted"], registered, unregistered, rec.num_points3D(), log)
 
 
@@ -220,7 +230,7 @@ def _single_camera(pycolmap: Any, image_dir: Path, names: list[str]) -> bool:
 
 
 def _extract(
-    pycolmap: Any, database: Path, image_dir: Path, names: list[str], log: list[str]
+    pycolmap: Any, database: Path, image_dir: Path, names: list[str], threads: int, log: list[str]
 ) -> None:
     """SIFT features of every image on the CPU, with affine shape estimation.
 
@@ -234,6 +244,7 @@ def _extract(
         mode = pycolmap.CameraMode.SINGLE if single else pycolmap.CameraMode.PER_IMAGE
         options = pycolmap.FeatureExtractionOptions()
         options.sift.estimate_affine_shape = True
+        options.num_threads = threads
         pycolmap.extract_features(
             str(database),
             str(image_dir),
@@ -245,22 +256,26 @@ def _extract(
     log.append(f"camera mode: {'one shared camera' if single else 'one camera per image'}")
 
 
-def _match(pycolmap: Any, database: Path, count: int, matcher: str, log: list[str]) -> None:
+def _match(pycolmap: Any, database: Path, count: int, matcher: str, threads: int, log: list[str]) -> None:
     """Exhaustive or sequential matching with geometric verification."""
     if matcher == "auto":
         matcher = "exhaustive" if count <= _EXHAUSTIVE_MAX else "sequential"
+    options = pycolmap.FeatureMatchingOptions()
+    options.num_threads = threads
+    match = pycolmap.match_exhaustive if matcher == "exhaustive" else pycolmap.match_sequential
     with _step(log, f"{matcher} matching"):
-        if matcher == "exhaustive":
-            pycolmap.match_exhaustive(str(database), device=pycolmap.Device.cpu)
-        else:
-            pycolmap.match_sequential(str(database), device=pycolmap.Device.cpu)
+        match(str(database), matching_options=options, device=pycolmap.Device.cpu)
 
 
-def _map(pycolmap: Any, paths: dict[str, Path], image_dir: Path, log: list[str]) -> tuple[int, Any]:
+def _map(
+    pycolmap: Any, paths: dict[str, Path], image_dir: Path, seed: int, threads: int, log: list[str]
+) -> tuple[int, Any]:
     """Incremental mapping; returns (index, reconstruction) of the largest model."""
+    options = pycolmap.IncrementalPipelineOptions()
+    options.random_seed, options.num_threads = seed, threads
     with _step(log, "incremental mapping"):
         models = pycolmap.incremental_mapping(
-            str(paths["database"]), str(image_dir), str(paths["sparse"])
+            str(paths["database"]), str(image_dir), str(paths["sparse"]), options=options
         )
     if not models:
         raise SfmError(
@@ -293,11 +308,25 @@ def _check_registered(
     )
 
 
+def _check_intrinsics(image_dir: Path, rec: Any) -> None:
+    """SfmError when the mapper calibrated a camera to implausible intrinsics."""
+    from .datasets import check_colmap_intrinsics
+
+    for cam in rec.cameras.values():
+        try:
+            check_colmap_intrinsics(cam, f"structure from motion on {image_dir}", "the photos did not constrain "
+                                    "the calibration: add photos from more viewpoints, or give known cameras "
+                                    "(a COLMAP workspace or transforms.json)")
+        except InputError as err:
+            raise SfmError(str(err)) from None
+
+
 def _undistort(
-    pycolmap: Any, paths: dict[str, Path], index: int, image_dir: Path, log: list[str]
+    pycolmap: Any, paths: dict[str, Path], index: int, image_dir: Path, threads: int, log: list[str]
 ) -> None:
     """Undistort the kept model to PINHOLE into ``undistorted/``."""
     with _step(log, "undistortion"):
         pycolmap.undistort_images(
-            str(paths["undistorted"]), str(paths["sparse"] / str(index)), str(image_dir)
+            str(paths["undistorted"]), str(paths["sparse"] / str(index)), str(image_dir),
+            num_threads=threads,
         )

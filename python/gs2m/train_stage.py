@@ -71,7 +71,7 @@ def train_stage(inputs: Inputs, workdir: Union[str, Path], config: TrainConfig, 
     write_state(workdir, state)
     every = checkpoint_every or max(50, config.iterations // 10)
     last_saved = trainer.iteration if note else 0
-    psnr = float("nan")
+    psnr: Optional[float] = None  # measured on the first step (fresh or resumed), then every 10
 
     def save() -> None:
         trainer.save_checkpoint(ckpt)
@@ -95,10 +95,12 @@ def train_stage(inputs: Inputs, workdir: Union[str, Path], config: TrainConfig, 
                                      "lower --max-gaussians or --resolution") from err
             history.append([s["iteration"], round(float(s["loss"]), 6), s["num_gaussians"]])
             bar.update(1)
-            if s["iteration"] % 10 == 0 or s["iteration"] == config.iterations:
+            report = s["iteration"] % 10 == 0 or s["iteration"] == config.iterations
+            if report or psnr is None:
                 # A running PSNR: one training view every 10 iterations, in turn (one extra render).
                 k = (s["iteration"] // 10) % len(data.cameras)
                 psnr = view_psnr(trainer, data.cameras[k], data.images[k], None if data.masks is None else data.masks[k])
+            if report:
                 run.event("progress", stage="train", iteration=s["iteration"], total=config.iterations,
                           loss=s["loss"], psnr=psnr, num_gaussians=s["num_gaussians"])
             bar.set_postfix(loss=f"{s['loss']:.4f}", psnr=f"{psnr:.2f}", gaussians=s["num_gaussians"], refresh=False)

@@ -100,7 +100,25 @@ fn report(adapter: &wgpu::Adapter, enabled: wgpu::Features, limits: &wgpu::Limit
     }
 }
 
+/// Mesa's Vulkan drivers (lavapipe included) probe for a Wayland display while the instance is
+/// created, and libwayland prints `error: XDG_RUNTIME_DIR is invalid or not set` when the variable
+/// is missing (headless machines, containers, CI). gs2m draws nothing on screen, so an absolute
+/// path that holds no display socket answers the probe without the false "error".
+fn quiet_display_probe() {
+    #[cfg(target_os = "linux")]
+    {
+        static ONCE: std::sync::Once = std::sync::Once::new();
+        ONCE.call_once(|| {
+            let valid = std::env::var_os("XDG_RUNTIME_DIR").is_some_and(|d| std::path::Path::new(&d).is_absolute());
+            if !valid {
+                std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
+            }
+        });
+    }
+}
+
 fn instance() -> wgpu::Instance {
+    quiet_display_probe();
     let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
     desc.backends = BACKENDS;
     wgpu::Instance::new(desc)
