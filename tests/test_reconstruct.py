@@ -364,6 +364,7 @@ def test_unregistrable_photos_stop_and_name_them(tmp_path, capsys):
         write_png(d / name, rng.integers(0, 256, (96, 96, 3), dtype=np.uint8))
     err = _fails(capsys, [str(d), "--out", str(tmp_path / "m.ply")], 2, "structure from motion")
     assert "overlap" in err
+    assert "the last messages of colmap.log:\n  W" in err  # COLMAP's own warnings, from the log file
     _no_output(tmp_path)
 
 

@@ -7,6 +7,7 @@ workspace with distorted cameras is undistorted first). Both end at the working 
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import shutil
@@ -19,6 +20,7 @@ import numpy as np
 from .datasets import Dataset, detect_format, downscale_dataset, load_dataset
 from .errors import InputError
 from .options import MIN_IMAGES, ReconstructOptions, preset_value
+from .progress import library_log
 
 logger = logging.getLogger("gs2m")
 
@@ -202,10 +204,12 @@ def prepare_inputs(path: Union[str, Path], workdir: Union[str, Path], options: O
     path, workdir = Path(path), Path(workdir)
     kind = kind or detect_input(path, opts.input_format)
     resolution = preset_value(opts, "resolution")
+    colmap_log = functools.partial(library_log, workdir / "sfm" / "colmap.log", verbose=opts.verbose, quiet=opts.quiet)
     if kind == "images":
         names, (width, height), alpha = check_photos(path, opts.masks)
-        result = sfm.run(path, workdir / "sfm", matcher=opts.matcher, min_registered=opts.min_registered, seed=opts.seed,
-                         num_threads=opts.sfm_threads or -1)
+        with colmap_log():
+            result = sfm.run(path, workdir / "sfm", matcher=opts.matcher, min_registered=opts.min_registered,
+                             seed=opts.seed, num_threads=opts.sfm_threads or -1)
         for line in result.log:
             logger.info("sfm: %s", line)
         share = len(result.registered) / len(names)
@@ -215,7 +219,8 @@ def prepare_inputs(path: Union[str, Path], workdir: Union[str, Path], options: O
                    + ("  — below 80 %: add photos between those views" if share < 0.8 else ""))
         mask_dir, mask_note = None, None
         if opts.masks is not None or alpha:
-            mask_dir = _undistort_masks(workdir / "sfm", path, result.registered, opts.masks)
+            with colmap_log():
+                mask_dir = _undistort_masks(workdir / "sfm", path, result.registered, opts.masks)
             mask_note = f"from {'--masks ' + opts.masks if opts.masks else 'the images’ alpha channel'}"
             notice(f"masks {mask_note} (undistorted with the SfM cameras)")
         data = load_dataset(result.model_path, masks=mask_dir)
@@ -229,7 +234,8 @@ def prepare_inputs(path: Union[str, Path], workdir: Union[str, Path], options: O
         except InputError as err:
             if kind != "colmap" or "PINHOLE" not in str(err):
                 raise
-            data, model_dir = _undistort_colmap(path, workdir, masks, notice)
+            with colmap_log():
+                data, model_dir = _undistort_colmap(path, workdir, masks, notice)
         names = [p.name for p in data.image_paths]
         registered, rejected = list(names), []
         mask_note = None if data.masks is None else (f"from --masks {masks}" if masks else "from the dataset (alpha or mask files)")

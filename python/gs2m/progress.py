@@ -22,13 +22,10 @@ class Run:
     Args:
         quiet: no progress bars and no notices on stderr (they are still logged and recorded).
         log_json: write one JSON object a line to this file (``-``: stdout).
-        verbose: show what the native libraries print (COLMAP's log) on the console instead of
-            sending it to a file (:meth:`library_log`).
     """
 
-    def __init__(self, quiet: bool = False, log_json: Optional[str] = None, verbose: bool = False) -> None:
+    def __init__(self, quiet: bool = False, log_json: Optional[str] = None) -> None:
         self.quiet = quiet
-        self.verbose = verbose
         self.notices: list[str] = []
         self.stages: list[dict] = []
         self.start = time.perf_counter()
@@ -73,40 +70,41 @@ class Run:
             self.stages.append(record)
             self.event("stage_end", stage=name, seconds=record["seconds"], note=record["note"])
 
-    @contextmanager
-    def library_log(self, path: Path) -> Iterator[None]:
-        """Send what native code prints on the process's stdout and stderr (COLMAP's glog lines) to
-        ``path`` for the duration, keeping gs2m's own output on the console.
-
-        On a failure the log's last lines are shown; with ``verbose`` nothing is redirected. An
-        empty log file is removed.
-        """
-        if self.verbose:
-            yield
-            return
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with open(path, "ab") as log:
-            try:
-                with ExitStack() as stack:
-                    for fd, name in ((1, "stdout"), (2, "stderr")):
-                        stack.enter_context(_redirect_fd(fd, name, log.fileno()))
-                    yield
-            except BaseException:
-                log.flush()
-                tail = path.read_text(errors="replace").splitlines()[-_LOG_TAIL:]
-                if tail and not self.quiet:
-                    print(f"gs2m: the libraries' log ({path.name}) ended with:\n  " + "\n  ".join(tail),
-                          file=sys.stderr, flush=True)
-                raise
-        if path.stat().st_size == 0:
-            path.unlink()
-            with suppress(OSError):  # a folder made only for the log
-                path.parent.rmdir()
-
     def close(self) -> None:
         if self._json is not None and self._json is not sys.stdout:
             self._json.close()
         self._json = None
+
+
+@contextmanager
+def library_log(path: Path, *, verbose: bool = False, quiet: bool = False) -> Iterator[None]:
+    """Send what native code prints on the process's stdout and stderr (COLMAP's glog lines) to
+    ``path`` for the duration, keeping gs2m's own output on the console.
+
+    On a failure the log's last lines are shown (unless ``quiet``); with ``verbose`` nothing is
+    redirected. An empty log file is removed, with its folder if that is left empty.
+    """
+    if verbose:
+        yield
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "ab") as log:
+        try:
+            with ExitStack() as stack:
+                for fd, name in ((1, "stdout"), (2, "stderr")):
+                    stack.enter_context(_redirect_fd(fd, name, log.fileno()))
+                yield
+        except BaseException:
+            log.flush()
+            lines = path.read_text(errors="replace").splitlines()
+            tail = ([line for line in lines if line[:1] in "WEF"] or lines)[-_LOG_TAIL:]  # glog's warnings first
+            if tail and not quiet:
+                print(f"gs2m: the last messages of {path.name}:\n  " + "\n  ".join(tail), file=sys.stderr, flush=True)
+            raise
+    if path.stat().st_size == 0:
+        path.unlink()
+        with suppress(OSError):
+            path.parent.rmdir()
 
 
 #: Lines of a library log shown when a stage fails.

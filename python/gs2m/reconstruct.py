@@ -135,7 +135,7 @@ def reconstruct(input: Union[str, Path], out: Optional[Union[str, Path]] = None,
         >>> result.mesh.is_watertight, result.report["training"]["num_gaussians"]  # doctest: +SKIP
     """
     opts = resolve_options(options)
-    run = Run(opts.quiet, opts.log_json, opts.verbose)
+    run = Run(opts.quiet, opts.log_json)
     try:
         return _reconstruct(Path(input), out, opts, run)
     finally:
@@ -167,7 +167,7 @@ def _reconstruct(input_path: Path, out: Optional[Union[str, Path]], opts: Recons
                                   "resolution": preset_value(opts, "resolution"),
                                   "matcher": opts.matcher, "min_registered": opts.min_registered,
                                   "seed": opts.seed, "sfm_threads": opts.sfm_threads})
-        with run.stage("sfm" if kind == "images" else "load") as rec, run.library_log(workdir / "sfm" / "colmap.log"):
+        with run.stage("sfm" if kind == "images" else "load") as rec:
             sfm_done = state.get("inputs", {}).get("key") == inputs_key and (workdir / "sfm" / "undistorted").is_dir()
             if kind == "images" and sfm_done:
                 inputs = reload_sfm(input_path, workdir, state["inputs"], run.notice)
