@@ -22,7 +22,7 @@ if [ -z "${VIRTUAL_ENV:-}" ]; then
     . .venv/bin/activate
 fi
 python -m pip install -q --upgrade pip >/dev/null
-python -m pip install -q "maturin>=1.7,<2" pytest mypy scikit-image
+python -m pip install -q "maturin>=1.7,<2" pytest mypy scikit-image pygltflib
 echo "== building the gs2m wheel"
 python -m pip install -q "$root"
 

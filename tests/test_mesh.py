@@ -88,6 +88,24 @@ def test_sphere_fusion_is_watertight_within_half_a_voxel(sphere_views, tmp_path)
     assert list(tmp_path.iterdir()) == [out]
 
 
+def test_a_glb_out_is_textured_from_the_colours(sphere_views, tmp_path):
+    """extract_mesh(out="….glb"): a glTF asset whose base colour (the views' red, seen only where the
+    depth test passes) agrees with the vertex colours; no PLY is written, and a .glb without colours is refused."""
+    cams, center, radius, data = sphere_views
+    v = 1.4 / 48
+    args = dict(voxel_size=v, depth_max=float("inf"), bounds=[[-0.7] * 3, [0.7] * 3])
+    depths = [np.where(hit, d, 0.0) for d, _, hit in data]
+    mesh = gs2m.extract_mesh(depths, cams, colors=np.stack([c for _, c, _ in data]), out=tmp_path / "s.glb", **args)
+    glb = mesh.metadata["gs2m"]["glb"]
+    assert glb["views"] == len(cams) and glb["texels_covered"] > 0.95 and glb["vertex_color_error"] < 0.05, glb
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.glb"]
+    loaded = next(iter(trimesh.load(tmp_path / "s.glb").geometry.values()))
+    texture = np.asarray(loaded.visual.material.baseColorTexture.convert("RGB"), np.float64)
+    assert texture[..., 0].mean() > 150 and texture[..., 1].mean() < 100  # the sphere's (230, 50, 25) everywhere
+    with pytest.raises(gs2m.InputError, match="colors="):
+        gs2m.extract_mesh(depths, cams, out=tmp_path / "t.glb", **args)
+
+
 def test_camera_dict_and_default_volume(sphere_views):
     cams, center, radius, data = sphere_views
     cams_dict = {"K": np.stack([c.K for c in cams]), "viewmat": np.stack([c.viewmat for c in cams])}

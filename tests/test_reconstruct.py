@@ -73,7 +73,7 @@ def test_end_to_end_mesh_outputs_and_report(e2e):
     assert report["training"]["iterations"] == 30 and report["training"]["num_gaussians"] > 0
     assert report["adapter"]["name"] and report["memory"]["peak_rss_mib"] > 0
     assert "masks from the images’ alpha channel (undistorted with the SfM cameras)" in report["notices"]
-    for name in ("splats.ply", "config.toml", "report.md", "loss.png", "preview.png", "cameras/cameras.txt",
+    for name in ("splats.ply", "mesh.glb", "config.toml", "report.md", "loss.png", "preview.png", "cameras/cameras.txt",
                  "cameras/images.txt", "maps/r_000/render.png", "maps/r_000/depth.png", "maps/r_023/normal.png"):
         assert (wd / name).is_file(), name
     md = (wd / "report.md").read_text()
@@ -85,6 +85,29 @@ def test_end_to_end_mesh_outputs_and_report(e2e):
     last = [e for e in events if e["event"] == "progress" and e["iteration"] == 30]
     assert len(last) == 1 and 5.0 < last[0]["psnr"] < 60.0, last  # the training bar's running PSNR
     assert events[-1]["event"] == "summary"
+
+
+def test_the_textured_glb_loads_and_agrees_with_the_mesh(e2e):
+    """mesh.glb beside --out: trimesh and pygltflib load it, its base colour is a real texture that
+    matches the PLY's vertex colours, and the fast preset (no materials) has roughness 1, metallic 0."""
+    import pygltflib
+
+    tmp, code = e2e
+    assert code == 0
+    scene = trimesh.load(tmp / "mesh.glb")
+    geometry = list(scene.geometry.values())
+    assert len(geometry) == 1 and len(geometry[0].faces) > 500
+    material = geometry[0].visual.material
+    texture = np.asarray(material.baseColorTexture.convert("RGB"), np.float64) / 255
+    assert texture.shape[:2] == (1024, 1024) and texture.std(axis=(0, 1)).min() > 0.02
+    gltf = pygltflib.GLTF2().load(str(tmp / "mesh.glb"))
+    pbr = gltf.materials[0].pbrMetallicRoughness
+    assert pbr.baseColorTexture is not None and pbr.metallicRoughnessTexture is None
+    assert pbr.roughnessFactor == 1.0 and pbr.metallicFactor == 0.0
+    glb = json.loads((tmp / "mesh_gs2m" / "report.json").read_text())["mesh"]["glb"]
+    # The watertight mesh closes the ground disk underneath, which no camera sees (filled from the vertex colours).
+    assert glb["views"] == 24 and glb["texels_covered"] > 0.6 and glb["vertex_color_error"] < 0.05, glb
+    assert "GLB:" in (tmp / "mesh_gs2m" / "report.md").read_text()
 
 
 def test_the_console_shows_gs2m_and_no_library_noise(e2e):

@@ -97,7 +97,7 @@ def _reconstruct(args: argparse.Namespace) -> int:
     options: dict = load_config(args.config) if args.config else {}
     for key in ("preset", "input_format", "iterations", "resolution", "max_gaussians", "masks", "voxel_size",
                 "materials", "lambda_ref", "seed", "adapter", "workdir", "checkpoint_every", "matcher", "sfm_threads",
-                "log_json"):
+                "glb", "log_json"):
         value = getattr(args, key)
         if value is not None:
             options[key] = value
@@ -127,7 +127,10 @@ def _add_reconstruct(sub: "argparse._SubParsersAction[argparse.ArgumentParser]")
                     help="long side of the working images; larger photos are downscaled (default 1600; 0: full size)")
     rc.add_argument("--max-gaussians", type=int, default=None, help="cap on the number of Gaussians (memory)")
     rc.add_argument("--masks", default=None, help="folder of masks <image stem>.png, white = object (default: the alpha)")
-    rc.add_argument("--voxel-size", type=float, default=None, help="TSDF voxel size in scene units (default: volume / 512)")
+    rc.add_argument("--voxel-size", type=float, default=None,
+                    help="TSDF voxel size in scene units (default: one pixel at the median depth, at least the volume / 512)")
+    rc.add_argument("--glb", action=argparse.BooleanOptionalAction, default=None,
+                    help="also write the mesh as a textured glTF 2.0 asset next to the PLY (default: on)")
     rc.add_argument("--materials", action=argparse.BooleanOptionalAction, default=None,
                     help="GS-2M materials: albedo/roughness under a learned light (default: on, except --preset fast)")
     rc.add_argument("--lambda-ref", type=float, default=None,

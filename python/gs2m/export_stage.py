@@ -58,7 +58,8 @@ def write_cameras(folder: Union[str, Path], dataset: Dataset) -> Path:
 def export_stage(trainer: Trainer, inputs: Inputs, workdir: Union[str, Path], history: list[list[float]],
                  out: Optional[Union[str, Path]] = None) -> dict:
     """Stage 4: ``splats.ply``, ``cameras/``, ``loss.png``, ``envmap.png`` (the learned light, an
-    equirectangular image, with materials) and the mesh copied to ``out`` (atomically).
+    equirectangular image, with materials) and the mesh copied to ``out`` (atomically), with the
+    GLB, when the extract stage made one, beside it (``out`` with the suffix ``.glb``).
 
     Returns:
         dict of the output paths.
@@ -82,11 +83,16 @@ def export_stage(trainer: Trainer, inputs: Inputs, workdir: Union[str, Path], hi
         h = np.asarray(history, np.float64)
         write_png(workdir / "loss.png", line_chart(h[:, 0].tolist(), [h[:, 1].tolist(), h[:, 2].tolist()]))
         outputs["loss curve"] = str(workdir / "loss.png")
-    mesh_path = workdir / "mesh.ply"
+    mesh_path, glb_path = workdir / "mesh.ply", workdir / "mesh.glb"
     if out is not None:
         target = Path(out)
         copy_atomic(mesh_path, target)
         mesh_path = target
+        if glb_path.is_file():
+            copy_atomic(glb_path, target.with_suffix(".glb"))
+            glb_path = target.with_suffix(".glb")
     outputs["mesh (PLY, vertex colours)"] = str(mesh_path)
+    if glb_path.is_file():
+        outputs["mesh (glTF 2.0 binary: UV atlas, base colour, metallic-roughness)"] = str(glb_path)
     outputs["report"] = str(workdir / "report.md")
     return outputs

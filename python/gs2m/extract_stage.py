@@ -15,7 +15,7 @@ from .training import Trainer
 
 
 def extract_stage(trainer: Trainer, inputs: Inputs, workdir: Union[str, Path], *, voxel_size: Optional[float] = None,
-                  adapter: Optional[str] = None, run: Optional[Run] = None) -> tuple[Any, dict]:
+                  adapter: Optional[str] = None, run: Optional[Run] = None, glb: bool = True) -> tuple[Any, dict]:
     """Stage 3: render every training view, write its maps, fuse the depths into a mesh.
 
     Each view's depth is used where the render's alpha is above 0.5 (and, with masks, inside the
@@ -27,14 +27,14 @@ def extract_stage(trainer: Trainer, inputs: Inputs, workdir: Union[str, Path], *
     material stage has run, as in GS-2M; the SH colour stops training when that stage starts.
 
     Writes ``workdir/maps/<view>/{render,depth,normal}.png`` (plus ``albedo``, ``roughness``,
-    ``metallic``, ``diffuse`` and ``specular`` with materials), ``workdir/mesh.ply`` and
-    ``workdir/preview.png``.
+    ``metallic``, ``diffuse`` and ``specular`` with materials), ``workdir/mesh.ply``,
+    ``workdir/preview.png`` and, with ``glb``, ``workdir/mesh.glb`` (:func:`gs2m.mesh.export_textured`).
 
     Returns:
-        ``(mesh, info)``: the ``trimesh.Trimesh`` and a dict with ``psnr_train``, ``preview`` and
-        the mesh statistics.
+        ``(mesh, info)``: the ``trimesh.Trimesh`` and a dict with ``psnr_train``, ``preview``, the
+        mesh statistics and (with ``glb``) the GLB's.
     """
-    from .mesh import default_keep, extract_mesh
+    from .mesh import default_keep, export_textured, extract_mesh
     from .report import depth_to_uint8, image_grid, normal_to_uint8, to_uint8, write_png
 
     run = run or Run(quiet=True)
@@ -86,6 +86,11 @@ def extract_stage(trainer: Trainer, inputs: Inputs, workdir: Union[str, Path], *
     stats = dict(mesh.metadata["gs2m"]["stats"])
     psnr = float(-10 * np.log10(max(float(np.mean(mse)), 1e-12)))
     info = {"psnr_train": psnr, "preview": "preview.png", "stats": stats, "free_space": has_masks}
+    if glb:
+        gbar = run.bar(1, "extract: glb", unit="asset")
+        info["glb"] = export_textured(mesh, workdir / "mesh.glb", trainer)
+        gbar.update(1)
+        gbar.close()
     return mesh, info
 
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import logging
 import os
 from pathlib import Path
-from typing import Any, Mapping, Optional, Sequence, Union
+from typing import Any, Iterator, Mapping, Optional, Sequence, Union
 
 import numpy as np
 
@@ -19,7 +19,7 @@ from . import _core
 from .errors import InputError
 from .metrics import DtuProtocol
 
-__all__ = ["extract_mesh", "evaluate"]
+__all__ = ["extract_mesh", "export_textured", "evaluate"]
 
 _log = logging.getLogger("gs2m.mesh")
 
@@ -63,20 +63,63 @@ def default_keep(masked: bool) -> Union[str, int]:
     return MASKED_MIN_FACES if masked else "largest"
 
 
-def _render_views(trainer: Any, masks: Any) -> tuple[list, list, list, list]:
-    """Depth, colour and validity of every training view of a trained scene."""
+def _renders(trainer: Any, masks: Any) -> Iterator[tuple[Any, dict, np.ndarray]]:
+    """``(camera, render, opaque)`` of every training view, one at a time: opaque where the
+    render's alpha is above 0.5 and, with masks (given, else the dataset's), inside the mask."""
     cams = trainer.dataset.cameras
     given = trainer.dataset.masks if masks is None else _per_view("masks", masks, len(cams))
-    depths, colors, valid = [], [], []
     for i, cam in enumerate(cams):
         out = trainer.render(cam)
         ok = out["alpha"] > 0.5
         if given is not None:
             ok &= np.asarray(given[i]) > 0.5
+        yield cam, out, ok
+
+
+def _render_views(trainer: Any, masks: Any) -> tuple[list, list, list, list]:
+    """Depth, colour and validity of every training view of a trained scene."""
+    depths, cams, colors, valid = [], [], [], []
+    for cam, out, ok in _renders(trainer, masks):
         depths.append(out["depth"])
+        cams.append(cam)
         colors.append(np.clip(out["pbr" if trainer.shaded else "color"], 0.0, 1.0))
         valid.append(ok)
     return depths, cams, colors, valid
+
+
+def _material_views(trainer: Any, masks: Any) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray, dict]]:
+    """What the GLB baker reads from each training view: the opaque depth and the learned albedo,
+    roughness and metallic once the material stage has run, else the colour render."""
+    for cam, out, ok in _renders(trainer, masks):
+        maps = ({k: out[k] for k in ("albedo", "roughness", "metallic")} if trainer.shaded
+                else {"color": np.clip(out["color"], 0.0, 1.0)})
+        yield cam.K, cam.viewmat, np.where(ok, out["depth"], 0.0), maps
+
+
+def export_textured(mesh: Any, path: Union[str, Path], source: Any, *, masks: Any = None) -> dict:
+    """Write ``mesh`` as a textured glTF 2.0 asset (``.glb``, metallic-roughness; :mod:`gs2m.glb`):
+    decimated to 200k faces, a UV atlas, 1024² textures baked from the views, +Y up.
+
+    Args:
+        mesh: the fused mesh (``trimesh.Trimesh`` with vertex colours).
+        path: the ``.glb`` (written atomically).
+        source: a ``gs2m.Trainer``, whose training views are rendered again (albedo, roughness
+            and metallic after the material stage, else the colour), or ``(K, viewmat, depth,
+            {"color": (H, W, 3)})`` per view.
+        masks: with a trainer, the views' masks (default: the dataset's).
+
+    Returns:
+        :func:`gs2m.glb.export_glb`'s statistics.
+    """
+    from .glb import export_glb, up_direction
+
+    if hasattr(source, "render") and hasattr(source, "dataset"):
+        viewmats = [cam.viewmat for cam in source.dataset.cameras]
+        views: Any = _material_views(source, masks)
+    else:
+        views = list(source)
+        viewmats = [view[1] for view in views]
+    return export_glb(mesh, path, views, up=up_direction(viewmats))
 
 
 def extract_mesh(
@@ -132,7 +175,9 @@ def extract_mesh(
         keep: "largest" keeps the largest connected component; an int keeps every component with
             at least that many faces (0 keeps all). Default: 500 faces for a trained scene whose
             dataset has masks (masked scenes often hold several objects), else "largest".
-        out: optional path of a binary PLY (vertex colours and normals), written atomically.
+        out: optional path, written atomically: a binary PLY (vertex colours and normals), or a
+            ``.glb`` (glTF 2.0 with a UV atlas and baked base colour and metallic-roughness
+            textures: :func:`export_textured`; needs ``colors`` or a trainer).
         adapter: "auto", "cpu" or part of an adapter name; default ``GS2M_ADAPTER`` or auto.
 
     Returns:
@@ -153,7 +198,11 @@ def extract_mesh(
     """
     import trimesh
 
-    if hasattr(depths, "render") and hasattr(depths, "dataset"):
+    trainer = depths if hasattr(depths, "render") and hasattr(depths, "dataset") else None
+    glb = out is not None and Path(out).suffix.lower() == ".glb"
+    if glb and trainer is None and colors is None:
+        raise InputError(f"out={out}: a .glb is textured from the views' colours; pass colors= (or a trainer)")
+    if trainer is not None:
         if keep is None:
             keep = default_keep(depths.dataset.masks is not None)
         depths, cameras, colors, masks = _render_views(depths, masks)
@@ -199,7 +248,7 @@ def extract_mesh(
         if b.shape != (2, 3):
             raise InputError(f"bounds: expected [[xmin, ymin, zmin], [xmax, ymax, zmax]], got shape {b.shape}")
         box = (tuple(b[0]), tuple(b[1]))
-    path = None if out is None else os.fspath(out)
+    path = None if out is None or glb else os.fspath(out)
     result = _core.fuse_depth(
         depth_list, ks, vms, color_list, mask_list,
         None if voxel_size is None else float(voxel_size),
@@ -216,6 +265,11 @@ def extract_mesh(
         process=False,
     )
     mesh.metadata["gs2m"] = {"stats": result["stats"], "report": result["report"]}
+    if glb:
+        source = trainer if trainer is not None else [
+            (k, v, d if m is None else np.where(m, d, 0.0), {"color": c})
+            for k, v, d, c, m in zip(ks, vms, depth_list, color_list, mask_list or [None] * n)]
+        mesh.metadata["gs2m"]["glb"] = export_textured(mesh, out, source, masks=masks)
     return mesh
 
 

@@ -61,7 +61,11 @@ class ReconstructOptions:
     masks: Optional[str] = None
     """Folder of masks named ``<image stem>.png`` (white = object); default: the images' alpha."""
     voxel_size: Optional[float] = None
-    """TSDF voxel edge in scene units; default the mesh volume's longest side / 512."""
+    """TSDF voxel edge in scene units; default one pixel's footprint at the median depth, at least
+    the mesh volume's longest side / 512."""
+    glb: bool = True
+    """Also write the mesh as a textured glTF 2.0 asset (``mesh.glb``: UV atlas, base colour and
+    metallic-roughness textures baked from the views), next to the PLY."""
     materials: Optional[bool] = None
     """GS-2M's material stage: per-Gaussian albedo and roughness under a learned environment
     light, shaded by deferred PBR (off: the paper's "w/o BRDF" variant). Default from the preset

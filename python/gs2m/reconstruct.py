@@ -203,10 +203,11 @@ def _reconstruct(input_path: Path, out: Optional[Union[str, Path]], opts: Recons
             train_seconds = time.perf_counter() - t0
         _evaluate_held_out(trainer, inputs, note, run, state, workdir, report)
         extract_key = fingerprint({"train": state["train"]["key"], "voxel_size": opts.voxel_size,
-                                   "keep": MASKED_MIN_FACES})
+                                   "keep": MASKED_MIN_FACES, "glb": opts.glb})
         with run.stage("extract") as rec:
             prev = state.get("extract", {})
-            if prev.get("key") == extract_key and (workdir / "mesh.ply").is_file() and note.startswith("skipped"):
+            outputs_there = (workdir / "mesh.ply").is_file() and (not opts.glb or (workdir / "mesh.glb").is_file())
+            if prev.get("key") == extract_key and outputs_there and note.startswith("skipped"):
                 import trimesh
 
                 mesh = trimesh.load(workdir / "mesh.ply", process=False)
@@ -214,7 +215,8 @@ def _reconstruct(input_path: Path, out: Optional[Union[str, Path]], opts: Recons
                 mesh.metadata["gs2m"] = {"stats": info.get("stats", {})}
                 rec["note"] = "skipped: mesh extracted in a previous run"
             else:
-                mesh, info = extract_stage(trainer, inputs, workdir, voxel_size=opts.voxel_size, adapter=opts.adapter, run=run)
+                mesh, info = extract_stage(trainer, inputs, workdir, voxel_size=opts.voxel_size, adapter=opts.adapter,
+                                           run=run, glb=opts.glb)
                 state["extract"] = {"key": extract_key, "info": info}
                 write_state(workdir, state)
                 rec["note"] = f"{len(mesh.faces):,} faces, {'watertight' if mesh.is_watertight else 'not watertight'}"
@@ -304,6 +306,7 @@ def _mesh_summary(mesh: Any, info: dict, path: Path) -> dict:
         "truncation": stats.get("truncation"),
         "depth_max": stats.get("depth_max"),
         "free_space": info.get("free_space"),
+        "glb": info.get("glb"),
         "stats": stats,
     }
 

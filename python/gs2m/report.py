@@ -216,6 +216,12 @@ def render_markdown(report: dict) -> str:
                   f"- bounding box: {mesh.get('bounds')}",
                   f"- fusion: voxel {mesh.get('voxel_size')}, truncation {mesh.get('truncation')}, "
                   f"depth cut-off {mesh.get('depth_max')}, free space: {mesh.get('free_space')}", ""]
+        glb = mesh.get("glb")
+        if glb:
+            error = glb.get("vertex_color_error")
+            lines[-1:-1] = [f"- GLB: {glb['faces']:,} faces, {glb['texture_size']}² textures ({', '.join(glb['channels'])}) "
+                            f"baked from {glb['views']} views, {100 * glb['texels_covered']:.1f} % of the texels seen"
+                            + ("" if error is None else f", mean |texture − vertex colour| {error:.3f}")]
     lines += ["## Outputs", ""] + [f"- `{k}`: {v}" for k, v in (r.get("outputs") or {}).items()] + [""]
     if r.get("error"):
         lines += ["## Error", "", r["error"], ""]
