@@ -109,20 +109,26 @@ def per_object_depth(trainer: gs2m.Trainer, test: gs2m.Dataset, scene: Path, dow
             for k, name in enumerate(objs.meshes) if (owner == k).any()}
 
 
-def sphere_chamfer(trainer: gs2m.Trainer, sphere: trimesh.Trimesh) -> float:
-    try:
-        mesh = gs2m.extract_mesh(trainer)
-    except gs2m.errors.InputError as err:  # too short a run to have a surface
-        print(f"  no mesh: {err}")
-        return float("nan")
-    lo, hi = sphere.bounds
+def cropped_chamfer(mesh: trimesh.Trimesh, reference: trimesh.Trimesh, samples: int = 20_000) -> float:
+    """Chamfer distance of ``mesh`` cropped to ``reference``'s box (padded by 10 % of its longest
+    side) to ``reference``: one object's error in a mesh of several (NaN when nothing is left)."""
+    lo, hi = reference.bounds
     pad = 0.1 * (hi - lo).max()
     inside = np.all((mesh.vertices > lo - pad) & (mesh.vertices < hi + pad), axis=1)
     faces = mesh.faces[inside[mesh.faces].all(1)]
     if len(faces) == 0:
         return float("nan")
     crop = trimesh.Trimesh(mesh.vertices, faces, process=False)
-    return float(gs2m.evaluate(crop, sphere, samples=20_000)["chamfer"])
+    return float(gs2m.evaluate(crop, reference, samples=samples)["chamfer"])
+
+
+def sphere_chamfer(trainer: gs2m.Trainer, sphere: trimesh.Trimesh) -> float:
+    try:
+        mesh = gs2m.extract_mesh(trainer)
+    except gs2m.errors.InputError as err:  # too short a run to have a surface
+        print(f"  no mesh: {err}")
+        return float("nan")
+    return cropped_chamfer(mesh, sphere)
 
 
 def main() -> None:

@@ -25,8 +25,12 @@ MIN_IMAGES = 3
 #: materials (``fast`` leaves the material stage out: a quick look at the geometry);
 #: ``train`` holds TrainConfig fields set after the schedule is scaled to ``iterations``: short runs
 #: densify and trim less often and never reset opacities (a reset every few iterations undoes them).
+#: ``fast`` is sized for about 6 minutes on 2 CPU cores (benchmarks/presets.py on the sample: 128 px
+#: gave a better mesh per second than 256 px (24.7 against 21.4 dB after 500 and 400 iterations);
+#: a 40k-Gaussian cap takes 0.42 s per iteration against 0.74 s at 93k, for an objects' Chamfer of
+#: 2.33 % after 600 iterations against 2.15 % after 500).
 PRESETS: dict[str, dict[str, Any]] = {
-    "fast": {"iterations": 150, "resolution": 128, "max_gaussians": 100_000, "init_points": 20_000, "materials": False,
+    "fast": {"iterations": 800, "resolution": 128, "max_gaussians": 40_000, "init_points": 20_000, "materials": False,
              "train": {"densify_every": 25, "trim_every": 100, "opacity_reset_every": 0, "sh_up_every": 50}},
     "default": {"iterations": 7_000, "resolution": 1600, "max_gaussians": 1_000_000, "init_points": 100_000,
                 "materials": True, "train": {}},

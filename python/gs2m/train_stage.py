@@ -103,7 +103,7 @@ def train_stage(inputs: Inputs, workdir: Union[str, Path], config: TrainConfig, 
             if report:
                 run.event("progress", stage="train", iteration=s["iteration"], total=config.iterations,
                           loss=s["loss"], psnr=psnr, num_gaussians=s["num_gaussians"])
-            bar.set_postfix(loss=f"{s['loss']:.4f}", psnr=f"{psnr:.2f}", gaussians=s["num_gaussians"], refresh=False)
+            bar.set_postfix(loss=f"{s['loss']:.4f}", psnr=f"{psnr:.2f}", gaussians=f"{s['num_gaussians']:,}", refresh=False)
             if trainer.iteration % every == 0 and trainer.iteration < config.iterations:
                 save()
                 last_saved = trainer.iteration

@@ -1,0 +1,116 @@
+"""Time to quality of the `reconstruct` presets on the bundled sample: train-view PSNR and the objects'
+Chamfer distance against wall time. Not a test.
+
+Each preset runs as `gs2m reconstruct examples/sample --preset P` does (SfM on the photos, the preset's
+schedule), and at --points evenly spaced iterations the mesh is extracted and scored:
+
+- the SfM camera centres are fitted to the true ones (`cameras.json`) by a similarity, which maps the
+  mesh into the ground truth's frame;
+- the mesh is cropped to the objects' box (`gt_mesh.ply`'s bounds with 5 % of its diagonal around
+  it, the bottom raised 2 % above the ground the objects stand on, so the ground disk is left out),
+  and its Chamfer distance to `gt_mesh.ply` is given as a percentage of that diagonal (issue 18's
+  target: ≤ 1.5 %, with the train-view PSNR ≥ 24 dB).
+
+Wall time is SfM + training up to that iteration; the extraction's own time is printed beside it.
+
+    python benchmarks/presets.py --presets fast            # a few minutes on 2 CPU cores
+    python benchmarks/presets.py --presets fast default    # default: hours on a CPU
+    python benchmarks/presets.py --presets fast --set iterations=600 --set resolution=256
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+import gs2m
+from gs2m.extract_stage import extract_stage
+from gs2m.inputs import prepare_inputs
+from gs2m.memory import fit_memory
+from gs2m.options import PRESETS, resolve_options, train_config
+from gs2m.sfm import align_similarity
+from materials import cropped_chamfer, objects
+from timing import commit
+
+HERE = Path(__file__).resolve().parent
+SAMPLE = HERE.parent / "examples" / "sample"
+SCENE = HERE.parent.parent / "shared" / "scenes" / "ground_checker_256"
+
+
+def objects_score(mesh: trimesh.Trimesh, cameras: list[gs2m.Camera], scene: Path) -> dict:
+    """Chamfer (and F1) of the mesh cropped to the objects' box, in % of the objects' diagonal."""
+    truth = {Path(c["image"]).name: np.array(c["c2w_opencv"])[:3, 3]
+             for c in json.loads((scene / "cameras.json").read_text())["cameras"] if c["split"] == "train"}
+    src = np.array([c.center for c in cameras])
+    dst = np.array([truth[Path(c.name).name] for c in cameras])
+    s, R, t = align_similarity(src, dst)
+    gt = trimesh.load(scene / "gt_mesh.ply", process=False)
+    diag = float(np.linalg.norm(gt.bounds[1] - gt.bounds[0]))
+    lo, hi = gt.bounds[0] - 0.05 * diag, gt.bounds[1] + 0.05 * diag
+    lo[2] = gt.bounds[0][2] + 0.02 * diag  # the objects stand on the ground (z = 0): leave it out
+    verts = s * mesh.vertices @ R.T + t
+    inside = np.all((verts >= lo) & (verts <= hi), axis=1)
+    faces = mesh.faces[inside[mesh.faces].all(axis=1)]
+    if len(faces) == 0:
+        return {"chamfer_pct": float("inf"), "f1": 0.0, "faces": 0}
+    cropped = trimesh.Trimesh(verts, faces, process=False)
+    r = gs2m.evaluate(cropped, gt, samples=100_000)
+    each = {name: 100 * cropped_chamfer(cropped, part) / diag for name, part in objects(gt).meshes.items()}
+    return {"chamfer_pct": 100 * r["chamfer"] / diag, "f1": r["f1"], "faces": len(faces), "objects_pct": each}
+
+
+def curve(preset: str, overrides: dict, points: int, adapter: str | None) -> list[dict]:
+    """Train one preset on the sample; score the mesh at ``points`` iterations of its schedule."""
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        opts = resolve_options({"preset": preset, "quiet": True, "adapter": adapter, **overrides})
+        start = time.perf_counter()
+        inputs = prepare_inputs(SAMPLE, Path(tmp), opts)
+        sfm_s = time.perf_counter() - start
+        config = train_config(opts, fit_memory(inputs.dataset, opts, gs2m.adapter_info(adapter), lambda m: None))
+        trainer = gs2m.Trainer(inputs.dataset, config, adapter)
+        marks = sorted({round(config.iterations * (k + 1) / points) for k in range(points)})
+        train_s = 0.0
+        for mark in marks:
+            t0 = time.perf_counter()
+            while trainer.iteration < mark:
+                trainer.step()
+            train_s += time.perf_counter() - t0
+            t0 = time.perf_counter()
+            mesh, info = extract_stage(trainer, inputs, Path(tmp) / f"it{mark}", adapter=adapter)
+            rows.append({"preset": preset, "iteration": mark, "wall_s": sfm_s + train_s,
+                         "extract_s": time.perf_counter() - t0, "psnr": info["psnr_train"],
+                         "gaussians": trainer.num_gaussians, **objects_score(mesh, inputs.dataset.cameras, SCENE)})
+            r = rows[-1]
+            each = " / ".join(f"{v:.2f}" for v in r["objects_pct"].values())
+            print(f"{preset:8} {mark:6d} {r['wall_s']:8.1f} {r['extract_s']:8.1f} {r['psnr']:7.2f} "
+                  f"{r['chamfer_pct']:9.3f} {each:>20} {r['f1']:6.3f} {r['gaussians']:9,d}", flush=True)
+    return rows
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--presets", nargs="+", default=["fast"], choices=sorted(PRESETS))
+    p.add_argument("--points", type=int, default=4, help="iterations scored per preset (evenly spaced)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="a reconstruct option (iterations=600, resolution=256, train={'init_points': 5000})")
+    p.add_argument("--adapter", default=None)
+    a = p.parse_args()
+    overrides = {k: ast.literal_eval(v) for k, v in (s.split("=", 1) for s in a.set)}
+    info = gs2m.adapter_info(a.adapter)
+    print(f"commit {commit()}, adapter {info['name']}, overrides {overrides or 'none'}")
+    print(f"{'preset':8} {'iter':>6} {'wall s':>8} {'mesh s':>8} {'PSNR':>7} {'Chamfer%':>9} "
+          f"{'sphere/cube/suzanne%':>20} {'F1':>6} {'Gaussians':>9}")
+    for preset in a.presets:
+        curve(preset, overrides, a.points, a.adapter)
+
+
+if __name__ == "__main__":
+    main()
