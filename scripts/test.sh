@@ -26,8 +26,10 @@ python -m pip install -q "maturin>=1.7,<2" pytest mypy scikit-image pygltflib
 echo "== building the gs2m wheel"
 python -m pip install -q "$root"
 
-# 3. Rust: formatting, then every kernel against the reference, gradients against finite differences.
+# 3. Rust: formatting and lints, then every kernel against the reference, gradients against finite
+#    differences (tests/registry.rs checks every kernel and shared struct without a GPU).
 cargo fmt --all --check
+cargo clippy --all-targets -- -D warnings
 echo "== cargo test (adapter: $GS2M_ADAPTER)"
 cargo test --release -p gs2m-core
 

@@ -6,9 +6,9 @@
 mod common;
 
 use glam::DVec3;
-use gs2m_core::gpu::{kernel, GpuContext};
-use gs2m_core::loss::geometry::{depth_normal_loss, kernel_specs, plane_loss, GeoParams};
-use gs2m_core::loss::{multiview, ImageView};
+use gs2m_core::gpu::GpuContext;
+use gs2m_core::loss::geometry::{depth_normal_loss, plane_loss};
+use gs2m_core::loss::ImageView;
 use gs2m_core::reference::{self as r, geometry as rg, SplitMix64};
 use gs2m_core::Error;
 
@@ -31,27 +31,6 @@ fn round(v: &mut [f64]) {
 
 fn f32s(v: &[f64]) -> Vec<f32> {
     v.iter().map(|&x| x as f32).collect()
-}
-
-#[test]
-fn every_geometry_kernel_validates_on_core_wgsl_within_the_device_limits() {
-    for spec in kernel_specs().into_iter().chain(multiview::kernel_specs()) {
-        let src = spec.compose();
-        let (module, info) = kernel::validate(spec.entry, &src).unwrap();
-        let (bindings, wg) = kernel::reflect(spec.entry, &module, &info, spec.entry).unwrap();
-        let storage = bindings.len() as u32;
-        assert!(storage <= gs2m_core::gpu::STORAGE_BUFFERS_PER_STAGE, "{}: {storage} storage buffers", spec.key());
-        assert!(wg.iter().product::<u32>() <= 256, "{}: workgroup {wg:?}", spec.key());
-        let mut layouter = naga::proc::Layouter::default();
-        layouter.update(module.to_ctx()).unwrap();
-        for (name, size) in
-            [("GeoParams", std::mem::size_of::<GeoParams>()), ("MvParams", std::mem::size_of::<multiview::MvParams>())]
-        {
-            if let Some((h, _)) = module.types.iter().find(|(_, t)| t.name.as_deref() == Some(name)) {
-                assert_eq!(layouter[h].size as usize, size, "{name} size differs between Rust and WGSL");
-            }
-        }
-    }
 }
 
 fn run(ctx: &GpuContext, f: impl FnOnce(&mut wgpu::CommandEncoder)) {

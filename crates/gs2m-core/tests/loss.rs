@@ -5,8 +5,8 @@
 
 mod common;
 
-use gs2m_core::gpu::{kernel, GpuContext};
-use gs2m_core::loss::{self, image, ImageView};
+use gs2m_core::gpu::GpuContext;
+use gs2m_core::loss::{self, ImageView};
 use gs2m_core::reference::loss as r;
 use gs2m_core::reference::SplitMix64;
 use gs2m_core::Error;
@@ -139,42 +139,6 @@ fn grad_errors(gpu: &[f64], reference: &[f64]) -> (f64, f64) {
     let diff: f64 = gpu.iter().zip(reference).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt();
     let norm: f64 = reference.iter().map(|b| b * b).sum::<f64>().sqrt();
     (max_err / max_ref, diff / norm)
-}
-
-#[test]
-fn every_loss_and_adam_kernel_validates_on_core_wgsl_within_the_device_limits() {
-    let specs = image::kernel_specs().into_iter().chain(gs2m_core::train::adam::kernel_specs());
-    for spec in specs {
-        let src = spec.compose();
-        let (module, info) = kernel::validate(spec.entry, &src).unwrap();
-        let (bindings, wg) = kernel::reflect(spec.entry, &module, &info, spec.entry).unwrap();
-        let storage = bindings.len() as u32;
-        assert!(storage <= gs2m_core::gpu::STORAGE_BUFFERS_PER_STAGE, "{}: {storage} storage buffers", spec.key());
-        assert!(wg.iter().product::<u32>() <= 256, "{}: workgroup {wg:?}", spec.key());
-        let mut layouter = naga::proc::Layouter::default();
-        layouter.update(module.to_ctx()).unwrap();
-        let entry = module.entry_points.iter().position(|e| e.name == spec.entry).unwrap();
-        let shared: u32 = module
-            .global_variables
-            .iter()
-            .filter(|(h, v)| v.space == naga::AddressSpace::WorkGroup && !info.get_entry_point(entry)[*h].is_empty())
-            .map(|(_, v)| layouter[v.ty].size)
-            .sum();
-        assert!(shared <= 16384, "{}: {shared} bytes of workgroup memory", spec.key());
-    }
-}
-
-#[test]
-fn loss_params_layout_matches_wgsl() {
-    let src = image::kernel_specs()[0].compose();
-    let (module, _) = kernel::validate("layout", &src).unwrap();
-    let mut layouter = naga::proc::Layouter::default();
-    layouter.update(module.to_ctx()).unwrap();
-    let (handle, _) = module.types.iter().find(|(_, t)| t.name.as_deref() == Some("LossParams")).unwrap();
-    // 16 scalars then the 11-tap window as 3 vec4: the Rust mirror is #[repr(C)] of the same.
-    assert_eq!(layouter[handle].size, 16 * 4 + 3 * 16);
-    let naga::TypeInner::Struct { members, .. } = &module.types[handle].inner else { panic!("not a struct") };
-    assert_eq!(members.last().unwrap().offset, 64);
 }
 
 /// The fixed 13×9 pair of the scipy cross-check: exact rationals, the same in numpy and here.

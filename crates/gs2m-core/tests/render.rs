@@ -8,7 +8,7 @@
 
 mod common;
 
-use gs2m_core::gpu::{kernel, shaders, GpuContext};
+use gs2m_core::gpu::{shaders, GpuContext};
 use gs2m_core::reference as r;
 use gs2m_core::render::params::{GEOM_CHANNELS, SPLAT_STRIDE, V_SPLAT_STRIDE};
 use gs2m_core::render::{
@@ -193,31 +193,6 @@ fn method_constants_match_common_wgsl() {
     assert_eq!(f("GEOM_CHANNELS"), GEOM_CHANNELS as f32);
     assert_eq!(f("V_SPLAT_STRIDE"), V_SPLAT_STRIDE as f32);
     assert_eq!(f("TILE_HIT_SLACK"), r::rasterize::TILE_HIT_SLACK as f32);
-}
-
-#[test]
-fn every_render_kernel_validates_on_core_wgsl_within_the_device_limits() {
-    for spec in render::kernel_specs() {
-        let src = spec.compose();
-        let (module, info) = kernel::validate(spec.entry, &src).unwrap();
-        let (bindings, wg) = kernel::reflect(spec.entry, &module, &info, spec.entry).unwrap();
-        let storage = bindings.len() as u32;
-        assert!(storage <= gs2m_core::gpu::STORAGE_BUFFERS_PER_STAGE, "{}: {storage} storage buffers", spec.key());
-        assert!(wg.iter().product::<u32>() <= 256, "{}: workgroup {wg:?}", spec.key());
-    }
-}
-
-#[test]
-fn render_params_layout_matches_wgsl() {
-    let src = render::kernel_specs()[0].compose();
-    let (module, _) = kernel::validate("layout", &src).unwrap();
-    let mut layouter = naga::proc::Layouter::default();
-    layouter.update(module.to_ctx()).unwrap();
-    let (handle, _) = module.types.iter().find(|(_, t)| t.name.as_deref() == Some("RenderParams")).unwrap();
-    assert_eq!(layouter[handle].size as usize, std::mem::size_of::<render::RenderParams>());
-    let naga::TypeInner::Struct { members, .. } = &module.types[handle].inner else { panic!("not a struct") };
-    let offsets: Vec<u32> = members.iter().map(|m| m.offset).collect();
-    assert_eq!(offsets, [0, 64, 72, 80, 88, 96, 108, 112, 116, 120, 124, 128, 132, 136, 140]);
 }
 
 #[test]

@@ -7,7 +7,7 @@
 mod common;
 
 use glam::DVec3;
-use gs2m_core::gpu::{kernel, GpuContext};
+use gs2m_core::gpu::GpuContext;
 use gs2m_core::loss::{roughness, smoothness, Gray, ImageView};
 use gs2m_core::reference as r;
 use gs2m_core::reference::shading::losses as rl;
@@ -191,15 +191,6 @@ fn ref_ro(s: &Pair, lambda_ref: f64, radius: usize) -> rl::RoOut {
         radius,
         s.gray_scale,
     )
-}
-
-#[test]
-fn kernels_validate() {
-    let mut specs = roughness::kernel_specs();
-    specs.extend(smoothness::kernel_specs());
-    for spec in specs {
-        kernel::validate(spec.entry, &spec.compose()).unwrap_or_else(|e| panic!("{}: {e}", spec.entry));
-    }
 }
 
 #[test]

@@ -9,7 +9,7 @@ mod common;
 use std::time::Instant;
 
 use glam::DVec3;
-use gs2m_core::gpu::{kernel, GpuContext};
+use gs2m_core::gpu::GpuContext;
 use gs2m_core::loss::ImageView;
 use gs2m_core::reference as r;
 use gs2m_core::reference::shading as rs;
@@ -83,16 +83,6 @@ fn gpu_mips(ctx: &GpuContext, res: u32, texels: &[f32]) -> (EnvMap, EnvMips) {
     let mips = EnvMips::new(ctx, res).unwrap();
     run(ctx, |enc| envmap::build_mips(ctx, enc, &env, &mips).unwrap());
     (env, mips)
-}
-
-#[test]
-fn kernels_validate() {
-    let mut specs = envmap::kernel_specs();
-    specs.extend(shading::shade::kernel_specs());
-    specs.push(shading::brdf_lut::kernel_spec(shading::LUT_SAMPLES));
-    for spec in specs {
-        kernel::validate(spec.entry, &spec.compose()).unwrap_or_else(|e| panic!("{}: {e}", spec.entry));
-    }
 }
 
 #[test]

@@ -128,12 +128,6 @@ fn views<'a>(
 // GPU vs CPU reference
 // ---------------------------------------------------------------------------------------------
 
-#[test]
-fn tsdf_kernel_validates() {
-    let spec = m::fusion::kernel_spec();
-    gs2m_core::gpu::kernel::validate(spec.entry, &spec.compose()).expect("tsdf.wgsl must validate");
-}
-
 /// Random-ish views of a wavy surface: zeros, NaN, negative and beyond-cut-off depth, random
 /// masks, quantised colours, some views without colour, a skewed camera.
 /// Cameras, (depth, colour) per view, masks.

@@ -1,10 +1,12 @@
 //! The GPU runtime: adapter choice and device ([`context`]), shader composition ([`shaders`]),
-//! kernels bound by name ([`kernel`]), buffers ([`buffer`]) and the sort/scan primitives.
+//! kernels bound by name ([`kernel`]), buffers ([`buffer`]), the sort/scan primitives and the
+//! registry of every kernel and parameter block ([`registry`]).
 
 pub mod buffer;
 pub mod context;
 pub mod kernel;
 pub mod profile;
+pub mod registry;
 pub mod scan;
 pub mod shaders;
 pub mod sort;

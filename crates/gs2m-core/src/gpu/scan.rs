@@ -10,23 +10,32 @@
 
 use std::sync::Arc;
 
-use bytemuck::{Pod, Zeroable};
-
 use super::context::GpuContext;
 use super::kernel::Kernel;
+use super::registry::{gpu_struct, StructLayout};
 use super::shaders::{KernelSpec, SCAN};
 use crate::error::{Error, Result};
 
 /// Elements one workgroup scans: 256 invocations × 4 consecutive elements.
 pub const SCAN_BLOCK: u32 = 1024;
 
-/// Parameters of one scan level; mirrors `ScanParams` in scan.wgsl.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable)]
-struct ScanParams {
-    n: u32,
-    num_blocks: u32,
-    _pad: [u32; 2],
+gpu_struct! {
+    /// Parameters of one scan level; mirrors `ScanParams` in scan.wgsl.
+    struct ScanParams {
+        n: u32,
+        num_blocks: u32,
+        _pad: [u32; 2],
+    }
+}
+
+/// The layout of [`ScanParams`] and a kernel that declares its WGSL twin (checked by `tests/registry.rs`).
+pub(crate) fn layout() -> StructLayout {
+    StructLayout::of::<ScanParams>(KernelSpec::new(SCAN, "scan_reduce"))
+}
+
+/// The scan's kernels.
+pub fn kernel_specs() -> Vec<KernelSpec> {
+    ["scan_reduce", "scan_blocks", "scan_add_blocks"].into_iter().map(|entry| KernelSpec::new(SCAN, entry)).collect()
 }
 
 /// Workgroups for `blocks` workgroup-sized blocks of `kernel`, folded into y past 65535.

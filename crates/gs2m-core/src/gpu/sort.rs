@@ -15,10 +15,9 @@
 //! Scratch per call: a second key and value buffer (`8 · n` bytes, ping-pong), the counts and their
 //! scan (`2 · 16 · ceil(n / 1024)` u32) and the scan's block sums (a few KiB).
 
-use bytemuck::{Pod, Zeroable};
-
 use super::context::GpuContext;
 use super::kernel::Kernel;
+use super::registry::{gpu_struct, StructLayout};
 use super::scan::{block_groups, ScanPlan};
 use super::shaders::{KernelSpec, SORT};
 use crate::error::{Error, Result};
@@ -32,14 +31,24 @@ pub const BITS_PER_PASS: u32 = 4;
 /// Buckets per pass.
 const RADIX: u32 = 1 << BITS_PER_PASS;
 
-/// Parameters of one pass; mirrors `SortParams` in sort.wgsl.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable)]
-struct SortParams {
-    n: u32,
-    shift: u32,
-    mask: u32,
-    num_blocks: u32,
+gpu_struct! {
+    /// Parameters of one pass; mirrors `SortParams` in sort.wgsl.
+    struct SortParams {
+        n: u32,
+        shift: u32,
+        mask: u32,
+        num_blocks: u32,
+    }
+}
+
+/// The layout of [`SortParams`] and a kernel that declares its WGSL twin (checked by `tests/registry.rs`).
+pub(crate) fn layout() -> StructLayout {
+    StructLayout::of::<SortParams>(KernelSpec::new(SORT, "sort_count"))
+}
+
+/// The sort's kernels.
+pub fn kernel_specs() -> Vec<KernelSpec> {
+    vec![KernelSpec::new(SORT, "sort_count"), KernelSpec::new(SORT, "sort_scatter")]
 }
 
 /// Where [`sort_pairs`] left the sorted pairs (clones of `wgpu::Buffer` are cheap handles).

@@ -12,11 +12,10 @@
 //! No float atomics anywhere: results are bit-identical run to run. The f64 twins are in
 //! [`crate::reference::geometry`].
 
-use bytemuck::{Pod, Zeroable};
-
 use super::image::ImageView;
 use super::{check_floats, check_view, rotation_rows};
 use crate::error::{Error, Result};
+use crate::gpu::registry::{gpu_struct, StructLayout};
 use crate::gpu::{record, shaders, GpuContext, KernelSpec, Work};
 use crate::render::params::SPLAT_STRIDE;
 use crate::render::Camera;
@@ -24,46 +23,51 @@ use crate::render::Camera;
 /// Invocations per workgroup of every geometry kernel; one partial sum per workgroup.
 pub const GEO_WORKGROUP: u32 = 256;
 
-/// Parameter block of the geometry kernels; mirrors `GeoParams` in geometry.wgsl.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable)]
-pub struct GeoParams {
-    /// Rows of R (world → camera), xyz used.
-    pub rot: [[f32; 4]; 3],
-    /// fx, fy.
-    pub focal: [f32; 2],
-    /// cx, cy.
-    pub principal: [f32; 2],
-    /// W.
-    pub width: u32,
-    /// H.
-    pub height: u32,
-    /// Gaussians (plane) or pixels (depth–normal).
-    pub count: u32,
-    /// ceil(count / 256).
-    pub num_partials: u32,
-    /// G-buffer view.
-    pub gb_stride: u32,
-    /// G-buffer view offset.
-    pub gb_offset: u32,
-    /// GT image view.
-    pub img_stride: u32,
-    /// GT image view offset.
-    pub img_offset: u32,
-    /// Gradient view.
-    pub vg_stride: u32,
-    /// Gradient view offset.
-    pub vg_offset: u32,
-    /// F.
-    pub num_features: u32,
-    /// 1: terms\[0\] = sum / denominator; 0: sum / count.
-    pub fixed_denominator: u32,
-    /// Loss weight (scales the gradient only).
-    pub weight: f32,
-    /// The fixed denominator (H·W for L_dn).
-    pub denominator: f32,
-    /// Padding to 16 bytes.
-    pub pad: [u32; 2],
+gpu_struct! {
+    /// Parameter block of the geometry kernels; mirrors `GeoParams` in geometry.wgsl.
+    pub struct GeoParams {
+        /// Rows of R (world → camera), xyz used.
+        pub rot: [[f32; 4]; 3],
+        /// fx, fy.
+        pub focal: [f32; 2],
+        /// cx, cy.
+        pub principal: [f32; 2],
+        /// W.
+        pub width: u32,
+        /// H.
+        pub height: u32,
+        /// Gaussians (plane) or pixels (depth–normal).
+        pub count: u32,
+        /// ceil(count / 256).
+        pub num_partials: u32,
+        /// G-buffer view.
+        pub gb_stride: u32,
+        /// G-buffer view offset.
+        pub gb_offset: u32,
+        /// GT image view.
+        pub img_stride: u32,
+        /// GT image view offset.
+        pub img_offset: u32,
+        /// Gradient view.
+        pub vg_stride: u32,
+        /// Gradient view offset.
+        pub vg_offset: u32,
+        /// F.
+        pub num_features: u32,
+        /// 1: terms\[0\] = sum / denominator; 0: sum / count.
+        pub fixed_denominator: u32,
+        /// Loss weight (scales the gradient only).
+        pub weight: f32,
+        /// The fixed denominator (H·W for L_dn).
+        pub denominator: f32,
+        /// Padding to 16 bytes.
+        pub pad: [u32; 2],
+    }
+}
+
+/// The layout of [`GeoParams`] and a kernel that declares its WGSL twin (checked by `tests/registry.rs`).
+pub(crate) fn layout() -> StructLayout {
+    StructLayout::of::<GeoParams>(kernel_specs().swap_remove(0))
 }
 
 /// The kernel variants of this module (for validation tests).

@@ -15,10 +15,9 @@
 //! Every reduction has a fixed order (no float atomics): results are bit-identical run to run.
 //! Scratch per [`l1_dssim`] call: 24 floats per pixel plus 2 per 256 pixels.
 
-use bytemuck::{Pod, Zeroable};
-
 use super::{check_floats, check_view};
 use crate::error::{Error, Result};
+use crate::gpu::registry::{gpu_struct, StructLayout};
 use crate::gpu::{record, shaders, GpuContext, KernelSpec, Work};
 
 /// Invocations (pixels) per workgroup of every loss kernel; one partial sum per workgroup.
@@ -36,26 +35,31 @@ pub struct ImageView<'a> {
     pub offset: u32,
 }
 
-/// Parameter block of every loss kernel; mirrors `LossParams` in loss_image.wgsl.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable)]
-struct LossParams {
-    width: u32,
-    height: u32,
-    pred_stride: u32,
-    pred_offset: u32,
-    target_stride: u32,
-    target_offset: u32,
-    grad_stride: u32,
-    grad_offset: u32,
-    has_weight: u32,
-    num_partials: u32,
-    lambda: f32,
-    scale: f32,
-    denominator: f32,
-    num_terms: u32,
-    _pad: [u32; 2],
-    window: [[f32; 4]; 3],
+gpu_struct! {
+    /// Parameter block of every loss kernel; mirrors `LossParams` in loss_image.wgsl.
+    struct LossParams {
+        width: u32,
+        height: u32,
+        pred_stride: u32,
+        pred_offset: u32,
+        target_stride: u32,
+        target_offset: u32,
+        grad_stride: u32,
+        grad_offset: u32,
+        has_weight: u32,
+        num_partials: u32,
+        lambda: f32,
+        scale: f32,
+        denominator: f32,
+        num_terms: u32,
+        _pad: [u32; 2],
+        window: [[f32; 4]; 3],
+    }
+}
+
+/// The layout of [`LossParams`] and a kernel that declares its WGSL twin (checked by `tests/registry.rs`).
+pub(crate) fn layout() -> StructLayout {
+    StructLayout::of::<LossParams>(kernel_specs().swap_remove(0))
 }
 
 /// What one loss call binds, checked.

@@ -21,12 +21,13 @@
 //! whose row-major index is a multiple of `ceil(H·W / NCC_SAMPLE_CAP)` is a candidate (all pixels
 //! up to the cap): a deterministic, regular subsample with no RNG and no host read-back.
 
-use bytemuck::{Pod, Zeroable};
+use bytemuck::Zeroable;
 use glam::DVec3;
 
 use super::image::ImageView;
 use super::{check_floats, check_grays, check_view, rotation_rows, Gray};
 use crate::error::{Error, Result};
+use crate::gpu::registry::{gpu_struct, StructLayout};
 use crate::gpu::{record, shaders, sort, GpuContext, KernelSpec, Work};
 use crate::reference::multiview::MvWeights;
 use crate::render::Camera;
@@ -102,41 +103,46 @@ impl From<&MultiViewWeights> for MvWeights {
     }
 }
 
-/// Parameter block of the multi-view kernels; mirrors `MvParams` in multiview.wgsl.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable)]
-pub struct MvParams {
-    rel: [[f32; 4]; 3],
-    ref_rot: [[f32; 4]; 3],
-    nb_rot: [[f32; 4]; 3],
-    ref_k: [f32; 4],
-    nb_k: [f32; 4],
-    ref_size: [u32; 2],
-    nb_size: [u32; 2],
-    ref_gb: [u32; 2],
-    nb_gb: [u32; 2],
-    v_ref: [u32; 2],
-    v_nb: [u32; 2],
-    num_features: u32,
-    sample_stride: u32,
-    num_partials: u32,
-    patch_half: u32,
-    geo: f32,
-    ncc: f32,
-    occlusion: f32,
-    angle_factor: f32,
-    max_pixel_error: f32,
-    max_angle: f32,
-    decay: f32,
-    ncc_max: f32,
-    min_z: f32,
-    nb_pixels: u32,
-    gray_stride: u32,
-    gray_offset: u32,
-    rough_weight: u32,
-    gray_scale: u32,
-    nb_features: u32,
-    pad: u32,
+gpu_struct! {
+    /// Parameter block of the multi-view kernels; mirrors `MvParams` in multiview.wgsl.
+    pub struct MvParams {
+        rel: [[f32; 4]; 3],
+        ref_rot: [[f32; 4]; 3],
+        nb_rot: [[f32; 4]; 3],
+        ref_k: [f32; 4],
+        nb_k: [f32; 4],
+        ref_size: [u32; 2],
+        nb_size: [u32; 2],
+        ref_gb: [u32; 2],
+        nb_gb: [u32; 2],
+        v_ref: [u32; 2],
+        v_nb: [u32; 2],
+        num_features: u32,
+        sample_stride: u32,
+        num_partials: u32,
+        patch_half: u32,
+        geo: f32,
+        ncc: f32,
+        occlusion: f32,
+        angle_factor: f32,
+        max_pixel_error: f32,
+        max_angle: f32,
+        decay: f32,
+        ncc_max: f32,
+        min_z: f32,
+        nb_pixels: u32,
+        gray_stride: u32,
+        gray_offset: u32,
+        rough_weight: u32,
+        gray_scale: u32,
+        nb_features: u32,
+        pad: u32,
+    }
+}
+
+/// The layout of [`MvParams`] and a kernel that declares its WGSL twin (checked by `tests/registry.rs`).
+pub(crate) fn layout() -> StructLayout {
+    StructLayout::of::<MvParams>(kernel_specs().swap_remove(0))
 }
 
 /// The kernel variants of this module (for validation tests).

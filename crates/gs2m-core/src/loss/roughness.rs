@@ -18,9 +18,8 @@
 //! wider margin and fewer textureless fall-backs (see the test log).
 //! Everything up to e is detached; only R(p) carries a gradient.
 
-use bytemuck::{Pod, Zeroable};
-
 use crate::error::{Error, Result};
+use crate::gpu::registry::{gpu_struct, StructLayout};
 use crate::gpu::{record, shaders, GpuContext, KernelSpec, Work};
 use crate::loss::{check_grays, Gray, ImageView};
 use crate::render::params::{GEOM_CHANNELS, MAX_FEATURES};
@@ -35,32 +34,37 @@ pub const RO_MAX_PATCH_RADIUS: u32 = 4;
 pub const RO_TERMS: u32 = 4;
 const RO_WG: u32 = 256;
 
-/// `RoParams` of roughness.wgsl, byte for byte.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable)]
-struct RoParams {
-    rel: [[f32; 4]; 3],
-    t_rel: [f32; 4],
-    ref_focal: [f32; 2],
-    ref_principal: [f32; 2],
-    nb_focal: [f32; 2],
-    nb_principal: [f32; 2],
-    ref_w: u32,
-    ref_h: u32,
-    nb_w: u32,
-    nb_h: u32,
-    gb_stride: u32,
-    gb_offset: u32,
-    nb_stride: u32,
-    nb_offset: u32,
-    vg_stride: u32,
-    vg_offset: u32,
-    num_partials: u32,
-    gray_scale: u32,
-    lambda_ref: f32,
-    k_ro: f32,
-    weight: f32,
-    pad1: f32,
+gpu_struct! {
+    /// `RoParams` of roughness.wgsl, byte for byte.
+    struct RoParams {
+        rel: [[f32; 4]; 3],
+        t_rel: [f32; 4],
+        ref_focal: [f32; 2],
+        ref_principal: [f32; 2],
+        nb_focal: [f32; 2],
+        nb_principal: [f32; 2],
+        ref_w: u32,
+        ref_h: u32,
+        nb_w: u32,
+        nb_h: u32,
+        gb_stride: u32,
+        gb_offset: u32,
+        nb_stride: u32,
+        nb_offset: u32,
+        vg_stride: u32,
+        vg_offset: u32,
+        num_partials: u32,
+        gray_scale: u32,
+        lambda_ref: f32,
+        k_ro: f32,
+        weight: f32,
+        pad1: f32,
+    }
+}
+
+/// The layout of [`RoParams`] and a kernel that declares its WGSL twin (checked by `tests/registry.rs`).
+pub(crate) fn layout() -> StructLayout {
+    StructLayout::of::<RoParams>(kernel_specs().swap_remove(0))
 }
 
 fn spec(entry: &'static str, num_features: u32, radius: u32) -> KernelSpec {

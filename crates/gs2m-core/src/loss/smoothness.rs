@@ -8,9 +8,8 @@
 //! (the G-buffer holds camera normals; the gradient goes back by R). Blended maps are used as
 //! rendered (not normalised, not clamped).
 
-use bytemuck::{Pod, Zeroable};
-
 use crate::error::{Error, Result};
+use crate::gpu::registry::{gpu_struct, StructLayout};
 use crate::gpu::{record, shaders, GpuContext, KernelSpec, Work};
 use crate::loss::ImageView;
 use crate::render::params::{GEOM_CHANNELS, MAX_FEATURES};
@@ -19,25 +18,30 @@ use crate::shading::{check_distinct, check_floats, check_view, rotation_rows};
 
 const SM_WG: u32 = 256;
 
-/// `SmParams` of smoothness.wgsl, byte for byte.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable)]
-struct SmParams {
-    rot: [[f32; 4]; 3],
-    width: u32,
-    height: u32,
-    gb_stride: u32,
-    gb_offset: u32,
-    img_stride: u32,
-    img_offset: u32,
-    vg_stride: u32,
-    vg_offset: u32,
-    num_partials: u32,
-    pad: [u32; 3],
-    inv_y: f32,
-    inv_x: f32,
-    w_a: f32,
-    w_b: f32,
+gpu_struct! {
+    /// `SmParams` of smoothness.wgsl, byte for byte.
+    struct SmParams {
+        rot: [[f32; 4]; 3],
+        width: u32,
+        height: u32,
+        gb_stride: u32,
+        gb_offset: u32,
+        img_stride: u32,
+        img_offset: u32,
+        vg_stride: u32,
+        vg_offset: u32,
+        num_partials: u32,
+        pad: [u32; 3],
+        inv_y: f32,
+        inv_x: f32,
+        w_a: f32,
+        w_b: f32,
+    }
+}
+
+/// The layout of [`SmParams`] and a kernel that declares its WGSL twin (checked by `tests/registry.rs`).
+pub(crate) fn layout() -> StructLayout {
+    StructLayout::of::<SmParams>(kernel_specs().swap_remove(0))
 }
 
 fn spec(entry: &'static str, num_features: u32) -> KernelSpec {

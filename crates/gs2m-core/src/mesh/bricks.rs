@@ -6,7 +6,7 @@
 //! observed). A voxel outside every marked brick is no corner of a cell the surface crosses (see
 //! [`super::plan`]), so it is not stored: it reads as unobserved.
 
-use bytemuck::{Pod, Zeroable};
+use crate::gpu::registry::gpu_struct;
 
 use super::{ChunkRegion, TsdfChunk, VolumeSpec};
 
@@ -86,16 +86,17 @@ impl BrickMask {
     }
 }
 
-/// One fused voxel (`Voxel` in tsdf.wgsl): the mean TSDF, its weight and the mean colour.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
-pub struct Voxel {
-    /// Truncated signed distance in `[-1, 1]` (in units of the truncation), positive in free space.
-    pub tsdf: f32,
-    /// Integration weight (number of observations); 0 = never observed.
-    pub weight: f32,
-    /// Mean colour, linear RGB in `[0, 1]`.
-    pub color: [f32; 3],
+gpu_struct! {
+    /// One fused voxel (`Voxel` in tsdf.wgsl): the mean TSDF, its weight and the mean colour.
+    #[derive(Default, PartialEq)]
+    pub struct Voxel {
+        /// Truncated signed distance in `[-1, 1]` (in units of the truncation), positive in free space.
+        pub tsdf: f32,
+        /// Integration weight (number of observations); 0 = never observed.
+        pub weight: f32,
+        /// Mean colour, linear RGB in `[0, 1]`.
+        pub color: [f32; 3],
+    }
 }
 
 /// The fused voxels of the marked bricks of a volume.

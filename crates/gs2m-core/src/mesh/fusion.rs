@@ -19,15 +19,16 @@
 //! group (one division per voxel instead of one per view): the GPU volume equals the reference's
 //! to ~1e-7 (measured on lavapipe; `tests/tsdf.rs` allows 2e-6 and 1 weight flip in 20 000 voxels).
 
+use bytemuck::Zeroable;
 use std::time::Instant;
 
-use bytemuck::{Pod, Zeroable};
 use rayon::prelude::*;
 
 use super::bricks::{BrickMask, SparseVolume, Voxel, BRICK, BRICK_VOXELS};
 use super::plan::{FusionOptions, FusionPlan, DEVICE_BYTES_PER_PIXEL};
 use super::{clean, extract_chunk, mesh_stats, DepthView, Integration, Keep, Mesh, MeshBuilder, MeshStats, VolumeSpec};
 use crate::error::{Error, Result};
+use crate::gpu::registry::{gpu_struct, StructLayout};
 use crate::gpu::{record, shaders, GpuContext, KernelSpec, Work};
 
 /// The integration kernel.
@@ -35,32 +36,41 @@ pub fn kernel_spec() -> KernelSpec {
     KernelSpec::new(shaders::TSDF, "tsdf_integrate").with("BRICK", BRICK as u32)
 }
 
-/// Mirror of `TsdfParams` in tsdf.wgsl.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable)]
-struct TsdfParams {
-    origin: [f32; 3],
-    voxel_size: f32,
-    dims: [u32; 3],
-    truncation: f32,
-    brick_dims: [u32; 2],
-    first_brick: u32,
-    num_voxels: u32,
-    depth_max: f32,
-    inv_truncation: f32,
-    num_views: u32,
-    flags: u32,
+gpu_struct! {
+    /// Mirror of `TsdfParams` in tsdf.wgsl.
+    struct TsdfParams {
+        origin: [f32; 3],
+        voxel_size: f32,
+        dims: [u32; 3],
+        truncation: f32,
+        brick_dims: [u32; 2],
+        first_brick: u32,
+        num_voxels: u32,
+        depth_max: f32,
+        inv_truncation: f32,
+        num_views: u32,
+        flags: u32,
+    }
 }
 
 /// Views per group (`MAX_VIEWS` in tsdf.wgsl: one parameter block of cameras).
 const MAX_VIEWS: usize = 128;
 
-/// Mirror of `TsdfView` in tsdf.wgsl.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable)]
-struct GpuView {
-    rows: [[f32; 4]; 3],
-    meta: [u32; 4],
+gpu_struct! {
+    /// Mirror of `TsdfView` in tsdf.wgsl.
+    struct TsdfView {
+        rows: [[f32; 4]; 3],
+        meta: [u32; 4],
+    }
+}
+
+/// The layouts of [`TsdfParams`], [`TsdfView`] and [`Voxel`] and the kernel that declares their WGSL twins.
+pub(crate) fn layouts() -> Vec<StructLayout> {
+    vec![
+        StructLayout::of::<TsdfParams>(kernel_spec()),
+        StructLayout::of::<TsdfView>(kernel_spec()),
+        StructLayout::of::<Voxel>(kernel_spec()),
+    ]
 }
 
 /// One group of views on the device.
@@ -239,7 +249,7 @@ fn upload_group(ctx: &GpuContext, views: &[DepthView<'_>]) -> Result<ViewGroup> 
     let mut records = Vec::with_capacity(views.len());
     for v in views {
         let cam = v.camera;
-        records.push(GpuView {
+        records.push(TsdfView {
             rows: super::tsdf_reference::projection(cam),
             meta: [cam.width as u32, cam.height as u32, depth.len() as u32, u32::from(v.color.is_some())],
         });
@@ -259,7 +269,7 @@ fn upload_group(ctx: &GpuContext, views: &[DepthView<'_>]) -> Result<ViewGroup> 
             None => colors.resize(depth.len(), 0),
         }
     }
-    records.resize(MAX_VIEWS, GpuView::zeroed());
+    records.resize(MAX_VIEWS, TsdfView::zeroed());
     Ok(ViewGroup {
         views: ctx.buffer_from("tsdf views", &records)?,
         depth: ctx.buffer_from("tsdf depth", &depth)?,

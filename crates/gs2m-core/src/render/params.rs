@@ -1,6 +1,6 @@
 //! The camera, the render options and the parameter block every render kernel reads.
 
-use bytemuck::{Pod, Zeroable};
+use crate::gpu::registry::{gpu_struct, StructLayout};
 
 /// A pinhole camera in OpenCV convention (x right, y down, z forward).
 #[derive(Clone, Debug, PartialEq)]
@@ -87,36 +87,41 @@ pub const V_SPLAT_STRIDE: usize = 15;
 /// Extra feature channels a render may blend.
 pub const MAX_FEATURES: usize = 8;
 
-/// `RenderParams` of common.wgsl, byte for byte.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable)]
-pub struct RenderParams {
-    /// World-to-camera, column-major as WGSL stores it.
-    pub viewmat: [[f32; 4]; 4],
-    /// fx, fy.
-    pub focal: [f32; 2],
-    /// cx, cy.
-    pub principal: [f32; 2],
-    /// W, H.
-    pub image_size: [u32; 2],
-    /// Tiles per row and column.
-    pub tile_count: [u32; 2],
-    /// Background colour (zero when none).
-    pub background: [f32; 3],
-    /// Near plane.
-    pub near: f32,
-    /// Far plane.
-    pub far: f32,
-    /// N.
-    pub num_gaussians: u32,
-    /// SH degree (when `color_mode` is 1).
-    pub sh_degree: u32,
-    /// Colour coefficients per Gaussian (1 for RGB).
-    pub num_coeffs: u32,
-    /// 0: RGB, 1: SH.
-    pub color_mode: u32,
-    /// Padding to 16 bytes.
-    pub pad: [u32; 3],
+gpu_struct! {
+    /// `RenderParams` of common.wgsl, byte for byte.
+    pub struct RenderParams {
+        /// World-to-camera, column-major as WGSL stores it.
+        pub viewmat: [[f32; 4]; 4],
+        /// fx, fy.
+        pub focal: [f32; 2],
+        /// cx, cy.
+        pub principal: [f32; 2],
+        /// W, H.
+        pub image_size: [u32; 2],
+        /// Tiles per row and column.
+        pub tile_count: [u32; 2],
+        /// Background colour (zero when none).
+        pub background: [f32; 3],
+        /// Near plane.
+        pub near: f32,
+        /// Far plane.
+        pub far: f32,
+        /// N.
+        pub num_gaussians: u32,
+        /// SH degree (when `color_mode` is 1).
+        pub sh_degree: u32,
+        /// Colour coefficients per Gaussian (1 for RGB).
+        pub num_coeffs: u32,
+        /// 0: RGB, 1: SH.
+        pub color_mode: u32,
+        /// Padding to 16 bytes.
+        pub pad: [u32; 3],
+    }
+}
+
+/// The layout of [`RenderParams`] and a kernel that declares its WGSL twin (checked by `tests/registry.rs`).
+pub(crate) fn layout() -> StructLayout {
+    StructLayout::of::<RenderParams>(super::kernel_specs().swap_remove(0))
 }
 
 impl RenderParams {

@@ -27,12 +27,12 @@
 //! of degrees wide gains nothing from finer input texels. The reference filters every level from
 //! itself.
 
-use bytemuck::{Pod, Zeroable};
-
 use crate::error::{Error, Result};
+use crate::gpu::registry::{gpu_struct, StructLayout};
 use crate::gpu::{record, shaders, GpuContext, KernelSpec, Work};
 use crate::rng::SplitMix64;
 use crate::train::adam::{adam_step, AdamParams};
+use bytemuck::Zeroable;
 
 /// The coarsest level of the chain (`LIGHT_MIN_RES`), also the irradiance map's resolution.
 pub const LIGHT_MIN_RES: u32 = 16;
@@ -52,22 +52,27 @@ pub const CAP_SAMPLES: u32 = 16;
 /// (π/2 / resolution) across its lobe's cut-off radius.
 pub const MIN_CAP_TEXELS: f64 = 6.0;
 
-/// `EnvParams` of cube.wgsl, byte for byte.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable)]
-pub(crate) struct EnvParams {
-    pub level: u32,
-    pub num_levels: u32,
-    pub base_res: u32,
-    pub diffuse_offset: u32,
-    pub total_texels: u32,
-    pub width: u32,
-    pub height: u32,
-    pub pad: u32,
-    /// Per level: R_k, first texel, first Ω entry, source level.
-    pub lv: [[u32; 4]; MAX_LEVELS],
-    /// Per level: cos θ_cut, α², tan of the bounding radius, roughness.
-    pub lobe: [[f32; 4]; MAX_LEVELS],
+gpu_struct! {
+    /// `EnvParams` of cube.wgsl, byte for byte.
+    pub(crate) struct EnvParams {
+        pub level: u32,
+        pub num_levels: u32,
+        pub base_res: u32,
+        pub diffuse_offset: u32,
+        pub total_texels: u32,
+        pub width: u32,
+        pub height: u32,
+        pub pad: u32,
+        /// Per level: R_k, first texel, first Ω entry, source level.
+        pub lv: [[u32; 4]; MAX_LEVELS],
+        /// Per level: cos θ_cut, α², tan of the bounding radius, roughness.
+        pub lobe: [[f32; 4]; MAX_LEVELS],
+    }
+}
+
+/// The layout of [`EnvParams`] and a kernel that declares its WGSL twin (checked by `tests/registry.rs`).
+pub(crate) fn layout() -> StructLayout {
+    StructLayout::of::<EnvParams>(kernel_specs().swap_remove(0))
 }
 
 /// Checks a cubemap resolution: 16·2ᵏ with at most [`MAX_LEVELS`] levels.

@@ -17,11 +17,10 @@
 //! the LUT's n·v column) and the roughness's (through the mip blend, the LUT's roughness row and
 //! the metallic 1 − R). The alpha inside the metallic is always detached.
 
-use bytemuck::{Pod, Zeroable};
-
 use super::envmap::EnvMips;
 use super::{check_distinct, check_floats, check_view, rotation_rows, LUT_RES};
 use crate::error::{Error, Result};
+use crate::gpu::registry::{gpu_struct, StructLayout};
 use crate::gpu::{record, shaders, sort, GpuContext, KernelSpec, Work};
 use crate::loss::ImageView;
 use crate::render::params::{GEOM_CHANNELS, MAX_FEATURES};
@@ -36,25 +35,30 @@ pub const ENTRIES_PER_PIXEL: u32 = 12;
 /// Pixels with alpha at or below this are background.
 pub const SHADE_ALPHA_MIN: f32 = 1e-4;
 
-/// `ShadeParams` of shade.wgsl, byte for byte.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable)]
-struct ShadeParams {
-    rot: [[f32; 4]; 3],
-    focal: [f32; 2],
-    principal: [f32; 2],
-    width: u32,
-    height: u32,
-    gb_stride: u32,
-    gb_offset: u32,
-    vp_stride: u32,
-    vp_offset: u32,
-    vg_stride: u32,
-    vg_offset: u32,
-    background: [f32; 4],
-    num_entries: u32,
-    grads: u32,
-    pad: [u32; 2],
+gpu_struct! {
+    /// `ShadeParams` of shade.wgsl, byte for byte.
+    struct ShadeParams {
+        rot: [[f32; 4]; 3],
+        focal: [f32; 2],
+        principal: [f32; 2],
+        width: u32,
+        height: u32,
+        gb_stride: u32,
+        gb_offset: u32,
+        vp_stride: u32,
+        vp_offset: u32,
+        vg_stride: u32,
+        vg_offset: u32,
+        background: [f32; 4],
+        num_entries: u32,
+        grads: u32,
+        pad: [u32; 2],
+    }
+}
+
+/// The layout of [`ShadeParams`] and a kernel that declares its WGSL twin (checked by `tests/registry.rs`).
+pub(crate) fn layout() -> StructLayout {
+    StructLayout::of::<ShadeParams>(kernel_specs().swap_remove(0))
 }
 
 /// Which detached G-buffer inputs of the shading get gradients besides the albedo (both off in

@@ -5,9 +5,8 @@
 //! [`ADAM_WORKGROUP`], folded into 2D past 65535 workgroups. Bias corrections are computed on the
 //! host in f64 and rounded once. The f64 twin is [`crate::reference::adam`].
 
-use bytemuck::{Pod, Zeroable};
-
 use crate::error::{Error, Result};
+use crate::gpu::registry::{gpu_struct, StructLayout};
 use crate::gpu::{record, shaders, GpuContext, KernelSpec, Work};
 
 /// Invocations per workgroup of `adam_step` (one element each).
@@ -35,18 +34,23 @@ impl Default for AdamParams {
     }
 }
 
-/// Parameter block of `adam_step`; mirrors `AdamBlock` in adam.wgsl.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable)]
-struct AdamBlock {
-    n: u32,
-    step_size: f32,
-    bias_correction2_sqrt: f32,
-    eps: f32,
-    beta2: f32,
-    one_minus_beta1: f32,
-    one_minus_beta2: f32,
-    _pad: u32,
+gpu_struct! {
+    /// Parameter block of `adam_step`; mirrors `AdamBlock` in adam.wgsl.
+    struct AdamBlock {
+        n: u32,
+        step_size: f32,
+        bias_correction2_sqrt: f32,
+        eps: f32,
+        beta2: f32,
+        one_minus_beta1: f32,
+        one_minus_beta2: f32,
+        _pad: u32,
+    }
+}
+
+/// The layout of [`AdamBlock`] and a kernel that declares its WGSL twin (checked by `tests/registry.rs`).
+pub(crate) fn layout() -> StructLayout {
+    StructLayout::of::<AdamBlock>(kernel_specs().swap_remove(0))
 }
 
 impl AdamBlock {

@@ -1,9 +1,8 @@
 //! The optimised parameters: raw (pre-activation) structure-of-arrays buffers on the GPU, their
 //! Adam moments, and a host copy used by densification, checkpoints and export.
 
-use bytemuck::{Pod, Zeroable};
-
 use crate::error::Result;
+use crate::gpu::registry::{gpu_struct, StructLayout};
 use crate::gpu::{record, shaders, GpuContext, KernelSpec, Work};
 use crate::render::GaussianBuffers;
 
@@ -94,22 +93,27 @@ impl HostParams {
     }
 }
 
-/// `TrainParams` of train.wgsl.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Pod, Zeroable)]
-pub struct TrainParams {
-    /// N.
-    pub num_gaussians: u32,
-    /// SH coefficients beyond DC.
-    pub num_rest: u32,
-    /// Image width (densification statistics, compositing).
-    pub width: u32,
-    /// Image height.
-    pub height: u32,
-    /// Background of the target.
-    pub background: [f32; 3],
-    /// Pixels of the target.
-    pub num_pixels: u32,
+gpu_struct! {
+    /// `TrainParams` of train.wgsl.
+    pub struct TrainParams {
+        /// N.
+        pub num_gaussians: u32,
+        /// SH coefficients beyond DC.
+        pub num_rest: u32,
+        /// Image width (densification statistics, compositing).
+        pub width: u32,
+        /// Image height.
+        pub height: u32,
+        /// Background of the target.
+        pub background: [f32; 3],
+        /// Pixels of the target.
+        pub num_pixels: u32,
+    }
+}
+
+/// The layout of [`TrainParams`] and a kernel that declares its WGSL twin (checked by `tests/registry.rs`).
+pub(crate) fn layout() -> StructLayout {
+    StructLayout::of::<TrainParams>(kernel_specs().swap_remove(0))
 }
 
 /// Raw parameters, moments, gradients and activated render inputs on the GPU.
