@@ -67,11 +67,16 @@ pub struct MultiViewWeights {
     pub roughness_weighted: bool,
 }
 
+/// GS-2M's weight of L_mv's geometric part (`multi_view_geo_weight`; PGSR: 0.03).
+pub const GEO_WEIGHT: f32 = 2e-3;
+/// GS-2M's weight of L_mv's photometric (NCC) part (`multi_view_ncc_weight`).
+pub const NCC_WEIGHT: f32 = 0.15;
+
 impl Default for MultiViewWeights {
     fn default() -> Self {
         Self {
-            geo: 2e-3,
-            ncc: 0.15,
+            geo: GEO_WEIGHT,
+            ncc: NCC_WEIGHT,
             occlusion: 5e-4,
             angle_factor: 2.0,
             max_pixel_error: 1.0,

@@ -27,10 +27,15 @@ pub struct AdamParams {
     pub step: u32,
 }
 
+/// Adam's first-moment decay for the Gaussians and the cubemap (3DGS's and GS-2M's, torch's default).
+pub const BETA1: f32 = 0.9;
+/// Adam's second-moment decay (as [`BETA1`]).
+pub const BETA2: f32 = 0.999;
+
 impl Default for AdamParams {
-    /// lr 1e-3, betas (0.9, 0.999), ε = 1e-15 (the Gaussians' optimiser), step 1.
+    /// lr 1e-3, betas ([`BETA1`], [`BETA2`]), ε = 1e-15 (the Gaussians' optimiser), step 1.
     fn default() -> Self {
-        Self { lr: 1e-3, beta1: 0.9, beta2: 0.999, eps: 1e-15, step: 1 }
+        Self { lr: 1e-3, beta1: BETA1, beta2: BETA2, eps: 1e-15, step: 1 }
     }
 }
 

@@ -9,7 +9,7 @@
 
 use std::collections::HashMap;
 
-use super::adam::AdamParams;
+use super::adam::{AdamParams, BETA1, BETA2};
 use super::config::TrainConfig;
 use super::params::MATERIAL_FEATURES;
 use crate::error::Result;
@@ -226,7 +226,7 @@ impl Materials {
     ) -> Result<()> {
         self.env.zero_grad(enc);
         build_mips_backward(ctx, enc, &self.env, &self.mips, &self.env.grad)?;
-        let p = AdamParams { lr: cfg.lr_envmap, beta1: 0.9, beta2: 0.999, eps: ENV_ADAM_EPS, step };
+        let p = AdamParams { lr: cfg.lr_envmap, beta1: BETA1, beta2: BETA2, eps: ENV_ADAM_EPS, step };
         self.env.step(ctx, enc, &p)
     }
 

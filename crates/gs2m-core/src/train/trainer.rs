@@ -8,7 +8,7 @@ use std::collections::HashMap;
 use std::path::Path;
 use std::sync::Arc;
 
-use super::adam::{adam_step, AdamParams};
+use super::adam::{adam_step, AdamParams, BETA1, BETA2};
 use super::checkpoint::{Checkpoint, EnvState};
 use super::config::{Background, TrainConfig};
 use super::dataset::{self, Dataset, GpuView};
@@ -60,6 +60,7 @@ pub const REFINE: &str = "refine";
 const GRAD_CHANNELS: usize = GEOM_CHANNELS + MATERIAL_FEATURES as usize + 2;
 
 /// Per-image-size scratch: the upstream-gradient buffer, the composited target, the loss terms.
+#[derive(Clone)]
 struct Scratch {
     v_gbuffer: wgpu::Buffer,
     /// The multi-view neighbour's upstream gradient.
@@ -88,6 +89,45 @@ impl Readback {
     const MV: u64 = 5;
     const MATERIAL: u64 = 8;
     const LEN: usize = Self::MATERIAL as usize + MATERIAL_TERMS;
+}
+
+/// What one iteration trains on: its view and background, the stages that are on, and the views
+/// its multi-view terms compare with.
+struct StepPlan {
+    it: u32,
+    view: usize,
+    background: [f32; 3],
+    /// L_dn and L_mv (after the bootstrap).
+    geometry: bool,
+    /// L_plane.
+    plane: bool,
+    /// L_pbr, L_ro, L_tv, L_sm; the material features are rendered.
+    materials: bool,
+    /// The L_mv neighbour (geometry stage).
+    neighbour: Option<usize>,
+    /// The L_ro view (material stage).
+    nearby: Option<usize>,
+    /// Material features blended into the reference G-buffer.
+    features: u32,
+}
+
+/// A step's renders: the reference view with the scene it was rendered from, and geometry-only
+/// renders of the neighbour and nearby views.
+struct StepRenders {
+    scene: GaussianBuffers,
+    geometry_only: GaussianBuffers,
+    reference: render::RenderState,
+    neighbour: Option<(usize, render::RenderState)>,
+    nearby: Option<(usize, render::RenderState)>,
+}
+
+/// A step's loss terms as read back (L_mv weighted, the rest unweighted).
+struct StepTerms {
+    material: MaterialTerms,
+    alpha_bce: f32,
+    plane: f32,
+    depth_normal: f32,
+    multiview: f32,
 }
 
 /// A Gaussian scene being optimised against a dataset.
@@ -245,90 +285,121 @@ impl Trainer {
         }
     }
 
-    /// Runs one iteration and returns its loss terms.
+    /// Runs one iteration and returns its loss terms: pick the views, render them, record the
+    /// losses, back-propagate and gather per Gaussian, take the Adam steps, read the terms back,
+    /// and refine on schedule.
     pub fn step(&mut self) -> Result<StepReport> {
+        let plan = self.plan_step();
+        let ctx = self.ctx.clone();
+        if ctx.is_profiled() {
+            ctx.take_timings()?; // passes recorded outside a step (set-up, renders) are not the step's
+        }
+        let renders = self.render_views(&plan)?;
+        let camera = &self.data.views[plan.view].camera;
+        let scratch = self.scratch(camera.width, camera.height)?.clone(); // handles: `self` is borrowed below
+        self.record_losses(&plan, &renders, &scratch)?;
+        let mut enc = self.backward_and_gather(&plan, &renders, &scratch)?;
+        self.optimise(&plan, &mut enc)?;
+        let terms = self.read_terms(&plan, &renders, &scratch, enc)?;
+        self.iteration = plan.it;
+        if ctx.is_profiled() {
+            self.profile = ctx.take_timings()?;
+        }
+        let cfg = &self.config;
+        if cfg.densifies_at(plan.it) || cfg.resets_opacity_at(plan.it) || cfg.trims_at(plan.it) {
+            let start = std::time::Instant::now();
+            self.refine(plan.it)?;
+            if ctx.is_profiled() {
+                ctx.take_timings()?; // the trim's renders count in the refine's wall time
+                self.profile.push((REFINE.into(), start.elapsed().as_secs_f64() * 1e3));
+            }
+        }
+        self.report(plan.it, &terms)
+    }
+
+    /// The iteration's view (a seeded shuffle), background and stages, and the views its
+    /// multi-view terms compare with: a neighbour for L_mv in the geometry stage, a nearby view
+    /// for L_ro in the material stage (GS-2M §5).
+    fn plan_step(&mut self) -> StepPlan {
         let it = self.iteration + 1;
-        let cfg = self.config.clone();
-        let vi = self.next_view();
+        let view = self.next_view();
         let background = self.background();
-        let geometry_stage = cfg.geometry && it > cfg.geometry_from_iter;
-        let plane_on = cfg.geometry && it > cfg.plane_from_iter;
-        let material_stage = cfg.material_stage(it) && self.materials.is_some();
+        let cfg = &self.config;
+        let geometry = cfg.geometry && it > cfg.geometry_from_iter;
+        let plane = cfg.geometry && it > cfg.plane_from_iter;
+        let materials = cfg.material_stage(it) && self.materials.is_some();
         // Neighbours are drawn from the seeded RNG only in their stage, so earlier draws do not
         // depend on whether a stage is on.
         let draw = |on: bool, list: &[usize], rng: &mut SplitMix64| match list {
             l if on && !l.is_empty() => Some(l[rng.below(l.len())]),
             _ => None,
         };
-        let neighbour = draw(geometry_stage, &self.neighbours[vi], &mut self.rng);
-        let nearby = draw(material_stage, &self.nearby[vi], &mut self.rng);
-        let camera = self.data.views[vi].camera.clone();
-        let masked = self.data.has_masks();
-        let (w, h) = (camera.width, camera.height);
-        let ctx = self.ctx.clone();
-        if ctx.is_profiled() {
-            ctx.take_timings()?; // passes recorded outside a step (set-up, renders) are not the step's
-        }
-        let f = if material_stage { MATERIAL_FEATURES } else { 0 };
-        self.params.render.sh_degree = Some(cfg.sh_degree_at(it));
-        self.params.render.num_features = f;
+        let neighbour = draw(geometry, &self.neighbours[view], &mut self.rng);
+        let nearby = draw(materials, &self.nearby[view], &mut self.rng);
+        let features = if materials { MATERIAL_FEATURES } else { 0 };
+        StepPlan { it, view, background, geometry, plane, materials, neighbour, nearby, features }
+    }
 
+    /// Activates the parameters and renders the reference view, and the neighbour and nearby
+    /// views when the plan has them.
+    fn render_views(&mut self, plan: &StepPlan) -> Result<StepRenders> {
+        let ctx = self.ctx.clone();
+        self.params.render.sh_degree = Some(self.config.sh_degree_at(plan.it));
+        self.params.render.num_features = plan.features;
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         self.params.activate(&ctx, &mut enc)?;
         ctx.queue.submit([enc.finish()]);
         // The step reads no visibility counts (the trim renders its own), so the atomics are skipped.
-        let opts = RenderOptions { background: Some(background), observe: false, ..Default::default() };
+        let opts = RenderOptions { background: Some(plan.background), observe: false, ..Default::default() };
         // Colour is evaluated only where a loss reads it: in the reference view before the material
         // stage (L_pbr replaces L_rgb). Elsewhere the DC-only colour skips the SH work.
-        let colour = !material_stage;
         let dc_colour =
             |num_features| GaussianBuffers { num_features, sh_degree: Some(0), ..self.params.render.clone() };
-        let scene = if colour { self.params.render.clone() } else { dc_colour(f) };
-        let state = render::render(&ctx, &scene, &camera, &opts)?;
+        let scene = if plan.materials { dc_colour(plan.features) } else { self.params.render.clone() };
+        let reference = render::render(&ctx, &scene, &self.data.views[plan.view].camera, &opts)?;
         // L_mv reads only the neighbour's depth and normals, L_ro only the nearby view's depth: no
         // material channels to blend (nor to back-propagate).
         let geometry_only = dc_colour(0);
         let render_view = |n: Option<usize>| -> Result<Option<(usize, render::RenderState)>> {
             n.map(|n| Ok((n, render::render(&ctx, &geometry_only, &self.data.views[n].camera, &opts)?))).transpose()
         };
-        let nb_state = render_view(neighbour)?;
-        let nearby_state = render_view(nearby)?;
+        let neighbour = render_view(plan.neighbour)?;
+        let nearby = render_view(plan.nearby)?;
+        Ok(StepRenders { scene, geometry_only, reference, neighbour, nearby })
+    }
 
-        let view = self.views[vi].clone(); // handles: `self` is borrowed mutably below
+    /// Records every loss of the stage into the upstream G-buffer gradients (and their terms):
+    /// L_rgb = L1 + D-SSIM, or in the material stage L_pbr, L_ro, L_tv and L_sm; the alpha BCE with
+    /// masks; L_dn and L_mv in the geometry stage.
+    fn record_losses(&mut self, plan: &StepPlan, renders: &StepRenders, s: &Scratch) -> Result<()> {
+        let ctx = self.ctx.clone();
+        let cfg = &self.config;
+        let view = &self.views[plan.view];
+        let camera = &self.data.views[plan.view].camera;
+        let (w, h) = (camera.width, camera.height);
         let gray = view.gray();
-        let s = self.scratch(w, h)?;
-        let s = Scratch {
-            v_gbuffer: s.v_gbuffer.clone(),
-            v_neighbour: s.v_neighbour.clone(),
-            target: s.target.clone(),
-            terms: s.terms.clone(),
-            bce_terms: s.bce_terms.clone(),
-            plane_terms: s.plane_terms.clone(),
-            dn_terms: s.dn_terms.clone(),
-            mv_terms: s.mv_terms.clone(),
-            readback: s.readback.clone(),
-        };
-        let stride = gbuffer_stride(f);
+        let stride = gbuffer_stride(plan.features);
         let grad_view = |b| ImageView { buffer: b, stride: stride - 1, offset: 0 };
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         enc.clear_buffer(&s.v_gbuffer, 0, None);
-        composite_target(&ctx, &mut enc, &view.image, &view.mask, &s.target, w * h, background)?;
-        let pred = ImageView { buffer: &state.gbuffer, stride, offset: 0 };
+        composite_target(&ctx, &mut enc, &view.image, &view.mask, &s.target, w * h, plan.background)?;
+        let pred = ImageView { buffer: &renders.reference.gbuffer, stride, offset: 0 };
         let target = ImageView { buffer: &s.target, stride: 3, offset: 0 };
-        match self.materials.as_mut().filter(|_| material_stage) {
+        match self.materials.as_mut().filter(|_| plan.materials) {
             Some(m) => {
                 let input = MaterialInputs {
-                    state: &state,
-                    camera: &camera,
+                    state: &renders.reference,
+                    camera,
                     target: &s.target,
                     gray,
-                    nearby: nearby_state
+                    nearby: renders
+                        .nearby
                         .as_ref()
                         .map(|(n, st)| (st, self.views[*n].gray(), &self.data.views[*n].camera)),
-                    background,
+                    background: plan.background,
                     v_gbuffer: &s.v_gbuffer,
                 };
-                m.record_losses(&ctx, &mut enc, &input, &cfg)?;
+                m.record_losses(&ctx, &mut enc, &input, cfg)?;
             }
             None => l1_dssim(
                 &ctx,
@@ -344,31 +415,23 @@ impl Trainer {
                 &s.terms,
             )?,
         }
-        if masked {
-            let alpha = ImageView { buffer: &state.gbuffer, stride, offset: GEOM_CHANNELS as u32 + f };
-            let v_alpha = ImageView { buffer: &s.v_gbuffer, stride: stride - 1, offset: GEOM_CHANNELS as u32 + f };
+        if self.data.has_masks() {
+            let offset = GEOM_CHANNELS as u32 + plan.features;
+            let alpha = ImageView { buffer: &renders.reference.gbuffer, stride, offset };
+            let v_alpha = ImageView { buffer: &s.v_gbuffer, stride: stride - 1, offset };
             let m = ImageView { buffer: &view.mask, stride: 1, offset: 0 };
             bce(&ctx, &mut enc, alpha, m, v_alpha, w, h, cfg.lambda_alpha, &s.bce_terms)?;
         }
-        if geometry_stage {
-            depth_normal_loss(
-                &ctx,
-                &mut enc,
-                pred,
-                target,
-                grad_view(&s.v_gbuffer),
-                &camera,
-                f,
-                cfg.lambda_dn,
-                &s.dn_terms,
-            )?;
+        if plan.geometry {
+            let v = grad_view(&s.v_gbuffer);
+            depth_normal_loss(&ctx, &mut enc, pred, target, v, camera, plan.features, cfg.lambda_dn, &s.dn_terms)?;
         }
-        if let Some((n, nb)) = &nb_state {
+        if let Some((n, nb)) = &renders.neighbour {
             enc.clear_buffer(&s.v_neighbour, 0, None);
             let weights = MultiViewWeights {
-                geo: cfg.lambda_mv * 2e-3,
-                ncc: cfg.lambda_mv * 0.15,
-                roughness_weighted: material_stage,
+                geo: cfg.lambda_mv * multiview::GEO_WEIGHT,
+                ncc: cfg.lambda_mv * multiview::NCC_WEIGHT,
+                roughness_weighted: plan.materials,
                 ..Default::default()
             };
             let nb_stride = gbuffer_stride(nb.num_features);
@@ -380,11 +443,11 @@ impl Trainer {
                 &mut enc,
                 pred,
                 gray,
-                &camera,
+                camera,
                 nb_view,
                 self.views[*n].gray(),
                 nb_cam,
-                [f, nb.num_features],
+                [plan.features, nb.num_features],
                 &weights,
                 grad_view(&s.v_gbuffer),
                 nb_grad,
@@ -392,52 +455,80 @@ impl Trainer {
             )?;
         }
         ctx.queue.submit([enc.finish()]);
-        let grads = render::render_backward(&ctx, &scene, &state, &s.v_gbuffer)?;
-        let nb_grads = match &nb_state {
-            Some((_, nb)) => Some((render::render_backward(&ctx, &geometry_only, nb, &s.v_neighbour)?, nb)),
+        Ok(())
+    }
+
+    /// The renderer's backward for the reference and the neighbour view, gathered per Gaussian
+    /// (the neighbour's screen-space gradients do not feed densification, as in GS-2M), and
+    /// L_plane's gradient on the scales. Returns the encoder the optimiser continues.
+    fn backward_and_gather(
+        &mut self,
+        plan: &StepPlan,
+        renders: &StepRenders,
+        s: &Scratch,
+    ) -> Result<wgpu::CommandEncoder> {
+        let ctx = self.ctx.clone();
+        let cfg = &self.config;
+        let grads = render::render_backward(&ctx, &renders.scene, &renders.reference, &s.v_gbuffer)?;
+        let nb_grads = match &renders.neighbour {
+            Some((_, nb)) => Some((render::render_backward(&ctx, &renders.geometry_only, nb, &s.v_neighbour)?, nb)),
             None => None,
         };
-
+        let camera = &self.data.views[plan.view].camera;
+        let size = [camera.width, camera.height];
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         self.params.clear_grads(&mut enc);
-        let take = Gather { colour, stats: it <= cfg.densify_until };
-        self.params.gather_grads(&ctx, &mut enc, &grads, &state.splats, [w, h], take)?;
+        let take = Gather { colour: !plan.materials, stats: plan.it <= cfg.densify_until };
+        self.params.gather_grads(&ctx, &mut enc, &grads, &renders.reference.splats, size, take)?;
         if let Some((g, nb)) = &nb_grads {
-            // The neighbour's screen-space gradients do not feed densification (as in GS-2M).
-            self.params.gather_grads(&ctx, &mut enc, g, &nb.splats, [w, h], Gather { colour: false, stats: false })?;
+            self.params.gather_grads(&ctx, &mut enc, g, &nb.splats, size, Gather { colour: false, stats: false })?;
         }
-        if plane_on {
+        if plan.plane {
+            let p = &self.params;
             plane_loss(
                 &ctx,
                 &mut enc,
-                &self.params.params[2],
-                &state.splats,
-                self.params.count,
+                &p.params[2],
+                &renders.reference.splats,
+                p.count,
                 cfg.lambda_plane,
-                &self.params.grads[2],
+                &p.grads[2],
                 &s.plane_terms,
             )?;
         }
-        let lrs = cfg.learning_rates(it, self.extent);
-        for (g, (_, width)) in GROUPS.iter().enumerate().filter(|(g, _)| group_trains(*g, material_stage)) {
-            let p = AdamParams { lr: lrs[g], beta1: 0.9, beta2: 0.999, eps: cfg.adam_eps, step: it };
+        Ok(enc)
+    }
+
+    /// One Adam step on each parameter group the stage trains, and on the environment cubemap in
+    /// the material stage.
+    fn optimise(&mut self, plan: &StepPlan, enc: &mut wgpu::CommandEncoder) -> Result<()> {
+        let ctx = &self.ctx;
+        let cfg = &self.config;
+        let lrs = cfg.learning_rates(plan.it, self.extent);
+        for (g, (_, width)) in GROUPS.iter().enumerate().filter(|(g, _)| group_trains(*g, plan.materials)) {
+            let p = AdamParams { lr: lrs[g], beta1: BETA1, beta2: BETA2, eps: cfg.adam_eps, step: plan.it };
             let n = self.params.count * *width as u32;
-            adam_step(
-                &ctx,
-                &mut enc,
-                &self.params.params[g],
-                &self.params.grads[g],
-                &self.params.m[g],
-                &self.params.v[g],
-                n,
-                &p,
-            )?;
+            let q = &self.params;
+            adam_step(ctx, enc, &q.params[g], &q.grads[g], &q.m[g], &q.v[g], n, &p)?;
         }
-        let materials = self.materials.as_ref().filter(|_| material_stage);
-        if let Some(m) = materials {
-            m.record_env_step(&ctx, &mut enc, &cfg, it - cfg.material_from_iter)?;
+        if let Some(m) = self.materials.as_ref().filter(|_| plan.materials) {
+            m.record_env_step(ctx, enc, cfg, plan.it - cfg.material_from_iter)?;
         }
-        // One read-back per step: the terms of the losses that ran, copied side by side.
+        Ok(())
+    }
+
+    /// Submits `enc` with a copy of the terms of the losses that ran, side by side, and reads them
+    /// back at once (the step's one read-back).
+    fn read_terms(
+        &self,
+        plan: &StepPlan,
+        renders: &StepRenders,
+        s: &Scratch,
+        mut enc: wgpu::CommandEncoder,
+    ) -> Result<StepTerms> {
+        let ctx = &self.ctx;
+        let masked = self.data.has_masks();
+        let materials = self.materials.as_ref().filter(|_| plan.materials);
         let mut copy = |src: &wgpu::Buffer, at: u64, floats: u64, on: bool| {
             if on {
                 enc.copy_buffer_to_buffer(src, 0, &s.readback, 4 * at, Some(4 * floats));
@@ -445,49 +536,46 @@ impl Trainer {
         };
         copy(&s.terms, Readback::RGB, 2, materials.is_none());
         copy(&s.bce_terms, Readback::BCE, 1, masked);
-        copy(&s.plane_terms, Readback::PLANE, 1, plane_on);
-        copy(&s.dn_terms, Readback::DN, 1, geometry_stage);
-        copy(&s.mv_terms, Readback::MV, 3, nb_state.is_some());
+        copy(&s.plane_terms, Readback::PLANE, 1, plan.plane);
+        copy(&s.dn_terms, Readback::DN, 1, plan.geometry);
+        copy(&s.mv_terms, Readback::MV, 3, renders.neighbour.is_some());
         if let Some(m) = materials {
             m.copy_terms(&mut enc, &s.readback, Readback::MATERIAL);
         }
         ctx.queue.submit([enc.finish()]);
         let t: Vec<f32> = ctx.read(&s.readback, Readback::LEN)?;
         let at = |k: u64, on: bool| if on { t[k as usize] } else { 0.0 };
-        let mt = match materials {
-            Some(_) => MaterialTerms::from_floats(&t[Readback::MATERIAL as usize..], nearby_state.is_some()),
+        let material = match materials {
+            Some(_) => MaterialTerms::from_floats(&t[Readback::MATERIAL as usize..], renders.nearby.is_some()),
             None => MaterialTerms { l1: t[0], ssim: t[1], ..Default::default() },
         };
-        let alpha_bce = at(Readback::BCE, masked);
-        let plane = at(Readback::PLANE, plane_on);
-        let depth_normal = at(Readback::DN, geometry_stage);
         let m = &t[Readback::MV as usize..];
-        let multiview = match nb_state {
-            Some(_) => cfg.lambda_mv * (2e-3 * (m[0] + m[1]) + 0.15 * m[2]),
+        let multiview = match renders.neighbour {
+            Some(_) => self.config.lambda_mv * (multiview::GEO_WEIGHT * (m[0] + m[1]) + multiview::NCC_WEIGHT * m[2]),
             None => 0.0,
         };
-        self.iteration = it;
+        Ok(StepTerms {
+            material,
+            alpha_bce: at(Readback::BCE, masked),
+            plane: at(Readback::PLANE, plan.plane),
+            depth_normal: at(Readback::DN, plan.geometry),
+            multiview,
+        })
+    }
 
-        if ctx.is_profiled() {
-            self.profile = ctx.take_timings()?;
-        }
-        if cfg.densifies_at(it) || cfg.resets_opacity_at(it) || cfg.trims_at(it) {
-            let start = std::time::Instant::now();
-            self.refine(it)?;
-            if ctx.is_profiled() {
-                ctx.take_timings()?; // the trim's renders count in the refine's wall time
-                self.profile.push((REFINE.into(), start.elapsed().as_secs_f64() * 1e3));
-            }
-        }
+    /// The step's report: its terms and the weighted total (GS-2M's loss), refused when not finite.
+    fn report(&self, it: u32, t: &StepTerms) -> Result<StepReport> {
+        let cfg = &self.config;
+        let mt = &t.material;
         let (l1, ssim) = (mt.l1, mt.ssim);
         let smoothness =
             cfg.lambda_normal_tv * mt.normal_tv + cfg.lambda_smooth * mt.rough_tv + cfg.lambda_albedo_tv * mt.albedo_tv;
         let loss = (1.0 - cfg.lambda_dssim) * l1
             + cfg.lambda_dssim * (1.0 - ssim)
-            + cfg.lambda_alpha * alpha_bce
-            + cfg.lambda_plane * plane
-            + cfg.lambda_dn * depth_normal
-            + multiview
+            + cfg.lambda_alpha * t.alpha_bce
+            + cfg.lambda_plane * t.plane
+            + cfg.lambda_dn * t.depth_normal
+            + t.multiview
             + cfg.lambda_ro * mt.ro
             + smoothness;
         if !loss.is_finite() {
@@ -501,10 +589,10 @@ impl Trainer {
             loss,
             l1,
             ssim,
-            alpha_bce,
-            plane,
-            depth_normal,
-            multiview,
+            alpha_bce: t.alpha_bce,
+            plane: t.plane,
+            depth_normal: t.depth_normal,
+            multiview: t.multiview,
             roughness: mt.ro,
             smoothness,
             num_gaussians: self.num_gaussians(),
