@@ -9,7 +9,7 @@ from typing import Optional, Union
 
 from .errors import GpuMemoryError, InputError
 from .inputs import Inputs
-from .metrics import view_psnr
+from .metrics.images import view_psnr
 from .progress import Run
 from .training import TrainConfig, Trainer
 from .workdir import fingerprint, write_atomic, write_state
