@@ -193,6 +193,8 @@ def prepare_inputs(path: Union[str, Path], workdir: Union[str, Path], options: O
         kind: the detected kind (``images``, ``colmap``, ``nerf``, ``dtu``); detected when None.
         notice: called with each message worth telling the user (downscale, masks, rejections).
 
+    What COLMAP prints goes to ``workdir/sfm/colmap.log`` (on the console with ``options.verbose``).
+
     Raises:
         InputError: a missing or empty folder, too few / unreadable / mixed-size photos, a bad
             dataset file (the message names the file and the fix).
