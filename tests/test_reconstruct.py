@@ -105,7 +105,8 @@ def test_the_textured_glb_loads_and_agrees_with_the_mesh(e2e):
     assert pbr.baseColorTexture is not None and pbr.metallicRoughnessTexture is None
     assert pbr.roughnessFactor == 1.0 and pbr.metallicFactor == 0.0
     glb = json.loads((tmp / "mesh_gs2m" / "report.json").read_text())["mesh"]["glb"]
-    # The watertight mesh closes the ground disk underneath, which no camera sees (filled from the vertex colours).
+    # The watertight mesh closes the ground disk underneath, which no camera sees (filled from the vertex
+    # colours): 0.76 of the texels were seen when measured.
     assert glb["views"] == 24 and glb["texels_covered"] > 0.6 and glb["vertex_color_error"] < 0.05, glb
     assert "GLB:" in (tmp / "mesh_gs2m" / "report.md").read_text()
 
@@ -304,9 +305,9 @@ def test_help_lists_every_exit_code(capsys):
 
     with pytest.raises(SystemExit):
         main(["reconstruct", "--help"])
-    help_text = " ".join(capsys.readouterr().out.split())
+    codes = " ".join(capsys.readouterr().out.split()).split("Exit codes:")[1]
     for member in Exit:
-        assert f"{member.value} " in help_text.split("Exit codes:")[1], member
+        assert re.search(rf"(^|, ){member.value} [A-Za-z]", codes.strip()), (member, codes)
 
 
 def test_import_does_not_need_posix_modules():

@@ -87,6 +87,9 @@ def extract_stage(trainer: Trainer, inputs: Inputs, workdir: Union[str, Path], *
     psnr = float(-10 * np.log10(max(float(np.mean(mse)), 1e-12)))
     info = {"psnr_train": psnr, "preview": "preview.png", "stats": stats, "free_space": has_masks}
     if glb:
+        # The baker needs the mesh's atlas before it reads a view, so the views are rendered again
+        # (one at a time) rather than all kept from the loop above: a second render pass costs less
+        # than the baking, and memory stays at one view's maps.
         gbar = run.bar(1, "extract: glb", unit="asset")
         info["glb"] = export_textured(mesh, workdir / "mesh.glb", trainer)
         gbar.update(1)

@@ -147,7 +147,6 @@ def _undistort_masks(sfm_dir: Path, image_dir: Path, names: list[str], masks: Op
 
     from .images import read_image
     from .report import write_png
-    from .sfm import _colmap_quiet
 
     src = sfm_dir / "mask_src"
     shutil.rmtree(src, ignore_errors=True)
@@ -164,8 +163,7 @@ def _undistort_masks(sfm_dir: Path, image_dir: Path, names: list[str], masks: Op
                     key=lambda p: pycolmap.Reconstruction(str(p)).num_reg_images(), reverse=True)
     out = sfm_dir / "mask_undistorted"
     shutil.rmtree(out, ignore_errors=True)
-    with _colmap_quiet(pycolmap, True):
-        pycolmap.undistort_images(str(out), str(models[0]), str(src))
+    pycolmap.undistort_images(str(out), str(models[0]), str(src))
     final = sfm_dir / "masks"
     shutil.rmtree(final, ignore_errors=True)
     final.mkdir()

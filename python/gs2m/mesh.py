@@ -63,6 +63,11 @@ def default_keep(masked: bool) -> Union[str, int]:
     return MASKED_MIN_FACES if masked else "largest"
 
 
+def _is_trainer(obj: Any) -> bool:
+    """A trained scene (``gs2m.Trainer``) rather than depth arrays or views."""
+    return hasattr(obj, "render") and hasattr(obj, "dataset")
+
+
 def _renders(trainer: Any, masks: Any) -> Iterator[tuple[Any, dict, np.ndarray]]:
     """``(camera, render, opaque)`` of every training view, one at a time: opaque where the
     render's alpha is above 0.5 and, with masks (given, else the dataset's), inside the mask."""
@@ -113,7 +118,7 @@ def export_textured(mesh: Any, path: Union[str, Path], source: Any, *, masks: An
     """
     from .glb import export_glb, up_direction
 
-    if hasattr(source, "render") and hasattr(source, "dataset"):
+    if _is_trainer(source):
         viewmats = [cam.viewmat for cam in source.dataset.cameras]
         views: Any = _material_views(source, masks)
     else:
@@ -198,7 +203,7 @@ def extract_mesh(
     """
     import trimesh
 
-    trainer = depths if hasattr(depths, "render") and hasattr(depths, "dataset") else None
+    trainer = depths if _is_trainer(depths) else None
     glb = out is not None and Path(out).suffix.lower() == ".glb"
     if glb and trainer is None and colors is None:
         raise InputError(f"out={out}: a .glb is textured from the views' colours; pass colors= (or a trainer)")
