@@ -105,6 +105,17 @@ def test_exported_splats_use_the_inria_layout(dataset, tmp_path):
     assert not list(tmp_path.glob(".*tmp*"))
 
 
+def test_config_fields_and_defaults_are_the_cores():
+    from gs2m import _core
+
+    core = _core.train_config_defaults()
+    ours = {f.name: f.default for f in dataclasses.fields(gs2m.TrainConfig)}
+    assert list(ours) == list(core)  # same fields, same order
+    assert ours == core
+    # The core's f32 defaults arrive as their shortest decimals, not as widened binary fractions.
+    assert gs2m.TrainConfig().lr_means == 1.6e-4 and gs2m.TrainConfig().mv_ncc_weight == 0.15
+
+
 def test_unknown_config_field_is_rejected(dataset):
     from gs2m import _core
     from gs2m.training import _views

@@ -57,6 +57,9 @@ def render_backward(
 ) -> dict:
     """Gradients of Σ grad_outputs ⊙ outputs (see ``gs2m.render_backward``)."""
 
+def train_config_defaults() -> dict[str, int | float | bool | str]:
+    """TrainConfig's fields and defaults in declaration order (the core's)."""
+
 @final
 class Trainer:
     """A training run (see ``gs2m.Trainer``)."""

@@ -20,71 +20,81 @@ from .datasets import Dataset
 
 __all__ = ["TrainConfig", "Trainer"]
 
+_DEFAULTS = _core.train_config_defaults()
+
 
 @dataclass
 class TrainConfig:
     """Hyper-parameters and schedule of a training run (iterations are 1-based).
 
-    Every schedule iteration is a field, so short runs can scale the schedule. Defaults follow
-    GS-2M's public code (``shared/reference/gs2m-method.md`` §1–2).
+    Every schedule iteration is a field, so short runs can scale the schedule. The fields, their
+    defaults and their documentation are the core's (``crates/gs2m-core/src/train/config.rs``);
+    the defaults follow GS-2M's public code (``shared/reference/gs2m-method.md`` §1–2).
     """
 
-    iterations: int = 30_000
-    seed: int = 0
-    max_gaussians: int = 2_000_000
-    init_points: int = 100_000
-    lr_means: float = 1.6e-4
-    lr_means_final: float = 1.6e-6
-    lr_means_steps: int = 30_000
-    lr_sh_dc: float = 2.5e-3
-    lr_sh_rest: float = 2.5e-3 / 20
-    lr_opacity: float = 0.05
-    lr_scales: float = 5e-3
-    lr_quats: float = 1e-3
-    adam_eps: float = 1e-15
-    lambda_dssim: float = 0.2
-    lambda_alpha: float = 0.2
-    sh_degree: int = 3
-    sh_up_every: int = 1000
-    densify_from: int = 500
-    densify_until: int = 15_000
-    densify_every: int = 100
-    densify_grad: float = 2e-4
-    densify_grad_abs: float = 8e-4
-    percent_dense: float = 0.001
-    prune_opacity: float = 0.005
-    prune_big_from: int = 3000
-    prune_radius: float = 20.0
-    prune_scale: float = 0.1
-    opacity_reset_every: int = 3000
-    opacity_reset_value: float = 0.01
-    trim_every: int = 1000
-    trim_min_views: int = 2
-    background: str = "black"  # "black", "white" or "random" (a new colour every iteration)
+    iterations: int = _DEFAULTS["iterations"]
+    seed: int = _DEFAULTS["seed"]
+    max_gaussians: int = _DEFAULTS["max_gaussians"]
+    init_points: int = _DEFAULTS["init_points"]
+    lr_means: float = _DEFAULTS["lr_means"]
+    lr_means_final: float = _DEFAULTS["lr_means_final"]
+    lr_means_steps: int = _DEFAULTS["lr_means_steps"]
+    lr_sh_dc: float = _DEFAULTS["lr_sh_dc"]
+    lr_sh_rest: float = _DEFAULTS["lr_sh_rest"]
+    lr_opacity: float = _DEFAULTS["lr_opacity"]
+    lr_scales: float = _DEFAULTS["lr_scales"]
+    lr_quats: float = _DEFAULTS["lr_quats"]
+    adam_eps: float = _DEFAULTS["adam_eps"]
+    lambda_dssim: float = _DEFAULTS["lambda_dssim"]
+    lambda_alpha: float = _DEFAULTS["lambda_alpha"]
+    sh_degree: int = _DEFAULTS["sh_degree"]
+    sh_up_every: int = _DEFAULTS["sh_up_every"]
+    densify_from: int = _DEFAULTS["densify_from"]
+    densify_until: int = _DEFAULTS["densify_until"]
+    densify_every: int = _DEFAULTS["densify_every"]
+    densify_grad: float = _DEFAULTS["densify_grad"]
+    densify_grad_abs: float = _DEFAULTS["densify_grad_abs"]
+    percent_dense: float = _DEFAULTS["percent_dense"]
+    prune_opacity: float = _DEFAULTS["prune_opacity"]
+    prune_big_from: int = _DEFAULTS["prune_big_from"]
+    prune_radius: float = _DEFAULTS["prune_radius"]
+    prune_scale: float = _DEFAULTS["prune_scale"]
+    opacity_reset_every: int = _DEFAULTS["opacity_reset_every"]
+    opacity_reset_value: float = _DEFAULTS["opacity_reset_value"]
+    # 3DGS-DR's opacity raise (0 = off, GS-2M): an opaque first surface hides what lies behind it.
+    opacity_raise_every: int = _DEFAULTS["opacity_raise_every"]
+    opacity_raise_from: int = _DEFAULTS["opacity_raise_from"]
+    opacity_raise_value: float = _DEFAULTS["opacity_raise_value"]
+    opacity_raise_hold: int = _DEFAULTS["opacity_raise_hold"]
+    trim_every: int = _DEFAULTS["trim_every"]
+    trim_min_views: int = _DEFAULTS["trim_min_views"]
+    background: str = _DEFAULTS["background"]  # "black", "white" or "random" (new every iteration)
     # GS-2M / PGSR geometry after the bootstrap: L_plane, depth–normal consistency and the
     # multi-view geometric + NCC terms (occlusion-filtered, with normal consistency).
-    geometry: bool = True
-    geometry_from_iter: int = 5000
-    plane_from_iter: int = 5000  # the reference: 0; flattening isotropic initial Gaussians locks their normals
-    lambda_plane: float = 100.0
-    lambda_dn: float = 0.03  # 0.015 for DTU-like data
-    lambda_mv: float = 1.0
+    geometry: bool = _DEFAULTS["geometry"]
+    geometry_from_iter: int = _DEFAULTS["geometry_from_iter"]
+    plane_from_iter: int = _DEFAULTS["plane_from_iter"]  # the reference: 0 (locks isotropic normals)
+    lambda_plane: float = _DEFAULTS["lambda_plane"]
+    lambda_dn: float = _DEFAULTS["lambda_dn"]  # 0.015 for DTU-like data
+    lambda_mv: float = _DEFAULTS["lambda_mv"]  # a factor on the next two
+    mv_geo_weight: float = _DEFAULTS["mv_geo_weight"]
+    mv_ncc_weight: float = _DEFAULTS["mv_ncc_weight"]
     # GS-2M materials: per-Gaussian albedo and roughness shaded by a deferred Cook–Torrance pass
     # under a learnable environment cubemap; L_pbr replaces L_rgb after ``material_from_iter``,
     # with L_ro (multi-view roughness supervision), L_tv and L_sm. False: the "w/o BRDF" variant.
-    materials: bool = True
-    material_from_iter: int = 5000
-    lambda_ref: float = 0.9  # 0.9–1.1 mirror-like, 0.6–0.9 semi-glossy; ≥ 1: everything diffuse
-    lambda_ro: float = 1e-4
-    pbr_normal_grad: bool = False  # L_pbr reaches the normals (the method detaches them)
-    pbr_roughness_grad: bool = False  # L_pbr reaches the roughness (the method: only L_ro and L_sm)
-    lambda_normal_tv: float = 0.1
-    lambda_smooth: float = 0.0
-    lambda_albedo_tv: float = 0.01
-    lr_albedo: float = 0.05
-    lr_roughness: float = 0.05
-    lr_envmap: float = 0.05
-    envmap_resolution: int = 32  # cubemap face size 16·2^k; the paper: 512 (raise on a GPU, for large photos)
+    materials: bool = _DEFAULTS["materials"]
+    material_from_iter: int = _DEFAULTS["material_from_iter"]
+    lambda_ref: float = _DEFAULTS["lambda_ref"]  # 0.9–1.1 mirror-like, 0.6–0.9 semi-glossy; ≥ 1: diffuse
+    lambda_ro: float = _DEFAULTS["lambda_ro"]
+    pbr_normal_grad: bool = _DEFAULTS["pbr_normal_grad"]  # L_pbr reaches the normals (the method: no)
+    pbr_roughness_grad: bool = _DEFAULTS["pbr_roughness_grad"]  # the method: only L_ro and L_sm do
+    lambda_normal_tv: float = _DEFAULTS["lambda_normal_tv"]
+    lambda_smooth: float = _DEFAULTS["lambda_smooth"]
+    lambda_albedo_tv: float = _DEFAULTS["lambda_albedo_tv"]
+    lr_albedo: float = _DEFAULTS["lr_albedo"]
+    lr_roughness: float = _DEFAULTS["lr_roughness"]
+    lr_envmap: float = _DEFAULTS["lr_envmap"]
+    envmap_resolution: int = _DEFAULTS["envmap_resolution"]  # face size 16·2^k; the paper: 512 (GPU)
 
     def scaled(self, iterations: int) -> "TrainConfig":
         """The same schedule compressed (or stretched) to ``iterations`` iterations.
@@ -95,7 +105,8 @@ class TrainConfig:
         f = iterations / self.iterations
         floors = {"lr_means_steps": 1, "sh_up_every": 1, "densify_from": 1, "densify_until": 1, "geometry_from_iter": 1,
                   "plane_from_iter": 0, "material_from_iter": 1,
-                  "densify_every": 10, "prune_big_from": 1, "opacity_reset_every": 10, "trim_every": 10}
+                  "densify_every": 10, "prune_big_from": 1, "opacity_reset_every": 10, "trim_every": 10,
+                  "opacity_raise_every": 10, "opacity_raise_from": 1, "opacity_raise_hold": 1}
         changes = {k: max(low, round(getattr(self, k) * f)) if getattr(self, k) else 0 for k, low in floors.items()}
         return dataclasses.replace(self, iterations=iterations, **changes)
 

@@ -158,6 +158,36 @@ fn checkpoint_and_splat_ply_round_trip() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// 3DGS-DR's raise: every 1000 iterations after 3000, not on the 3000-multiples (resets), and
+/// opacity held for 200 iterations after each; the values are bounds, the Adam moments restart.
+#[test]
+fn opacity_raises_follow_the_schedule_and_bound_from_below() {
+    let cfg = TrainConfig { opacity_raise_every: 1000, opacity_raise_from: 3000, ..Default::default() };
+    let raised: Vec<u32> = (1..=cfg.iterations).filter(|&it| cfg.raises_opacity_at(it)).collect();
+    assert_eq!(raised, [4000, 5000, 7000, 8000, 10000, 11000, 13000, 14000]);
+    assert!(!TrainConfig::default().raises_opacity_at(4000), "off by default (GS-2M)");
+    for it in [4001, 4200, 14200] {
+        assert!(cfg.holds_opacity_at(it), "{it}");
+        assert_eq!(cfg.learning_rates(it, 1.0)[3], 0.0);
+    }
+    for it in [4000, 4201, 6001, 6100, 15001] {
+        assert!(!cfg.holds_opacity_at(it), "{it}");
+        assert_eq!(cfg.learning_rates(it, 1.0)[3], cfg.lr_opacity);
+    }
+    let mut host = HostParams::default();
+    for logit in [-4.0f32, 1.0, 3.0] {
+        host.push([&[0.0; 3], &[1.0, 0.0, 0.0, 0.0], &[0.0; 3], &[logit], &[0.0; 3], &[0.0; 45], &[1.0; 3], &[1.0]]);
+    }
+    let (mut m, mut v) = (host.clone(), host.clone());
+    densify::raise_opacity(&mut host, &mut m, &mut v, 0.9);
+    let opacity: Vec<f32> = (0..3).map(|i| 1.0 / (1.0 + (-host.row(3, i)[0]).exp())).collect();
+    assert!((opacity[0] - 0.9).abs() < 1e-6 && (opacity[1] - 0.9).abs() < 1e-6, "{opacity:?}");
+    assert_eq!(host.row(3, 2)[0], 3.0, "an opacity above the value is kept");
+    assert!(m.groups[3].iter().chain(&v.groups[3]).all(|&x| x == 0.0));
+    densify::reset_opacity(&mut host, &mut m, &mut v, 0.01);
+    assert!((0..3).all(|i| host.row(3, i)[0] <= (0.01f32 / 0.99).ln()));
+}
+
 /// The same criteria written out directly, one Gaussian at a time.
 #[test]
 fn densify_decisions_follow_the_criteria_and_the_budget() {

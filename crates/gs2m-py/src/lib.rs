@@ -21,6 +21,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(render::render_backward, m)?)?;
     m.add_function(wrap_pyfunction!(image::read_image, m)?)?;
     m.add_class::<train::PyTrainer>()?;
+    m.add_function(wrap_pyfunction!(train::train_config_defaults, m)?)?;
     m.add_function(wrap_pyfunction!(mesh::fuse_depth, m)?)?;
     m.add_function(wrap_pyfunction!(mesh::marching_cubes, m)?)?;
     Ok(())

@@ -4,6 +4,7 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use gs2m_core::gpu::{AdapterChoice, GpuContext};
+use gs2m_core::train::config::Field;
 use gs2m_core::train::{Background, Dataset, TrainConfig, Trainer, View};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
@@ -17,77 +18,41 @@ fn config(d: &Bound<'_, PyDict>) -> PyResult<TrainConfig> {
     let mut c = TrainConfig::default();
     for (key, value) in d.iter() {
         let key: String = key.extract()?;
-        macro_rules! set {
-            ($($field:ident),*) => {
-                match key.as_str() {
-                    $(stringify!($field) => c.$field = value.extract()?,)*
-                    "background" => {
-                        let b: String = value.extract()?;
-                        c.background = match b.as_str() {
-                            "black" => Background::Black,
-                            "white" => Background::White,
-                            "random" => Background::Random,
-                            other => return Err(PyValueError::new_err(format!("background: expected 'black', 'white' or 'random', got {other:?}"))),
-                        };
-                    }
-                    other => return Err(PyValueError::new_err(format!("TrainConfig: unknown field {other:?}"))),
-                }
-            };
+        match c.field_mut(&key) {
+            Some(Field::U32(f)) => *f = value.extract()?,
+            Some(Field::U64(f)) => *f = value.extract()?,
+            Some(Field::Usize(f)) => *f = value.extract()?,
+            Some(Field::F32(f)) => *f = value.extract()?,
+            Some(Field::Bool(f)) => *f = value.extract()?,
+            Some(Field::Background(f)) => {
+                let name: String = value.extract()?;
+                *f = Background::from_name(&name).ok_or_else(|| {
+                    PyValueError::new_err(format!("background: expected 'black', 'white' or 'random', got {name:?}"))
+                })?;
+            }
+            None => return Err(PyValueError::new_err(format!("TrainConfig: unknown field {key:?}"))),
         }
-        set!(
-            iterations,
-            seed,
-            max_gaussians,
-            init_points,
-            lr_means,
-            lr_means_final,
-            lr_means_steps,
-            lr_sh_dc,
-            lr_sh_rest,
-            lr_opacity,
-            lr_scales,
-            lr_quats,
-            adam_eps,
-            lambda_dssim,
-            lambda_alpha,
-            sh_degree,
-            sh_up_every,
-            densify_from,
-            densify_until,
-            densify_every,
-            densify_grad,
-            densify_grad_abs,
-            percent_dense,
-            prune_opacity,
-            prune_big_from,
-            prune_radius,
-            prune_scale,
-            opacity_reset_every,
-            opacity_reset_value,
-            trim_every,
-            trim_min_views,
-            geometry,
-            geometry_from_iter,
-            plane_from_iter,
-            lambda_plane,
-            lambda_dn,
-            lambda_mv,
-            materials,
-            material_from_iter,
-            lambda_ref,
-            lambda_ro,
-            pbr_normal_grad,
-            pbr_roughness_grad,
-            lambda_normal_tv,
-            lambda_smooth,
-            lambda_albedo_tv,
-            lr_albedo,
-            lr_roughness,
-            lr_envmap,
-            envmap_resolution
-        );
     }
     Ok(c)
+}
+
+/// `TrainConfig`'s fields and defaults in declaration order: the source of `gs2m.TrainConfig`'s.
+#[pyfunction]
+pub fn train_config_defaults(py: Python<'_>) -> PyResult<Bound<'_, PyDict>> {
+    let mut c = TrainConfig::default();
+    let d = PyDict::new(py);
+    for (name, field) in c.fields_mut() {
+        match field {
+            Field::U32(f) => d.set_item(name, *f)?,
+            Field::U64(f) => d.set_item(name, *f)?,
+            Field::Usize(f) => d.set_item(name, *f)?,
+            // Through the shortest decimal of the f32, so Python shows 1.6e-4, not 0.000159999…
+            Field::F32(f) => d.set_item(name, f.to_string().parse::<f64>().unwrap_or(f64::from(*f)))?,
+            Field::Bool(f) => d.set_item(name, *f)?,
+            Field::Background(f) => d.set_item(name, f.name())?,
+        }
+    }
+    Ok(d)
 }
 
 /// One view as Python passes it: (K, viewmat, width, height, name, image, mask, gray).

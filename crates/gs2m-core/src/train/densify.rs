@@ -119,9 +119,25 @@ pub fn apply(params: &mut HostParams, m: &mut HostParams, v: &mut HostParams, d:
 
 /// Opacity reset: opacity ← min(opacity, value); the opacity moments restart from zero.
 pub fn reset_opacity(params: &mut HostParams, m: &mut HostParams, v: &mut HostParams, value: f32) {
-    let cap = (value / (1.0 - value)).ln();
+    bound_opacity(params, m, v, value, f32::min);
+}
+
+/// Opacity raise: opacity ← max(opacity, value); the opacity moments restart from zero.
+pub fn raise_opacity(params: &mut HostParams, m: &mut HostParams, v: &mut HostParams, value: f32) {
+    bound_opacity(params, m, v, value, f32::max);
+}
+
+/// Applies `bound(logit, logit(value))` to every opacity logit and zeroes its Adam moments.
+fn bound_opacity(
+    params: &mut HostParams,
+    m: &mut HostParams,
+    v: &mut HostParams,
+    value: f32,
+    bound: fn(f32, f32) -> f32,
+) {
+    let limit = (value / (1.0 - value)).ln();
     for l in params.groups[3].iter_mut() {
-        *l = l.min(cap);
+        *l = bound(*l, limit);
     }
     m.groups[3].iter_mut().for_each(|x| *x = 0.0);
     v.groups[3].iter_mut().for_each(|x| *x = 0.0);

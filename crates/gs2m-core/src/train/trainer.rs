@@ -306,7 +306,11 @@ impl Trainer {
             self.profile = ctx.take_timings()?;
         }
         let cfg = &self.config;
-        if cfg.densifies_at(plan.it) || cfg.resets_opacity_at(plan.it) || cfg.trims_at(plan.it) {
+        if cfg.densifies_at(plan.it)
+            || cfg.resets_opacity_at(plan.it)
+            || cfg.raises_opacity_at(plan.it)
+            || cfg.trims_at(plan.it)
+        {
             let start = std::time::Instant::now();
             self.refine(plan.it)?;
             if ctx.is_profiled() {
@@ -429,8 +433,8 @@ impl Trainer {
         if let Some((n, nb)) = &renders.neighbour {
             enc.clear_buffer(&s.v_neighbour, 0, None);
             let weights = MultiViewWeights {
-                geo: cfg.lambda_mv * multiview::GEO_WEIGHT,
-                ncc: cfg.lambda_mv * multiview::NCC_WEIGHT,
+                geo: cfg.lambda_mv * cfg.mv_geo_weight,
+                ncc: cfg.lambda_mv * cfg.mv_ncc_weight,
                 roughness_weighted: plan.materials,
                 ..Default::default()
             };
@@ -551,7 +555,9 @@ impl Trainer {
         };
         let m = &t[Readback::MV as usize..];
         let multiview = match renders.neighbour {
-            Some(_) => self.config.lambda_mv * (multiview::GEO_WEIGHT * (m[0] + m[1]) + multiview::NCC_WEIGHT * m[2]),
+            Some(_) => {
+                self.config.lambda_mv * (self.config.mv_geo_weight * (m[0] + m[1]) + self.config.mv_ncc_weight * m[2])
+            }
             None => 0.0,
         };
         Ok(StepTerms {
@@ -623,6 +629,9 @@ impl Trainer {
         }
         if cfg.resets_opacity_at(it) {
             densify::reset_opacity(&mut host, &mut m, &mut v, cfg.opacity_reset_value);
+        }
+        if cfg.raises_opacity_at(it) {
+            densify::raise_opacity(&mut host, &mut m, &mut v, cfg.opacity_raise_value);
         }
         if host.is_empty() {
             return Err(Error::bad_input(
