@@ -19,7 +19,7 @@
 // w = clamp(1 − (g − min)/(max − min), 0, 1)² with g = 1 on the border (w = 0 there), detached.
 // Every sum has a fixed order: results are bit-identical run to run.
 
-const GEO_WG: u32 = 256u;
+const GEO_WG: u32 = REDUCE_WG;
 const NORMALIZE_EPS: f32 = 1e-12; // F.normalize's floor under the length
 const BIG: f32 = 3.0e38;
 
@@ -58,23 +58,6 @@ struct GeoParams {
 @group(0) @binding(14) var<storage, read_write> dn_diff: array<f32>;        // [H, W, 6]
 @group(0) @binding(15) var<storage, read> dn_diff_in: array<f32>;
 
-var<workgroup> geo_lds: array<vec2<f32>, GEO_WG>;
-
-// Fixed-order tree reduction (sum, or min/max when `minmax`); uniform control flow only.
-fn geo_wg_reduce(lid: u32, value: vec2<f32>, minmax: bool) -> vec2<f32> {
-    geo_lds[lid] = value;
-    workgroupBarrier();
-    for (var s = GEO_WG / 2u; s > 0u; s = s >> 1u) {
-        if lid < s {
-            let a = geo_lds[lid];
-            let b = geo_lds[lid + s];
-            geo_lds[lid] = select(a + b, vec2<f32>(min(a.x, b.x), max(a.y, b.y)), minmax);
-        }
-        workgroupBarrier();
-    }
-    return geo_lds[0];
-}
-
 // Index of the smallest log-scale of Gaussian i (first on ties, as project.wgsl's axis).
 fn plane_axis(i: u32) -> u32 {
     let s = vec3<f32>(log_scales[3u * i], log_scales[3u * i + 1u], log_scales[3u * i + 2u]);
@@ -91,7 +74,7 @@ fn plane_partials(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_
     if i < gp.count && plane_splats[8u * i + 7u] > 0.0 {
         v = vec2<f32>(exp(log_scales[3u * i + plane_axis(i)]), 1.0);
     }
-    let total = geo_wg_reduce(lid, v, false);
+    let total = workgroup_sum2(lid, v);
     if lid == 0u { partials_out[group] = total; }
 }
 
@@ -101,7 +84,7 @@ fn geo_reduce(@builtin(local_invocation_index) lid: u32) {
     for (var i = lid; i < gp.num_partials; i += GEO_WG) {
         s += partials_in[i];
     }
-    let total = geo_wg_reduce(lid, s, false);
+    let total = workgroup_sum2(lid, s);
     if lid == 0u {
         let den = select(total.y, gp.denominator, gp.fixed_denominator != 0u);
         geo_terms[0] = select(0.0, total.x / den, den > 0.0);
@@ -147,7 +130,7 @@ fn dn_image_grad(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_i
         }
         dn_gmap[p] = g;
     }
-    let r = geo_wg_reduce(lid, mm, true);
+    let r = workgroup_minmax(lid, mm);
     if lid == 0u { partials_out[group] = r; }
 }
 
@@ -158,7 +141,7 @@ fn dn_image_range(@builtin(local_invocation_index) lid: u32) {
         let v = partials_in[i];
         mm = vec2<f32>(min(mm.x, v.x), max(mm.y, v.y));
     }
-    let r = geo_wg_reduce(lid, mm, true);
+    let r = workgroup_minmax(lid, mm);
     if lid == 0u {
         geo_stats[0] = r.x;
         geo_stats[1] = r.y;
@@ -236,7 +219,7 @@ fn dn_forward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invo
         dn_diff[d + 4u] = gb.y;
         dn_diff[d + 5u] = gb.z;
     }
-    let total = geo_wg_reduce(lid, sums, false);
+    let total = workgroup_sum2(lid, sums);
     if lid == 0u { partials_out[group] = total; }
 }
 

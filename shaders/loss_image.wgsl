@@ -14,7 +14,7 @@
 // image pixels p whose window holds q, which is the same zero-padded blur (the window is symmetric).
 // Every sum has a fixed order: results are bit-identical run to run.
 
-const LOSS_WG: u32 = 256u;
+const LOSS_WG: u32 = REDUCE_WG;
 const SSIM_RADIUS: i32 = 5;
 const SSIM_C1: f32 = 0.0001; // 0.01²
 const SSIM_C2: f32 = 0.0009; // 0.03²
@@ -50,8 +50,6 @@ struct LossParams {
 @group(0) @binding(10) var<storage, read> partials_in: array<vec2<f32>>;
 @group(0) @binding(11) var<storage, read_write> loss_terms: array<f32>;
 
-var<workgroup> loss_lds: array<vec2<f32>, LOSS_WG>;
-
 // Window weight of tap offset t in -5..=5.
 fn gauss(t: i32) -> f32 {
     let u = u32(t + SSIM_RADIUS);
@@ -75,20 +73,6 @@ fn pixel_weight(p: u32) -> f32 {
         return loss_weight[p];
     }
     return 1.0;
-}
-
-// Sum of one value per invocation in a fixed tree order (valid in every invocation).
-// Must be called in uniform control flow by all LOSS_WG invocations.
-fn workgroup_sum(lid: u32, value: vec2<f32>) -> vec2<f32> {
-    loss_lds[lid] = value;
-    workgroupBarrier();
-    for (var s = LOSS_WG / 2u; s > 0u; s = s >> 1u) {
-        if lid < s {
-            loss_lds[lid] = loss_lds[lid] + loss_lds[lid + s];
-        }
-        workgroupBarrier();
-    }
-    return loss_lds[0];
 }
 
 fn store_dmap3(k: u32, n: u32, p: u32, v: vec3<f32>) {
@@ -172,7 +156,7 @@ fn ssim_map(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invoca
         let l1 = abs(clamp(pred_rgb(p), vec3<f32>(0.0), vec3<f32>(1.0)) - target_rgb(p));
         sums = w * vec2<f32>(l1.x + l1.y + l1.z, s.x + s.y + s.z);
     }
-    let total = workgroup_sum(lid, sums);
+    let total = workgroup_sum2(lid, sums);
     if lid == 0u {
         partials_out[group] = total;
     }
@@ -241,7 +225,7 @@ fn bce(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invocation_
         // PyTorch's backward: (a − m) / max(a·(1 − a), 1e-12).
         loss_grad[p * lp.grad_stride + lp.grad_offset] += lp.scale * ((a - m) / max((1.0 - a) * a, BCE_EPS));
     }
-    let total = workgroup_sum(lid, sums);
+    let total = workgroup_sum2(lid, sums);
     if lid == 0u {
         partials_out[group] = total;
     }
@@ -253,7 +237,7 @@ fn loss_reduce(@builtin(local_invocation_index) lid: u32) {
     for (var i = lid; i < lp.num_partials; i += LOSS_WG) {
         s += partials_in[i];
     }
-    let total = workgroup_sum(lid, s);
+    let total = workgroup_sum2(lid, s);
     if lid == 0u {
         loss_terms[0] = total.x / lp.denominator;
         if lp.num_terms > 1u {

@@ -19,7 +19,7 @@
 // Pixel centres are at +0.5 in both cameras (the reference code's integer-pixel rays sit half a
 // pixel off the rasterizer); q is sampled at index q − 0.5. No float atomics: same bits every run.
 
-const MV_WG: u32 = 256u;
+const MV_WG: u32 = REDUCE_WG;
 const NORMAL_EPS: f32 = 1e-8;
 const COS_LIMIT: f32 = 0.999999;     // acos argument clamp, 1 − 1e-6
 const NCC_EPS: f32 = 1e-8;
@@ -72,20 +72,6 @@ struct MvParams {
 @group(0) @binding(24) var<storage, read_write> v_nb: array<f32>;
 @group(0) @binding(25) var<storage, read> gray_rgb: array<f32>;
 @group(0) @binding(26) var<storage, read_write> gray_out: array<f32>;
-
-var<workgroup> mv_lds: array<vec4<f32>, MV_WG>;
-
-fn mv_wg_sum(lid: u32, value: vec4<f32>) -> vec4<f32> {
-    mv_lds[lid] = value;
-    workgroupBarrier();
-    for (var s = MV_WG / 2u; s > 0u; s = s >> 1u) {
-        if lid < s { mv_lds[lid] = mv_lds[lid] + mv_lds[lid + s]; }
-        workgroupBarrier();
-    }
-    let r = mv_lds[0];
-    workgroupBarrier(); // the next call overwrites mv_lds
-    return r;
-}
 
 fn rows_mul(r: array<vec4<f32>, 3>, v: vec3<f32>) -> vec3<f32> {
     return vec3<f32>(dot(r[0].xyz, v), dot(r[1].xyz, v), dot(r[2].xyz, v));
@@ -191,8 +177,8 @@ fn mv_geometry(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_inv
         a = select(vec4<f32>(0.0), a, g.valid);
         b.x = f32(g.valid);
     }
-    let sa = mv_wg_sum(lid, a);
-    let sb = mv_wg_sum(lid, b);
+    let sa = workgroup_sum(lid, a);
+    let sb = workgroup_sum(lid, b);
     if lid == 0u {
         partials_out[2u * group] = sa;
         partials_out[2u * group + 1u] = sb;
@@ -290,7 +276,7 @@ fn mv_ncc(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invocati
         }
         ncc_out[i] = grad;
     }
-    let total = mv_wg_sum(lid, sums);
+    let total = workgroup_sum(lid, sums);
     if lid == 0u { partials_out[group] = total; }
 }
 
@@ -304,9 +290,9 @@ fn mv_reduce(@builtin(local_invocation_index) lid: u32) {
         b += partials_in[2u * k + 1u];
         c += ncc_partials_in[k];
     }
-    let sa = mv_wg_sum(lid, a);
-    let sb = mv_wg_sum(lid, b);
-    let sc = mv_wg_sum(lid, c);
+    let sa = workgroup_sum(lid, a);
+    let sb = workgroup_sum(lid, b);
+    let sc = workgroup_sum(lid, c);
     if lid == 0u {
         mv_terms[0] = select(0.0, sa.x / sa.y, sa.y > 0.0);
         mv_terms[1] = select(0.0, sa.z / sa.w, sa.w > 0.0);

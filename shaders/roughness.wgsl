@@ -18,7 +18,7 @@
 // order: terms = [L_ro = Σ e·r / kept, kept, valid, mean L over valid]; ro_grad ADDS
 // weight·e/kept into the roughness slot of v_gbuffer.
 
-const RO_WG: u32 = 256u;
+const RO_WG: u32 = REDUCE_WG;
 const PATCH_W: i32 = 2 * i32(PATCH_RADIUS) + 1;
 const PATCH_N: u32 = u32(PATCH_W * PATCH_W);
 const RO_NEAR: f32 = 0.1;
@@ -51,20 +51,6 @@ struct RoParams {
 @group(0) @binding(9) var<storage, read> e_map_in: array<f32>;
 @group(0) @binding(10) var<storage, read> ro_terms_in: array<f32>;
 @group(0) @binding(11) var<storage, read_write> v_gbuffer: array<f32>;
-
-var<workgroup> ro_lds: array<vec4<f32>, RO_WG>;
-
-fn ro_sum(lid: u32, value: vec4<f32>) -> vec4<f32> {
-    ro_lds[lid] = value;
-    workgroupBarrier();
-    for (var s = RO_WG / 2u; s > 0u; s = s >> 1u) {
-        if lid < s {
-            ro_lds[lid] = ro_lds[lid] + ro_lds[lid + s];
-        }
-        workgroupBarrier();
-    }
-    return ro_lds[0];
-}
 
 fn rel(x: vec3<f32>) -> vec3<f32> {
     return vec3<f32>(dot(rp.rel[0].xyz, x), dot(rp.rel[1].xyz, x), dot(rp.rel[2].xyz, x)) + rp.t_rel.xyz;
@@ -203,7 +189,7 @@ fn ro_error(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invoca
             sums = vec4<f32>(select(0.0, e * r, keep), select(0.0, 1.0, keep), 1.0, l.x);
         }
     }
-    let total = ro_sum(lid, sums);
+    let total = workgroup_sum(lid, sums);
     if lid == 0u {
         ro_partials[group] = total;
     }
@@ -215,7 +201,7 @@ fn ro_reduce(@builtin(local_invocation_index) lid: u32) {
     for (var i = lid; i < rp.num_partials; i += RO_WG) {
         s += ro_partials_in[i];
     }
-    let total = ro_sum(lid, s);
+    let total = workgroup_sum(lid, s);
     if lid == 0u {
         ro_terms[0] = total.x / max(total.y, 1.0);
         ro_terms[1] = total.y;

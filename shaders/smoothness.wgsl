@@ -11,7 +11,7 @@
 //  brdf_tv (§2.7): (R(q) − R(p))²·ε on the roughness → terms[0] and Σ_c |A(q) − A(p)|·ε on the
 //      albedo → terms[1]; gradients weighted by w_a (λ_sm) and w_b (the albedo weight, 0.01).
 
-const SM_WG: u32 = 256u;
+const SM_WG: u32 = REDUCE_WG;
 
 // Mirrored by loss::smoothness::SmParams.
 struct SmParams {
@@ -34,20 +34,6 @@ struct SmParams {
 @group(0) @binding(4) var<storage, read_write> sm_partials: array<vec2<f32>>;
 @group(0) @binding(5) var<storage, read> sm_partials_in: array<vec2<f32>>;
 @group(0) @binding(6) var<storage, read_write> sm_terms: array<f32>;
-
-var<workgroup> sm_lds: array<vec2<f32>, SM_WG>;
-
-fn sm_sum(lid: u32, value: vec2<f32>) -> vec2<f32> {
-    sm_lds[lid] = value;
-    workgroupBarrier();
-    for (var s = SM_WG / 2u; s > 0u; s = s >> 1u) {
-        if lid < s {
-            sm_lds[lid] = sm_lds[lid] + sm_lds[lid + s];
-        }
-        workgroupBarrier();
-    }
-    return sm_lds[0];
-}
 
 fn chan(p: u32, c: u32) -> f32 { return sm_gbuffer[p * smp.gb_stride + smp.gb_offset + c]; }
 
@@ -121,7 +107,7 @@ fn normal_tv(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invoc
         v_gbuffer[o + 1u] += gc.y;
         v_gbuffer[o + 2u] += gc.z;
     }
-    let total = sm_sum(lid, sums);
+    let total = workgroup_sum2(lid, sums);
     if lid == 0u {
         sm_partials[group] = total;
     }
@@ -162,7 +148,7 @@ fn brdf_tv(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invocat
         v_gbuffer[o + 2u] += smp.w_b * ga.z;
         v_gbuffer[o + 3u] += smp.w_a * gr;
     }
-    let total = sm_sum(lid, sums);
+    let total = workgroup_sum2(lid, sums);
     if lid == 0u {
         sm_partials[group] = total;
     }
@@ -174,7 +160,7 @@ fn sm_reduce(@builtin(local_invocation_index) lid: u32) {
     for (var i = lid; i < smp.num_partials; i += SM_WG) {
         s += sm_partials_in[i];
     }
-    let total = sm_sum(lid, s);
+    let total = workgroup_sum2(lid, s);
     if lid == 0u {
         sm_terms[0] = total.x;
         sm_terms[1] = total.y;

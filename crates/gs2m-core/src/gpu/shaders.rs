@@ -1,7 +1,9 @@
 //! Every WGSL source of gs2m, and how a kernel variant is composed from it.
 //!
-//! A kernel is `common.wgsl` + its family's file, preceded by the variant's compile-time
-//! constants (`const NUM_FEATURES: u32 = 4u;`). This is the only file that names a WGSL file.
+//! A kernel is `common.wgsl` + its family's source, preceded by the variant's compile-time
+//! constants (`const NUM_FEATURES: u32 = 4u;`). A family's source may start with a shared part:
+//! `reduce.wgsl` (fixed-order workgroup sums) or `cube.wgsl` (cubemap addressing). This is the
+//! only file that names a WGSL file.
 
 /// Shared structs, constants and math, composed into every kernel.
 pub const COMMON: &str = include_str!("../../../../shaders/common.wgsl");
@@ -20,12 +22,15 @@ pub const RASTERIZE_BACKWARD: &str = include_str!("../../../../shaders/rasterize
 /// TSDF integration of a batch of volume chunks from a group of depth views.
 pub const TSDF: &str = include_str!("../../../../shaders/tsdf.wgsl");
 
-/// Image losses: L1 + D-SSIM forward and backward, binary cross-entropy, and their reductions.
-pub const LOSS_IMAGE: &str = include_str!("../../../../shaders/loss_image.wgsl");
+/// Image losses: L1 + D-SSIM forward and backward, binary cross-entropy, and their reductions (reduce.wgsl + loss_image.wgsl).
+pub const LOSS_IMAGE: &str =
+    concat!(include_str!("../../../../shaders/reduce.wgsl"), include_str!("../../../../shaders/loss_image.wgsl"));
 /// Geometric losses: L_plane and the depth–normal consistency L_dn, forward and backward.
-pub const GEOMETRY: &str = include_str!("../../../../shaders/geometry.wgsl");
+pub const GEOMETRY: &str =
+    concat!(include_str!("../../../../shaders/reduce.wgsl"), include_str!("../../../../shaders/geometry.wgsl"));
 /// Multi-view loss: forward–backward reprojection, normal consistency, homography NCC, gray images.
-pub const MULTIVIEW: &str = include_str!("../../../../shaders/multiview.wgsl");
+pub const MULTIVIEW: &str =
+    concat!(include_str!("../../../../shaders/reduce.wgsl"), include_str!("../../../../shaders/multiview.wgsl"));
 /// One bias-corrected Adam step in place.
 pub const ADAM: &str = include_str!("../../../../shaders/adam.wgsl");
 /// The trainer's elementwise kernels: activations, gradient chains, statistics, targets.
@@ -40,9 +45,11 @@ pub const BRDF_LUT: &str = include_str!("../../../../shaders/brdf_lut.wgsl");
 pub const SHADE: &str =
     concat!(include_str!("../../../../shaders/cube.wgsl"), include_str!("../../../../shaders/shade.wgsl"));
 /// Multi-view roughness supervision L_ro: plane-homography patch NCC and its roughness gradient.
-pub const ROUGHNESS: &str = include_str!("../../../../shaders/roughness.wgsl");
+pub const ROUGHNESS: &str =
+    concat!(include_str!("../../../../shaders/reduce.wgsl"), include_str!("../../../../shaders/roughness.wgsl"));
 /// Edge-aware total variation of the normals (L_tv) and of the BRDF maps (L_sm).
-pub const SMOOTHNESS: &str = include_str!("../../../../shaders/smoothness.wgsl");
+pub const SMOOTHNESS: &str =
+    concat!(include_str!("../../../../shaders/reduce.wgsl"), include_str!("../../../../shaders/smoothness.wgsl"));
 
 /// One kernel variant: an entry point of a family with its compile-time constants.
 #[derive(Clone, Debug)]
