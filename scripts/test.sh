@@ -30,6 +30,8 @@ python -m pip install -q "$root"
 #    differences (tests/registry.rs checks every kernel and shared struct without a GPU).
 cargo fmt --all --check
 cargo clippy --all-targets -- -D warnings
+# Production code must not reach the f64 oracle: the core builds without its `reference` feature.
+cargo check -q -p gs2m-core --no-default-features
 echo "== cargo test (adapter: $GS2M_ADAPTER)"
 cargo test --release -p gs2m-core
 

@@ -6,6 +6,8 @@ pub mod gpu;
 pub mod io;
 pub mod loss;
 pub mod mesh;
+/// The f64 oracle of every kernel (feature `reference`, on by default; the wheel leaves it out).
+#[cfg(feature = "reference")]
 pub mod reference;
 pub mod render;
 pub mod rng;

@@ -2,7 +2,11 @@
 //! analytic depth maps, masking, empty volumes, clean-up, statistics and PLY.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+mod common;
+
 use gs2m_core::mesh as m;
+use gs2m_core::reference::tsdf;
+use gs2m_core::render::Camera;
 use gs2m_core::rng::SplitMix64;
 
 use std::path::{Path, PathBuf};
@@ -120,7 +124,7 @@ fn dir_entries(d: &Path) -> Vec<String> {
 }
 
 /// A camera at `eye` looking at `target`, OpenCV axes, world up +z.
-fn look_at(eye: [f64; 3], target: [f64; 3], size: usize, focal: f64) -> m::Camera {
+fn look_at(eye: [f64; 3], target: [f64; 3], size: usize, focal: f64) -> Camera {
     let f = normalize(sub(target, eye));
     let right = normalize(cross(f, [0.0, 0.0, 1.0]));
     let down = cross(f, right);
@@ -134,16 +138,11 @@ fn look_at(eye: [f64; 3], target: [f64; 3], size: usize, focal: f64) -> m::Camer
     }
     w2c[3][3] = 1.0;
     let half = size as f64 / 2.0;
-    m::Camera {
-        k: [[focal, 0.0, half], [0.0, focal, half], [0.0, 0.0, 1.0]],
-        world_to_camera: w2c,
-        width: size,
-        height: size,
-    }
+    common::camera([[focal, 0.0, half], [0.0, focal, half], [0.0, 0.0, 1.0]], w2c, size, size)
 }
 
 /// Twelve cameras on the vertices of an icosahedron around `target`.
-fn icosahedron_cameras(target: [f64; 3], dist: f64, size: usize, focal: f64) -> Vec<m::Camera> {
+fn icosahedron_cameras(target: [f64; 3], dist: f64, size: usize, focal: f64) -> Vec<Camera> {
     let phi = (1.0 + 5f64.sqrt()) / 2.0;
     let mut dirs = Vec::new();
     for &a in &[-1.0, 1.0] {
@@ -203,19 +202,20 @@ fn intersect(shape: &Shape, o: [f64; 3], d: [f64; 3]) -> Option<f64> {
 const BACKGROUND_RADIUS: f64 = 6.0;
 
 /// Ray-casts the shapes in front of a distant background: z-depth (0 = miss), colour, and the index of the shape hit.
-fn render(cam: &m::Camera, shapes: &[Shape]) -> (Vec<f32>, Vec<f32>, Vec<Option<usize>>) {
-    let r = cam.world_to_camera;
+fn render(cam: &Camera, shapes: &[Shape]) -> (Vec<f32>, Vec<f32>, Vec<Option<usize>>) {
+    let r = cam.viewmat_f64();
     let rt = |v: [f64; 3]| -> [f64; 3] { std::array::from_fn(|c| r[0][c] * v[0] + r[1][c] * v[1] + r[2][c] * v[2]) };
     let t = [r[0][3], r[1][3], r[2][3]];
     let eye = rt(t).map(|x| -x);
-    let (w, h) = (cam.width, cam.height);
+    let (w, h) = (cam.width as usize, cam.height as usize);
+    let k = cam.k_f64();
     let mut depth = vec![0.0f32; w * h];
     let mut color = vec![0.0f32; w * h * 3];
     let mut hit = vec![None; w * h];
     for py in 0..h {
         for px in 0..w {
             let dc =
-                [(px as f64 + 0.5 - cam.k[0][2]) / cam.k[0][0], (py as f64 + 0.5 - cam.k[1][2]) / cam.k[1][1], 1.0];
+                [(px as f64 + 0.5 - k[0][2]) / k[0][0], (py as f64 + 0.5 - k[1][2]) / k[1][1], 1.0];
             let dw = rt(dc); // camera z component 1, so the ray parameter is the z-depth
             let mut best: Option<(f64, usize)> = None;
             for (si, s) in shapes.iter().enumerate() {
@@ -250,7 +250,7 @@ fn render(cam: &m::Camera, shapes: &[Shape]) -> (Vec<f32>, Vec<f32>, Vec<Option<
 fn fuse(
     spec: &m::VolumeSpec,
     chunk_size: usize,
-    cams: &[m::Camera],
+    cams: &[Camera],
     shapes: &[Shape],
     masked: &[usize],
     max_depth: f32,
@@ -274,7 +274,7 @@ fn fuse(
                     color: Some(col),
                     mask: if masked.is_empty() { None } else { Some(mask) },
                 };
-                m::integrate(&mut chunk, &view, max_depth).expect("integrate");
+                tsdf::integrate(&mut chunk, &view, max_depth).expect("integrate");
             }
             chunk
         })
@@ -567,14 +567,9 @@ fn extraction_of_256_cubed_is_fast() {
 // TSDF reference integration
 // ---------------------------------------------------------------------------------------------
 
-fn identity_camera(w: usize, h: usize, f: f64) -> m::Camera {
+fn identity_camera(w: usize, h: usize, f: f64) -> Camera {
     let w2c: [[f64; 4]; 4] = std::array::from_fn(|r| std::array::from_fn(|c| f64::from(u8::from(r == c))));
-    m::Camera {
-        k: [[f, 0.0, w as f64 / 2.0], [0.0, f, h as f64 / 2.0], [0.0, 0.0, 1.0]],
-        world_to_camera: w2c,
-        width: w,
-        height: h,
-    }
+    common::camera([[f, 0.0, w as f64 / 2.0], [0.0, f, h as f64 / 2.0], [0.0, 0.0, 1.0]], w2c, w, h)
 }
 
 #[test]
@@ -586,10 +581,10 @@ fn integration_of_a_plane_follows_open3d_rule() {
     let mut chunk = m::TsdfChunk::new(spec, region);
     let d1 = vec![1.0f32; 64 * 64];
     let col = vec![0.5f32; 64 * 64 * 3];
-    let n1 = m::integrate(&mut chunk, &m::DepthView { camera: &cam, depth: &d1, color: Some(&col), mask: None }, 10.0)
+    let n1 = tsdf::integrate(&mut chunk, &m::DepthView { camera: &cam, depth: &d1, color: Some(&col), mask: None }, 10.0)
         .expect("integrate");
     let d2 = vec![1.05f32; 64 * 64];
-    let n2 = m::integrate(&mut chunk, &m::DepthView { camera: &cam, depth: &d2, color: None, mask: None }, 10.0)
+    let n2 = tsdf::integrate(&mut chunk, &m::DepthView { camera: &cam, depth: &d2, color: None, mask: None }, 10.0)
         .expect("integrate");
     assert!(n1 > 0 && n2 > n1);
     let t = spec.truncation as f32;
@@ -613,16 +608,16 @@ fn integration_of_a_plane_follows_open3d_rule() {
     // Masked-out pixels and depth beyond the cut-off are ignored.
     let mut fresh = m::TsdfChunk::new(spec, region);
     let mask = vec![false; 64 * 64];
-    let n = m::integrate(&mut fresh, &m::DepthView { camera: &cam, depth: &d1, color: None, mask: Some(&mask) }, 10.0)
+    let n = tsdf::integrate(&mut fresh, &m::DepthView { camera: &cam, depth: &d1, color: None, mask: Some(&mask) }, 10.0)
         .expect("integrate");
     assert_eq!(n, 0);
-    let n = m::integrate(&mut fresh, &m::DepthView { camera: &cam, depth: &d1, color: None, mask: None }, 0.99)
+    let n = tsdf::integrate(&mut fresh, &m::DepthView { camera: &cam, depth: &d1, color: None, mask: None }, 0.99)
         .expect("integrate");
     assert_eq!(n, 0);
     // Wrong buffer sizes are errors.
     let short = vec![1.0f32; 10];
     assert!(matches!(
-        m::integrate(&mut fresh, &m::DepthView { camera: &cam, depth: &short, color: None, mask: None }, 10.0),
+        tsdf::integrate(&mut fresh, &m::DepthView { camera: &cam, depth: &short, color: None, mask: None }, 10.0),
         Err(gs2m_core::Error::BadInput { .. })
     ));
 }
@@ -641,7 +636,7 @@ fn integration_reads_the_nearest_pixel_with_centres_at_half() {
     let mut cam2 = cam;
     cam2.k[0][2] = 2.0;
     let mut chunk = m::TsdfChunk::new(spec, region);
-    m::integrate(&mut chunk, &m::DepthView { camera: &cam2, depth: &depth, color: None, mask: None }, 10.0)
+    tsdf::integrate(&mut chunk, &m::DepthView { camera: &cam2, depth: &depth, color: None, mask: None }, 10.0)
         .expect("integrate");
     // x index 0: centre 0.0125 → u = 3.25 → pixel 3: observed. x index 1: centre 0.0375 → u = 5.75 → pixel 5: none.
     assert!(chunk.weight[chunk.index(0, 0, 3)] > 0.0);
@@ -743,12 +738,12 @@ fn unobserved_volume_is_a_clear_error() {
     assert!(err.is_empty_volume(), "{err}");
     assert!(msg.contains("z-depth") && msg.contains("world-to-camera"), "{msg}");
     // Cameras given as camera-to-world (a common mistake) look away from the volume.
-    let flipped: Vec<m::Camera> = cams
+    let flipped: Vec<Camera> = cams
         .iter()
         .map(|c| {
-            let mut c = *c;
+            let mut c = c.clone();
             for r in 0..3 {
-                c.world_to_camera[r][3] = -c.world_to_camera[r][3];
+                c.viewmat[r][3] = -c.viewmat[r][3];
             }
             c
         })

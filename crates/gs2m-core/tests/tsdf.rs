@@ -5,6 +5,8 @@
 mod common;
 
 use gs2m_core::mesh as m;
+use gs2m_core::reference::tsdf;
+use gs2m_core::render::Camera;
 use gs2m_core::rng::SplitMix64;
 
 // ---------------------------------------------------------------------------------------------
@@ -26,7 +28,7 @@ fn normalize(a: [f64; 3]) -> [f64; 3] {
 }
 
 /// A camera at `eye` looking at `target`, OpenCV axes, world up +z (`skew` in K[0][1]).
-fn look_at(eye: [f64; 3], target: [f64; 3], w: usize, h: usize, focal: f64, skew: f64) -> m::Camera {
+fn look_at(eye: [f64; 3], target: [f64; 3], w: usize, h: usize, focal: f64, skew: f64) -> Camera {
     let f = normalize(sub(target, eye));
     let right = normalize(cross(f, [0.0, 0.0, 1.0]));
     let down = cross(f, right);
@@ -37,15 +39,10 @@ fn look_at(eye: [f64; 3], target: [f64; 3], w: usize, h: usize, focal: f64, skew
         w2c[r][3] = -dot(rows[r], eye);
     }
     w2c[3][3] = 1.0;
-    m::Camera {
-        k: [[focal, skew, w as f64 / 2.0], [0.0, focal * 1.05, h as f64 / 2.0], [0.0, 0.0, 1.0]],
-        world_to_camera: w2c,
-        width: w,
-        height: h,
-    }
+    common::camera([[focal, skew, w as f64 / 2.0], [0.0, focal * 1.05, h as f64 / 2.0], [0.0, 0.0, 1.0]], w2c, w, h)
 }
 
-fn icosahedron_cameras(dist: f64, size: usize, focal: f64) -> Vec<m::Camera> {
+fn icosahedron_cameras(dist: f64, size: usize, focal: f64) -> Vec<Camera> {
     let phi = (1.0 + 5f64.sqrt()) / 2.0;
     let mut out = Vec::new();
     for &a in &[-1.0, 1.0] {
@@ -78,21 +75,22 @@ fn hit(o: [f64; 3], d: [f64; 3], sphere: Option<([f64; 3], f64)>, bx: Option<([f
 
 /// Z-depth of a shape (a distant background sphere of radius 6 elsewhere when `background`).
 fn render(
-    cam: &m::Camera,
+    cam: &Camera,
     sphere: Option<([f64; 3], f64)>,
     bx: Option<([f64; 3], [f64; 3])>,
     background: bool,
 ) -> (Vec<f32>, Vec<f32>) {
-    let r = cam.world_to_camera;
+    let r = cam.viewmat_f64();
     let rt = |v: [f64; 3]| -> [f64; 3] { std::array::from_fn(|c| r[0][c] * v[0] + r[1][c] * v[1] + r[2][c] * v[2]) };
     let eye = rt([r[0][3], r[1][3], r[2][3]]).map(|x| -x);
-    let (w, h) = (cam.width, cam.height);
+    let (w, h) = (cam.width as usize, cam.height as usize);
+    let k = cam.k_f64();
     let mut depth = vec![0.0f32; w * h];
     let mut color = vec![0.5f32; w * h * 3];
     for py in 0..h {
         for px in 0..w {
-            let yc = (py as f64 + 0.5 - cam.k[1][2]) / cam.k[1][1];
-            let xc = (px as f64 + 0.5 - cam.k[0][2] - cam.k[0][1] * yc) / cam.k[0][0];
+            let yc = (py as f64 + 0.5 - k[1][2]) / k[1][1];
+            let xc = (px as f64 + 0.5 - k[0][2] - k[0][1] * yc) / k[0][0];
             let dw = rt([xc, yc, 1.0]);
             let i = py * w + px;
             if let Some(t) = hit(eye, dw, sphere, bx) {
@@ -108,7 +106,7 @@ fn render(
 }
 
 fn views<'a>(
-    cams: &'a [m::Camera],
+    cams: &'a [Camera],
     data: &'a [(Vec<f32>, Vec<f32>)],
     masks: Option<&'a [Vec<bool>]>,
 ) -> Vec<m::DepthView<'a>> {
@@ -131,7 +129,7 @@ fn views<'a>(
 /// Random-ish views of a wavy surface: zeros, NaN, negative and beyond-cut-off depth, random
 /// masks, quantised colours, some views without colour, a skewed camera.
 /// Cameras, (depth, colour) per view, masks.
-type Views = (Vec<m::Camera>, Vec<(Vec<f32>, Vec<f32>)>, Vec<Vec<bool>>);
+type Views = (Vec<Camera>, Vec<(Vec<f32>, Vec<f32>)>, Vec<Vec<bool>>);
 
 fn random_views(rng: &mut SplitMix64) -> Views {
     let mut cams = Vec::new();
@@ -194,7 +192,7 @@ fn gpu_integration_matches_the_cpu_reference() {
             let g = volume.chunk(*region);
             let mut want = m::TsdfChunk::new(spec, *region);
             for v in &all {
-                m::integrate_with(&mut want, v, &rule).expect("reference");
+                tsdf::integrate_with(&mut want, v, &rule).expect("reference");
             }
             assert_eq!((g.offset, g.dims), (want.offset, want.dims));
             for i in 0..want.voxel_count() {
@@ -329,11 +327,12 @@ fn masked_gpu_fusion_ignores_masked_out_depth() {
         .iter()
         .zip(&data)
         .map(|(cam, (d, _))| {
+            let k = cam.k_f64();
             let un = |p: usize| {
-                let (px, py) = ((p % cam.width) as f64 + 0.5, (p / cam.width) as f64 + 0.5);
+                let (px, py) = ((p % cam.width as usize) as f64 + 0.5, (p / cam.width as usize) as f64 + 0.5);
                 let z = f64::from(d[p]);
-                let q = [(px - cam.k[0][2]) / cam.k[0][0] * z, (py - cam.k[1][2]) / cam.k[1][1] * z, z];
-                let m = cam.world_to_camera;
+                let q = [(px - k[0][2]) / k[0][0] * z, (py - k[1][2]) / k[1][1] * z, z];
+                let m = cam.viewmat_f64();
                 let t = [q[0] - m[0][3], q[1] - m[1][3], q[2] - m[2][3]];
                 m[0][0] * t[0] + m[1][0] * t[1] + m[2][0] * t[2]
             };

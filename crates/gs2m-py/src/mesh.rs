@@ -3,7 +3,8 @@
 use std::path::PathBuf;
 
 use gs2m_core::gpu::{AdapterChoice, GpuContext};
-use gs2m_core::mesh::{self as core, Camera, DepthView, FusionOptions, Keep, Mesh};
+use gs2m_core::mesh::{self as core, DepthView, FusionOptions, Keep, Mesh};
+use gs2m_core::render::Camera;
 use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray2, PyReadonlyArray3, PyUntypedArrayMethods};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
@@ -73,10 +74,10 @@ pub fn fuse_depth<'py>(
     let (kk, vm) = (contiguous("K", &ks)?, contiguous("viewmat", &viewmats)?);
     let cameras: Vec<Camera> = (0..n)
         .map(|i| Camera {
-            k: std::array::from_fn(|r| std::array::from_fn(|c| kk[9 * i + 3 * r + c])),
-            world_to_camera: std::array::from_fn(|r| std::array::from_fn(|c| vm[16 * i + 4 * r + c])),
-            width: depths[i].shape()[1],
-            height: depths[i].shape()[0],
+            k: std::array::from_fn(|r| std::array::from_fn(|c| kk[9 * i + 3 * r + c] as f32)),
+            viewmat: std::array::from_fn(|r| std::array::from_fn(|c| vm[16 * i + 4 * r + c] as f32)),
+            width: depths[i].shape()[1] as u32,
+            height: depths[i].shape()[0] as u32,
         })
         .collect();
     let mut views = Vec::with_capacity(n);

@@ -10,7 +10,7 @@
 //!   the four neighbours: a gather, so no two invocations write one slot) → `geo_reduce`.
 //!
 //! No float atomics anywhere: results are bit-identical run to run. The f64 twins are in
-//! [`crate::reference::geometry`].
+//! `crate::reference::geometry`.
 
 use super::image::ImageView;
 use super::{check_floats, check_view, rotation_rows};

@@ -5,7 +5,7 @@
 //! packed per-pixel buffers; [`geometry`]: L_plane and depth–normal consistency (§2.2, §2.4);
 //! [`multiview`]: the multi-view geometric and NCC terms with the occlusion filter (§2.5);
 //! [`roughness`]: L_ro (§2.8); [`smoothness`]: L_tv and L_sm (§2.6–2.7). The f64 twins are in
-//! [`crate::reference`].
+//! `crate::reference`.
 
 pub mod geometry;
 pub mod image;

@@ -29,7 +29,6 @@ use super::{check_floats, check_grays, check_view, rotation_rows, Gray};
 use crate::error::{Error, Result};
 use crate::gpu::registry::{gpu_struct, StructLayout};
 use crate::gpu::{record, shaders, sort, GpuContext, KernelSpec, Work};
-use crate::reference::multiview::MvWeights;
 use crate::render::Camera;
 
 /// Invocations per workgroup of every multi-view kernel.
@@ -85,25 +84,6 @@ impl Default for MultiViewWeights {
             patch_half: 3,
             ncc_max: 0.9,
             roughness_weighted: false,
-        }
-    }
-}
-
-impl From<&MultiViewWeights> for MvWeights {
-    fn from(w: &MultiViewWeights) -> Self {
-        let f = f64::from;
-        Self {
-            geo: f(w.geo),
-            ncc: f(w.ncc),
-            occlusion: f(w.occlusion),
-            angle_factor: f(w.angle_factor),
-            max_pixel_error: f(w.max_pixel_error),
-            max_angle_deg: f(w.max_angle_deg),
-            decay: f(w.decay),
-            patch_half: w.patch_half as usize,
-            ncc_max: f(w.ncc_max),
-            min_z: f(MIN_NEIGHBOUR_Z),
-            sample_cap: NCC_SAMPLE_CAP as usize,
         }
     }
 }

@@ -14,7 +14,7 @@
 //! runs over the plan's chunks, each made dense from the bricks it meets ([`SparseVolume::chunk`])
 //! and fed through [`extract_chunk`] into a [`MeshBuilder`].
 //!
-//! The kernel makes the decisions of [`integrate_with`](super::integrate_with) with the same
+//! The kernel makes the decisions of `reference::tsdf::integrate_with` with the same
 //! `f32` projection (same pixel, same skips), and keeps the running mean as sums within a view
 //! group (one division per voxel instead of one per view): the GPU volume equals the reference's
 //! to ~1e-7 (measured on lavapipe; `tests/tsdf.rs` allows 2e-6 and 1 weight flip in 20 000 voxels).
@@ -116,7 +116,7 @@ impl<'c> GpuFusion<'c> {
         group_pixels: u64,
     ) -> Result<Self> {
         for v in views {
-            super::tsdf_reference::check_view(v)?;
+            super::view::check_view(v)?;
         }
         let limit = group_pixels.min(binding_limit(ctx) / 4);
         let mut groups = Vec::new();
@@ -250,8 +250,8 @@ fn upload_group(ctx: &GpuContext, views: &[DepthView<'_>]) -> Result<ViewGroup> 
     for v in views {
         let cam = v.camera;
         records.push(TsdfView {
-            rows: super::tsdf_reference::projection(cam),
-            meta: [cam.width as u32, cam.height as u32, depth.len() as u32, u32::from(v.color.is_some())],
+            rows: super::view::projection(cam),
+            meta: [cam.width, cam.height, depth.len() as u32, u32::from(v.color.is_some())],
         });
         let start = depth.len();
         depth.extend_from_slice(v.depth);

@@ -1,6 +1,6 @@
 //! Mesh extraction from a fused TSDF: volume layout and chunks ([`volume`]), the sparse volume of
-//! the bricks that may hold surface ([`bricks`]), the CPU reference
-//! integrator that the GPU kernel must match ([`tsdf_reference`]), marching cubes with global
+//! the bricks that may hold surface ([`bricks`]), the views a fusion integrates and the rule's
+//! options ([`view`]; the CPU integrator the GPU kernel must match is `reference::tsdf`), marching cubes with global
 //! edge-id vertex sharing ([`marching_cubes`]), connected-component clean-up and statistics
 //! ([`components`]), binary PLY in/out ([`ply`]), and the GPU path: the plan of a fusion (volume,
 //! chunks, memory; [`plan`]) and the WGSL integration with the whole depth → mesh pipeline
@@ -16,7 +16,7 @@ pub mod fusion;
 pub mod marching_cubes;
 pub mod plan;
 pub mod ply;
-pub mod tsdf_reference;
+pub mod view;
 pub mod volume;
 
 pub use bricks::{BrickMask, SparseVolume, Voxel, BRICK};
@@ -25,7 +25,7 @@ pub use fusion::{extract_from_depth, extract_with_plan, FusionReport, GpuFusion}
 pub use marching_cubes::{extract_chunk, extract_mesh, ChunkSurface, MeshBuilder};
 pub use plan::{FusionOptions, FusionPlan};
 pub use ply::{read_ply, write_ply};
-pub use tsdf_reference::{integrate, integrate_with, Camera, DepthView, Integration};
+pub use view::{DepthView, Integration};
 pub use volume::{ChunkRegion, TsdfChunk, VolumeSpec};
 
 use crate::error::{Error, Result};

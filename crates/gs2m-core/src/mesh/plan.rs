@@ -24,7 +24,7 @@
 use rayon::prelude::*;
 
 use super::bricks::{BrickMask, Voxel, BRICK, BRICK_VOXELS};
-use super::tsdf_reference::check_view;
+use super::view::check_view;
 use super::volume::{DEFAULT_RESOLUTION, DEFAULT_TRUNCATION_VOXELS};
 use super::{invalid, ChunkRegion, DepthView, Integration, Keep, VolumeSpec};
 use crate::error::{Error, Result};
@@ -227,18 +227,16 @@ impl FusionPlan {
 
 fn check_camera(v: &DepthView<'_>) -> std::result::Result<(), String> {
     let cam = v.camera;
-    if cam.k.iter().flatten().chain(cam.world_to_camera.iter().flatten()).any(|x| !x.is_finite()) {
+    if cam.k.iter().flatten().chain(cam.viewmat.iter().flatten()).any(|x| !x.is_finite()) {
         return Err("K and the world-to-camera matrix must be finite".into());
     }
-    let det = cam.k[0][0] * cam.k[1][1] - cam.k[0][1] * cam.k[1][0];
+    let k = cam.k_f64();
+    let det = k[0][0] * k[1][1] - k[0][1] * k[1][0];
     if det.abs() < 1e-12 {
         return Err(format!("intrinsics K {:?} are singular (focal lengths 0?)", cam.k));
     }
-    if cam.world_to_camera[3] != [0.0, 0.0, 0.0, 1.0] {
-        return Err(format!(
-            "the world-to-camera matrix's last row must be [0, 0, 0, 1], got {:?}",
-            cam.world_to_camera[3]
-        ));
+    if cam.viewmat[3] != [0.0, 0.0, 0.0, 1.0] {
+        return Err(format!("the world-to-camera matrix's last row must be [0, 0, 0, 1], got {:?}", cam.viewmat[3]));
     }
     Ok(())
 }
@@ -256,7 +254,7 @@ fn centre(m: &[[f64; 4]; 4]) -> [f64; 3] {
 
 /// `2 · 1.1 · max |centre − mean|`, or no cut-off when the centres do not spread.
 pub fn default_depth_max(views: &[DepthView<'_>]) -> f32 {
-    let centres: Vec<[f64; 3]> = views.iter().map(|v| centre(&v.camera.world_to_camera)).collect();
+    let centres: Vec<[f64; 3]> = views.iter().map(|v| centre(&v.camera.viewmat_f64())).collect();
     let n = centres.len() as f64;
     let mean: [f64; 3] = std::array::from_fn(|a| centres.iter().map(|c| c[a]).sum::<f64>() / n);
     let radius =
@@ -280,13 +278,13 @@ struct Unproject {
 
 impl Unproject {
     fn new(v: &DepthView<'_>) -> Self {
-        let k = v.camera.k;
+        let k = v.camera.k_f64();
         let det = k[0][0] * k[1][1] - k[0][1] * k[1][0];
         Self {
             kinv: [[k[1][1] / det, -k[0][1] / det], [-k[1][0] / det, k[0][0] / det]],
             k02: k[0][2],
             k12: k[1][2],
-            r: v.camera.world_to_camera,
+            r: v.camera.viewmat_f64(),
             focal: k[0][0].abs().min(k[1][1].abs()),
         }
     }
@@ -310,7 +308,7 @@ fn depth_bounds(views: &[DepthView<'_>], max_depth: f32) -> ([f64; 3], [f64; 3])
         .par_iter()
         .map(|v| {
             let un = Unproject::new(v);
-            let w = v.camera.width;
+            let w = v.camera.width as usize;
             let mut acc = empty;
             for p in (0..v.depth.len()).filter(|&p| valid(v, p, max_depth)) {
                 let q = un.point(p % w, p / w, f64::from(v.depth[p]));
@@ -332,7 +330,7 @@ fn mark_bricks(views: &[DepthView<'_>], spec: &VolumeSpec, rule: &Integration) -
             || vec![false; total],
             |mut marks, v| {
                 let un = Unproject::new(v);
-                let w = v.camera.width;
+                let w = v.camera.width as usize;
                 for p in (0..v.depth.len()).filter(|&p| valid(v, p, rule.max_depth)) {
                     let d = f64::from(v.depth[p]);
                     let (a, b) = (un.point(p % w, p / w, d), un.point(p % w, p / w, d + t));

@@ -23,6 +23,7 @@ pub use crate::rng;
 pub mod scene;
 pub mod sh;
 pub mod shading;
+pub mod tsdf;
 
 use glam::{DMat3, DVec3};
 

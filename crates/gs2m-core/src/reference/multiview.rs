@@ -8,6 +8,7 @@
 use glam::{DMat3, DVec2, DVec3};
 
 use super::Camera;
+use crate::loss::multiview::{MultiViewWeights, MIN_NEIGHBOUR_Z, NCC_SAMPLE_CAP};
 
 /// Weights and thresholds (f64 twin of `loss::multiview::MultiViewWeights`, plus the constants).
 #[derive(Clone, Debug, PartialEq)]
@@ -261,4 +262,24 @@ pub fn multiview_detached(r: &MvView, nb: &MvView, wt: &MvWeights, frozen: Optio
     let mean = |(s, c): (f64, usize)| if c > 0 { s / c as f64 } else { 0.0 };
     let terms = [mean(pix), mean(ang), mean(nc), valid as f64 / (w * h) as f64];
     MvResult { terms, total: wt.geo * (terms[0] + terms[1]) + wt.ncc * terms[2], pixels }
+}
+
+/// The GPU loss's weights, widened (the tests' glue: the same settings on both sides).
+impl From<&MultiViewWeights> for MvWeights {
+    fn from(w: &MultiViewWeights) -> Self {
+        let f = f64::from;
+        Self {
+            geo: f(w.geo),
+            ncc: f(w.ncc),
+            occlusion: f(w.occlusion),
+            angle_factor: f(w.angle_factor),
+            max_pixel_error: f(w.max_pixel_error),
+            max_angle_deg: f(w.max_angle_deg),
+            decay: f(w.decay),
+            patch_half: w.patch_half as usize,
+            ncc_max: f(w.ncc_max),
+            min_z: f(MIN_NEIGHBOUR_Z),
+            sample_cap: NCC_SAMPLE_CAP as usize,
+        }
+    }
 }

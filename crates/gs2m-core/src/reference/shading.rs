@@ -12,8 +12,9 @@ pub mod losses;
 use glam::DVec3;
 
 use super::Camera;
+// The method's settings are shared; every function of the chain is written again below.
 use crate::shading::envmap::{
-    level_resolutions, level_roughness, lobe_cutoff, ndf_ggx, source_levels, texel_solid_angle, LIGHT_MIN_RES,
+    CUTOFF_SAMPLES, LIGHT_MIN_RES, LOBE_CUTOFF, MAX_LEVELS, MAX_ROUGHNESS, MIN_CAP_TEXELS, MIN_ROUGHNESS,
 };
 use crate::shading::ShadeGrads;
 
@@ -121,6 +122,67 @@ pub fn mip_level_grad(r: f64, num_levels: usize) -> f64 {
     }
 }
 
+/// The face resolutions of the chain: R, R/2, … down to `LIGHT_MIN_RES` (at most `MAX_LEVELS` + 1).
+fn level_resolutions(resolution: u32) -> Vec<usize> {
+    let mut levels = vec![resolution.max(1) as usize];
+    let mut r = levels[0];
+    while r > LIGHT_MIN_RES as usize && levels.len() <= MAX_LEVELS {
+        r /= 2;
+        levels.push(r);
+    }
+    levels
+}
+
+/// Roughness per level: linear from MIN to MAX over levels 0..L−2, 1 for the last.
+fn level_roughness(count: usize) -> Vec<f64> {
+    let step = if count > 2 { (MAX_ROUGHNESS - MIN_ROUGHNESS) / (count - 2) as f64 } else { 0.0 };
+    (0..count).map(|k| if k == count - 1 { 1.0 } else { MIN_ROUGHNESS + step * k as f64 }).collect()
+}
+
+/// GGX normal distribution D(cos θh) for α² (cos clamped to [0, 1]).
+pub fn ndf_ggx(alpha2: f64, cos_h: f64) -> f64 {
+    let c2 = cos_h.clamp(0.0, 1.0).powi(2);
+    let denom = c2 * (alpha2 - 1.0) + 1.0;
+    alpha2 / (std::f64::consts::PI * denom * denom)
+}
+
+/// cos θ of the first θ (of `CUTOFF_SAMPLES` evenly from 0 to π/2) where the running sum of D
+/// reaches `LOBE_CUTOFF` of the total (nvdiffrec's `__ndfBounds`).
+fn lobe_cutoff(roughness: f64) -> f64 {
+    let alpha2 = roughness.powi(4);
+    let theta = |i: usize| std::f64::consts::FRAC_PI_2 * i as f64 / (CUTOFF_SAMPLES - 1) as f64;
+    let cosines: Vec<f64> = (0..CUTOFF_SAMPLES).map(|i| theta(i).cos()).collect();
+    let d: Vec<f64> = cosines.iter().map(|&c| ndf_ggx(alpha2, c)).collect();
+    let total: f64 = d.iter().sum();
+    let mut running = 0.0;
+    d.iter()
+        .zip(&cosines)
+        .find(|(v, _)| {
+            running += **v;
+            running >= LOBE_CUTOFF * total
+        })
+        .map_or(0.0, |(_, c)| *c)
+}
+
+/// The level each level is prefiltered from: the coarsest s ≥ k that still has `MIN_CAP_TEXELS`
+/// texel widths (π/2 / resolution) across the lobe's radius.
+fn source_levels(levels: &[usize], cos_cut: &[f64]) -> Vec<usize> {
+    let widths =
+        |s: usize, k: usize| cos_cut[k].clamp(-1.0, 1.0).acos() / (std::f64::consts::FRAC_PI_2 / levels[s] as f64);
+    (0..levels.len())
+        .map(|k| (k..levels.len()).take_while(|&s| s == k || widths(s, k) >= MIN_CAP_TEXELS).last().unwrap_or(k))
+        .collect()
+}
+
+/// Solid angle of texel (x, y) of a face of `res`², by the closed form of a cube-face rectangle.
+pub fn texel_solid_angle(x: u32, y: u32, res: u32) -> f64 {
+    let corner = |i: u32, j: u32| {
+        let (u, v) = (2.0 * f64::from(i) / f64::from(res) - 1.0, 2.0 * f64::from(j) / f64::from(res) - 1.0);
+        (u * v / (1.0 + u * u + v * v).sqrt()).atan()
+    };
+    corner(x + 1, y + 1) - corner(x, y + 1) - corner(x + 1, y) + corner(x, y)
+}
+
 /// The chain's layout: resolutions, first texels, lobes.
 #[derive(Clone, Debug)]
 pub struct Chain {
@@ -143,11 +205,10 @@ pub struct Chain {
 impl Chain {
     /// The layout for face resolution `resolution`.
     pub fn new(resolution: u32) -> Self {
-        let levels: Vec<usize> = level_resolutions(resolution).into_iter().map(|r| r as usize).collect();
+        let levels = level_resolutions(resolution);
         let roughness = level_roughness(levels.len());
         let cos_cut: Vec<f64> = roughness.iter().map(|&r| lobe_cutoff(r)).collect();
-        let res: Vec<u32> = levels.iter().map(|&r| r as u32).collect();
-        let source = source_levels(&res, &cos_cut);
+        let source = source_levels(&levels, &cos_cut);
         let mut offsets = Vec::new();
         let mut t = 0;
         for &r in &levels {

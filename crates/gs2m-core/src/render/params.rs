@@ -35,6 +35,16 @@ impl Camera {
         Ok(())
     }
 
+    /// `K` widened to f64 (host-side geometry: fusion planning, back-projection).
+    pub fn k_f64(&self) -> [[f64; 3]; 3] {
+        self.k.map(|row| row.map(f64::from))
+    }
+
+    /// The world-to-camera matrix widened to f64.
+    pub fn viewmat_f64(&self) -> [[f64; 4]; 4] {
+        self.viewmat.map(|row| row.map(f64::from))
+    }
+
     /// Tiles per row and column (16×16 pixels each).
     pub fn tile_count(&self) -> [u32; 2] {
         [self.width.div_ceil(TILE_SIZE), self.height.div_ceil(TILE_SIZE)]

@@ -3,7 +3,7 @@
 //!
 //! Layout `[256 rows = roughness][256 columns = NoV][2 = (A, B)]` f32 at texel centres
 //! `r = (i + 0.5)/256`, `NoV = (j + 0.5)/256`. The f64 twin is
-//! [`crate::reference::shading::brdf_lut_texel`] (same sample set).
+//! `crate::reference::shading::brdf_lut_texel` (same sample set).
 
 use crate::error::{Error, Result};
 use crate::gpu::{record, shaders, GpuContext, KernelSpec, Work};

@@ -5,7 +5,7 @@
 //!
 //! Everything is recorded into the caller's encoder (except the one-off LUT and the export),
 //! gradients are ADDED into the caller's buffers, and every reduction has a fixed order: results
-//! are bit-identical run to run. The f64 twins are in [`crate::reference::shading`].
+//! are bit-identical run to run. The f64 twins are in `crate::reference::shading`.
 
 pub mod brdf_lut;
 pub mod envmap;

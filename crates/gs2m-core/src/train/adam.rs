@@ -3,7 +3,7 @@
 //!
 //! Kernel `adam_step` (shaders/adam.wgsl): one invocation per element, workgroups of
 //! [`ADAM_WORKGROUP`], folded into 2D past 65535 workgroups. Bias corrections are computed on the
-//! host in f64 and rounded once. The f64 twin is [`crate::reference::adam`].
+//! host in f64 and rounded once. The f64 twin is `crate::reference::adam`.
 
 use crate::error::{Error, Result};
 use crate::gpu::registry::{gpu_struct, StructLayout};

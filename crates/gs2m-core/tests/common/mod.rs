@@ -24,6 +24,17 @@ pub fn f32_camera(c: &gs2m_core::reference::Camera) -> gs2m_core::render::Camera
     }
 }
 
+/// The f32 camera of an f64 `K`, world-to-camera matrix and size (synthetic depth maps are cast
+/// in f64 against the camera's widened entries, `k_f64` / `viewmat_f64`).
+pub fn camera(k: [[f64; 3]; 3], world_to_camera: [[f64; 4]; 4], w: usize, h: usize) -> gs2m_core::render::Camera {
+    gs2m_core::render::Camera {
+        viewmat: world_to_camera.map(|row| row.map(|v| v as f32)),
+        k: k.map(|row| row.map(|v| v as f32)),
+        width: w as u32,
+        height: h as u32,
+    }
+}
+
 /// A look-at camera with focal `focal_factor × width` whose entries are exactly f32 values (so the
 /// f64 reference and the GPU see the same camera).
 pub fn exact_camera(

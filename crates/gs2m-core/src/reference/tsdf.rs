@@ -1,4 +1,4 @@
-//! CPU reference for TSDF integration: the oracle the WGSL kernel is tested against.
+//! CPU reference for TSDF integration: the oracle the WGSL kernel (`mesh::fusion`) is tested against.
 //!
 //! One depth map is fused into one [`TsdfChunk`] with Open3D's rule, voxel by voxel:
 //!
@@ -23,44 +23,9 @@
 
 use rayon::prelude::*;
 
-use super::{invalid, TsdfChunk};
-use crate::error::Result;
-
-/// A pinhole camera: intrinsics, extrinsics and image size.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Camera {
-    /// Intrinsics `K`, row-major; the last row must be `[0, 0, 1]`. Pixel centres are at `+0.5`.
-    pub k: [[f64; 3]; 3],
-    /// World-to-camera rigid transform, row-major 4×4 (`q = M · [p, 1]`).
-    pub world_to_camera: [[f64; 4]; 4],
-    /// Image width in pixels.
-    pub width: usize,
-    /// Image height in pixels.
-    pub height: usize,
-}
-
-/// One view to integrate: a camera, its z-depth map and optional colour and mask (all H×W, row-major).
-#[derive(Clone, Copy, Debug)]
-pub struct DepthView<'a> {
-    /// The camera that took the view.
-    pub camera: &'a Camera,
-    /// Z-depth per pixel, `H·W` values; `0` (or NaN, or negative) means no depth.
-    pub depth: &'a [f32],
-    /// Linear RGB in `[0, 1]`, `H·W·3` values, pixel-interleaved.
-    pub color: Option<&'a [f32]>,
-    /// `true` where the pixel may be used; `false` pixels are ignored ("masked out").
-    pub mask: Option<&'a [bool]>,
-}
-
-/// The integration rule's options (see the module docs).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Integration {
-    /// Depth cut-off: depth values above it count as no depth (`f32::INFINITY` for none).
-    pub max_depth: f32,
-    /// Observe pixels without depth (masked out, 0, beyond the cut-off) as free space up to the
-    /// cut-off, instead of skipping them as Open3D does.
-    pub free_space: bool,
-}
+use crate::error::{Error, Result};
+use crate::mesh::{DepthView, Integration, TsdfChunk};
+use crate::render::Camera;
 
 /// Integrates one view into `chunk` with Open3D's rule and returns how many voxels it updated.
 ///
@@ -79,9 +44,9 @@ pub fn integrate_with(chunk: &mut TsdfChunk, view: &DepthView<'_>, rule: &Integr
     if chunk.color_weight.is_empty() {
         chunk.color_weight = chunk.weight.clone();
     }
-    check_view(view)?;
+    check(view)?;
     let cam = view.camera;
-    let (w, h) = (cam.width, cam.height);
+    let (w, h) = (cam.width as usize, cam.height as usize);
     let m = projection(cam);
     let spec = chunk.spec;
     let origin = spec.origin.map(|x| x as f32);
@@ -163,35 +128,30 @@ pub fn integrate_with(chunk: &mut TsdfChunk, view: &DepthView<'_>, rule: &Integr
     Ok(updated)
 }
 
-/// Checks a view's buffer lengths against its camera and that `K` is a pinhole matrix.
-pub(crate) fn check_view(view: &DepthView<'_>) -> Result<()> {
-    let cam = view.camera;
-    let (w, h) = (cam.width, cam.height);
-    if w == 0 || h == 0 {
-        return Err(invalid(format!("the camera image must not be empty, got {w}x{h}")));
-    }
-    if view.depth.len() != w * h {
-        return Err(invalid(format!("depth map has {} values, the camera is {w}x{h} = {}", view.depth.len(), w * h)));
-    }
-    if let Some(c) = view.color {
-        if c.len() != w * h * 3 {
-            return Err(invalid(format!("colour image has {} values, expected {w}x{h}x3 = {}", c.len(), w * h * 3)));
+/// The view's buffers must have the camera's size (the reference's own check, not the fusion's).
+fn check(view: &DepthView<'_>) -> Result<()> {
+    let n = view.camera.width as usize * view.camera.height as usize;
+    let sizes = [
+        ("depth", view.depth.len(), n),
+        ("colour", view.color.map_or(3 * n, <[f32]>::len), 3 * n),
+        ("mask", view.mask.map_or(n, <[bool]>::len), n),
+    ];
+    match sizes.iter().find(|(_, got, want)| got != want || n == 0) {
+        Some((what, got, want)) => {
+            Err(Error::bad_input("reference TSDF", format!("{what} has {got} values, want {want}")))
         }
+        None => Ok(()),
     }
-    if let Some(m) = view.mask {
-        if m.len() != w * h {
-            return Err(invalid(format!("mask has {} values, the camera is {w}x{h} = {}", m.len(), w * h)));
-        }
-    }
-    if cam.k[2] != [0.0, 0.0, 1.0] {
-        return Err(invalid(format!("intrinsics must have last row [0, 0, 1], got {:?}", cam.k[2])));
-    }
-    Ok(())
 }
 
-/// The rows of `P = K · M` (image-plane numerators, then camera z), computed in `f64` and rounded
-/// to `f32`: the per-view matrix both the reference and the GPU kernel project with.
+/// The rows of `P = K · M`, computed in `f64` and rounded to `f32` once per view.
 pub fn projection(cam: &Camera) -> [[f32; 4]; 3] {
-    let (k, m) = (cam.k, cam.world_to_camera);
-    std::array::from_fn(|r| std::array::from_fn(|c| (0..3).map(|i| k[r][i] * m[i][c]).sum::<f64>() as f32))
+    let mut p = [[0.0f32; 4]; 3];
+    for (r, row) in p.iter_mut().enumerate() {
+        for (c, out) in row.iter_mut().enumerate() {
+            let dot: f64 = (0..3).map(|i| f64::from(cam.k[r][i]) * f64::from(cam.viewmat[i][c])).sum();
+            *out = dot as f32;
+        }
+    }
+    p
 }
