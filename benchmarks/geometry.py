@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 import gs2m
-from timing import checkpoint_for, same_scene_ms, scene_parser, timed_training
+from timing import checkpoint_for, config_overrides, same_scene_ms, scene_parser, timed_training
 
 
 def gt_depth(scene: Path, name: str, downscale: int) -> np.ndarray:
@@ -82,13 +82,10 @@ def main() -> None:
           f"adapter {gs2m.adapter_info(a.adapter)['name']}")
     # The same variant on both sides ("w/o BRDF" unless --materials): this measures the geometric terms.
     base = gs2m.TrainConfig(init_points=a.init_points, materials=a.materials).scaled(a.iterations)
-    fields = {f.name: f.type for f in dataclasses.fields(base)}
-    overrides = {}
-    for kv in a.set:
-        k, v = kv.split("=", 1)
-        if k not in fields:
-            p.error(f"--set {kv}: TrainConfig has no field {k!r}")
-        overrides[k] = type(getattr(base, k))(float(v) if isinstance(getattr(base, k), (int, float)) else v)
+    try:
+        overrides = config_overrides(base, a.set)
+    except ValueError as err:
+        p.error(f"--set {err}")
     cfg_on = dataclasses.replace(base, **overrides)
     if overrides:
         print(f"geometry-on overrides: {overrides}")

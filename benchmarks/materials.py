@@ -1,15 +1,26 @@
-"""Materials benchmark (issue 5): the full model vs "w/o BRDF" on a reflective scene at the same
-iteration count — the learned roughness per object, the mesh's Chamfer distance on the gold
-sphere, and the iteration-time ratio (target: sphere roughness < 0.3, cube > 0.5, a lower sphere
-Chamfer with materials, full iteration ≤ 1.6× a w/o-BRDF one).
+"""Materials benchmark (issues 5 and 19): the reflective scene's objects, one row per variant and
+object — median depth error (absolute and signed), the Chamfer distance of the mesh cropped to the
+object, the learned roughness and metallic — with the training PSNR, the Gaussian count and the
+iteration time, then issue 19's targets.
 
     python benchmarks/materials.py [--scene ../shared/scenes/shiny_courtyard_256] [--iterations 7000]
                                    [--downscale 1] [--ncc-scale S] [--init-points 100000] [--adapter cpu]
-                                   [--lambda-ref 0.7] [--only full|"w/o BRDF"] [--checkpoints DIR]
+                                   [--lambda-ref 0.7] [--variant NAME:FIELD=VALUE[,FIELD=VALUE…]]
+                                   [--only NAME …] [--checkpoints DIR]
 
-The objects are the connected components of ``gt_mesh.ply`` (the sphere is the roundest); a
-Gaussian belongs to the object whose surface is nearest, within 2 % of the scene's size, and the
-object's roughness is the opacity-weighted median over its Gaussians. Not a test.
+Variants: "RGB only" (no geometric terms, no materials), "w/o BRDF" (no materials), "full" (GS-2M's
+full model) and each ``--variant``: the full model with TrainConfig fields changed, e.g.
+``--variant no-ncc:mv_ncc_weight=0``. ``--only`` runs some of them; with ``--checkpoints`` each
+run continues where it stopped and a finished run is only evaluated, so variants trained in
+separate commands can be tabled together.
+
+The objects are the connected components of ``gt_mesh.ply`` (the sphere is the roundest, the cube
+the most box-like); a Gaussian belongs to the object whose surface is nearest, within 2 % of the
+scene's size, and an object's roughness (metallic) is the opacity-weighted median over its
+Gaussians. Depth errors are over the test views' pixels whose true point is on the object
+(signed > 0: the learned surface lies behind the true one, as where a mirror's reflections are
+fitted by Gaussians inside it). The training PSNR is the PBR image's with materials, else the SH
+colour's. Not a test.
 """
 
 from __future__ import annotations
@@ -24,13 +35,16 @@ from scipy.spatial import cKDTree
 
 import gs2m
 from geometry import depth_residuals
-from timing import checkpoint_for, scene_parser, timed_training
-
+from timing import checkpoint_for, config_overrides, scene_parser, timed_training
 
 # λ_ref of the full model here. GS-2M picks it per scene (its Shiny runs: 0.1–0.5; TrainConfig's
 # default 0.9). Measured on shiny_courtyard at 128², 1500 iterations: 0.9 leaves every object rough
 # (sphere / cube / Suzanne 0.96 / 0.90 / 0.88 at iteration 500), 0.7 separates them (0.10 / 0.93).
 LAMBDA_REF = 0.7
+
+# The method's variants (issue 19's table), as changes of the full model.
+VARIANTS: dict[str, dict] = {"RGB only": {"geometry": False, "materials": False}, "w/o BRDF": {"materials": False},
+                             "full": {}}
 
 
 def read_splats(path: Path) -> dict[str, np.ndarray]:
@@ -78,31 +92,31 @@ def objects(gt: trimesh.Trimesh) -> Objects:
     return Objects(meshes, 0.02 * float(np.linalg.norm(gt.bounds[1] - gt.bounds[0])), trees)
 
 
-def per_object_roughness(trainer: gs2m.Trainer, objs: Objects) -> dict[str, float]:
+def per_object_materials(trainer: gs2m.Trainer, objs: Objects) -> dict[str, dict[str, float]]:
+    """Per object, the opacity-weighted median of each material channel the splats carry."""
     with tempfile.TemporaryDirectory() as tmp:
         trainer.export_splats(Path(tmp) / "s.ply")
         s = read_splats(Path(tmp) / "s.ply")
     xyz = np.stack([s["x"], s["y"], s["z"]], 1)
     opacity = 1 / (1 + np.exp(-s["opacity"]))
-    rough = 1 / (1 + np.exp(-s["roughness"]))
     owner = objs.owners(xyz)
-    out = {}
-    for k, name in enumerate(objs.meshes):
-        sel = (owner == k) & (opacity > 0.2)
-        if not sel.any():
-            out[name] = float("nan")
+    out: dict[str, dict[str, float]] = {name: {} for name in objs.meshes}
+    for channel in ("roughness", "metallic"):
+        if channel not in s:
             continue
-        order = np.argsort(rough[sel])
-        w = np.cumsum(opacity[sel][order])
-        out[name] = float(rough[sel][order][np.searchsorted(w, 0.5 * w[-1])])
+        value = 1 / (1 + np.exp(-s[channel]))
+        for k, name in enumerate(objs.meshes):
+            sel = (owner == k) & (opacity > 0.2)
+            if sel.any():
+                order = np.argsort(value[sel])
+                w = np.cumsum(opacity[sel][order])
+                out[name][channel] = float(value[sel][order][np.searchsorted(w, 0.5 * w[-1])])
     return out
 
 
 def per_object_depth(trainer: gs2m.Trainer, test: gs2m.Dataset, scene: Path, downscale: int,
                      objs: Objects) -> dict[str, tuple[float, float]]:
-    """Per object: the median absolute and the median signed depth error on the test views (signed
-    > 0: the learned surface lies behind the true one, as where a mirror's reflections are fitted
-    by Gaussians inside it). A pixel belongs to the object whose surface its true point is on."""
+    """Per object: the median absolute and the median signed depth error on the test views."""
     residuals, points = depth_residuals(trainer, test, scene, downscale)
     owner = objs.owners(points)
     return {name: (float(np.median(np.abs(residuals[owner == k]))), float(np.median(residuals[owner == k])))
@@ -122,50 +136,101 @@ def cropped_chamfer(mesh: trimesh.Trimesh, reference: trimesh.Trimesh, samples: 
     return float(gs2m.evaluate(crop, reference, samples=samples)["chamfer"])
 
 
-def sphere_chamfer(trainer: gs2m.Trainer, sphere: trimesh.Trimesh) -> float:
+def per_object_chamfer(trainer: gs2m.Trainer, objs: Objects) -> dict[str, float]:
     try:
         mesh = gs2m.extract_mesh(trainer)
     except gs2m.errors.InputError as err:  # too short a run to have a surface
         print(f"  no mesh: {err}")
-        return float("nan")
-    return cropped_chamfer(mesh, sphere)
+        return {name: float("nan") for name in objs.meshes}
+    return {name: cropped_chamfer(mesh, m) for name, m in objs.meshes.items()}
+
+
+@dataclasses.dataclass
+class Row:
+    """One variant's measurements."""
+
+    ms: float  # median iteration time in the geometry / material stage
+    gaussians: int
+    psnr: float  # training views
+    depth: dict[str, tuple[float, float]]
+    chamfer: dict[str, float]
+    materials: dict[str, dict[str, float]]
+
+    def table(self, name: str) -> list[str]:
+        lines = [f"{name}: {self.ms:.0f} ms/it, {self.gaussians} Gaussians, train PSNR {self.psnr:.2f} dB"]
+        for obj, (abs_e, e) in self.depth.items():
+            mat = "".join(f", {k} {v:.3f}" for k, v in self.materials.get(obj, {}).items())
+            lines.append(f"  {obj:8s} depth |e| {abs_e:.4f} (e {e:+.4f}), Chamfer {self.chamfer[obj]:.4f}{mat}")
+        return lines
+
+
+def targets(name: str, row: Row, rows: dict[str, Row]) -> list[str]:
+    """Issue 19's targets for a materials variant, against the method's rows where they ran."""
+    d, c = row.depth, row.chamfer
+    out = [f"{name}: sphere |e| {d['sphere'][0]:.4f} ≤ 2× cube's {d['cube'][0]:.4f}: {d['sphere'][0] <= 2 * d['cube'][0]}",
+           f"{name}: sphere Chamfer {c['sphere']:.4f} ≤ 1.5× cube's {c['cube']:.4f}: {c['sphere'] <= 1.5 * c['cube']}"]
+    rough = {k: v.get("roughness", float("nan")) for k, v in row.materials.items()}
+    if len(rough) == 3:
+        order = rough["sphere"] < rough["suzanne"] < rough["cube"]
+        out.append(f"{name}: roughness sphere {rough['sphere']:.3f} < Suzanne {rough['suzanne']:.3f} "
+                   f"< cube {rough['cube']:.3f}: {order}")
+    if "w/o BRDF" in rows:
+        base = rows["w/o BRDF"]
+        out.append(f"{name}: sphere Chamfer {c['sphere']:.4f} ≥ 30 % below w/o BRDF's {base.chamfer['sphere']:.4f}: "
+                   f"{c['sphere'] <= 0.7 * base.chamfer['sphere']}")
+        out.append(f"{name}: train PSNR {row.psnr:.2f} within 1 dB of w/o BRDF's {base.psnr:.2f}: "
+                   f"{row.psnr >= base.psnr - 1.0}")
+    if name != "full" and "full" in rows:
+        ref = rows["full"]
+        worse = [f"{obj} {what}" for obj in ("cube", "suzanne")
+                 for what, new, old in (("depth", d[obj][0], ref.depth[obj][0]), ("Chamfer", c[obj], ref.chamfer[obj]))
+                 if new > 1.1 * old]
+        out.append(f"{name}: matte objects within 10 % of the full model's: {not worse}"
+                   + (f" (worse: {', '.join(worse)})" if worse else ""))
+    return out
 
 
 def main() -> None:
     p = scene_parser(__doc__)
     p.add_argument("--lambda-ref", type=float, default=LAMBDA_REF)
-    p.add_argument("--only", choices=("full", "w/o BRDF"), default=None, help="run one variant (no ratio)")
+    p.add_argument("--variant", action="append", default=[], metavar="NAME:FIELD=VALUE[,...]",
+                   help="an experiment: the full model with these TrainConfig fields (after scaling)")
+    p.add_argument("--only", action="append", default=None, metavar="NAME", help="run only these variants")
     a = p.parse_args()
     data = gs2m.load_dataset(a.scene, split="train", downscale=a.downscale, ncc_scale=a.ncc_scale)
     test = gs2m.load_dataset(a.scene, split="test", downscale=a.downscale)
     objs = objects(trimesh.load(a.scene / "gt_mesh.ply", process=False))
     base = gs2m.TrainConfig(init_points=a.init_points, lambda_ref=a.lambda_ref).scaled(a.iterations)
+    variants = dict(VARIANTS)
+    for spec in a.variant:
+        name, _, fields = spec.partition(":")
+        try:
+            variants[name] = config_overrides(base, fields.split(",") if fields else [])
+        except ValueError as err:
+            p.error(f"--variant {err}")
+    unknown = set(a.only or ()) - set(variants)
+    if unknown:
+        p.error(f"--only: no variant {sorted(unknown)} (have {list(variants)})")
     stage = base.material_from_iter
     print(f"{a.scene.name} at {data.cameras[0].width}×{data.cameras[0].height}, {a.iterations} iterations "
           f"(geometry and materials from {stage}), {len(data.cameras)} views, adapter {gs2m.adapter_info(a.adapter)['name']}")
-    rows = {}
-    for name, materials in (("w/o BRDF", False), ("full", True)):
-        if a.only not in (None, name):
+    rows: dict[str, Row] = {}
+    for name, overrides in variants.items():
+        if a.only and name not in a.only:
             continue
-        trainer, times = timed_training(data, dataclasses.replace(base, materials=materials), a.adapter,
-                                        checkpoint_for(a, name))
+        cfg = dataclasses.replace(base, **overrides)
+        trainer, times = timed_training(data, cfg, a.adapter, checkpoint_for(a, name, overrides))
         late = 1e3 * float(np.median(times[stage:])) if len(times) > stage else float("nan")
-        rough = per_object_roughness(trainer, objs) if materials else {}
-        rows[name] = (late, rough, sphere_chamfer(trainer, objs.meshes["sphere"]), trainer.num_gaussians)
-        r = ", ".join(f"{k} {v:.3f}" for k, v in rough.items())
-        depth = per_object_depth(trainer, test, a.scene, a.downscale, objs)
-        d = ", ".join(f"{k} {abs_e:.4f} ({e:+.4f})" for k, (abs_e, e) in depth.items())
-        print(f"{name:9s}: {late:8.1f} ms/it after {stage}, {trainer.num_gaussians} Gaussians, "
-              f"sphere Chamfer {rows[name][2]:.4f}" + (f", roughness {r}" if r else "")
-              + f", depth error |e| (signed e) {d}", flush=True)
-    if a.only:
-        return
-    ratio = rows["full"][0] / rows["w/o BRDF"][0]
-    print(f"iteration time full / w/o BRDF: {ratio:.2f}× (target ≤ 1.6×)")
-    rough = rows["full"][1]
-    print(f"targets: sphere roughness {rough['sphere']:.3f} < 0.3: {rough['sphere'] < 0.3}; "
-          f"cube {rough['cube']:.3f} > 0.5: {rough['cube'] > 0.5}; "
-          f"sphere Chamfer {rows['full'][2]:.4f} < {rows['w/o BRDF'][2]:.4f}: {rows['full'][2] < rows['w/o BRDF'][2]}")
+        rows[name] = Row(late, trainer.num_gaussians, gs2m.evaluate_views(trainer, data)["psnr"],
+                         per_object_depth(trainer, test, a.scene, a.downscale, objs), per_object_chamfer(trainer, objs),
+                         per_object_materials(trainer, objs) if cfg.materials else {})
+        print("\n".join(rows[name].table(name + (f" {overrides}" if name not in VARIANTS else ""))), flush=True)
+    if "full" in rows and "w/o BRDF" in rows:
+        print(f"iteration time full / w/o BRDF: {rows['full'].ms / rows['w/o BRDF'].ms:.2f}× (target ≤ 1.6×)")
+    print("targets (issue 19):")
+    for name, row in rows.items():
+        if name in ("full",) or name not in VARIANTS:
+            print("\n".join("  " + line for line in targets(name, row, rows)))
 
 
 if __name__ == "__main__":

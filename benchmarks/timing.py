@@ -43,13 +43,29 @@ def scene_parser(doc: str | None) -> argparse.ArgumentParser:
     return p
 
 
-def checkpoint_for(args: argparse.Namespace, run: str) -> Path | None:
+def config_overrides(base: gs2m.TrainConfig, pairs: list[str]) -> dict:
+    """``FIELD=VALUE`` strings as TrainConfig field values of ``base``'s types; ValueError names a
+    field TrainConfig does not have."""
+    out = {}
+    for kv in pairs:
+        k, v = kv.split("=", 1)
+        if not hasattr(base, k):
+            raise ValueError(f"{kv}: TrainConfig has no field {k!r}")
+        old = getattr(base, k)
+        out[k] = (v.lower() in ("1", "true", "yes")) if isinstance(old, bool) else type(old)(float(v)) \
+            if isinstance(old, (int, float)) else v
+    return out
+
+
+def checkpoint_for(args: argparse.Namespace, run: str, overrides: dict | None = None) -> Path | None:
     """Where ``--checkpoints`` keeps the run named ``run`` of these arguments (None without it);
-    the name carries a digest of the arguments, so a changed command starts afresh. The adapter and
-    ``--only`` are left out: a run may continue on another device, or in a run of both sides."""
+    the name carries a digest of the arguments and of the run's config ``overrides``, so a changed
+    command starts afresh. The adapter, ``--only`` and ``--variant`` are left out: a run may
+    continue on another device, or in a run of more variants."""
     if args.checkpoints is None:
         return None
-    digest = fingerprint({k: v for k, v in vars(args).items() if k not in ("checkpoints", "adapter", "only")})
+    skip = ("checkpoints", "adapter", "only", "variant")
+    digest = fingerprint({**{k: v for k, v in vars(args).items() if k not in skip}, "overrides": overrides or {}})
     args.checkpoints.mkdir(parents=True, exist_ok=True)
     return args.checkpoints / f"{re.sub(r'[^a-z0-9]+', '-', run.lower()).strip('-')}-{digest}.ckpt"
 
