@@ -122,6 +122,24 @@ def test_camera_dict_and_default_volume(sphere_views):
     assert np.abs(np.linalg.norm(mesh.vertices - center, axis=1) - radius).max() < 0.03
 
 
+def test_default_voxel_size_is_a_pixel_at_the_median_depth_at_least_the_volume_over_512(sphere_views):
+    cams, center, radius, data = sphere_views
+    depths = [d for d, _, _ in data]
+    bounds = [list(center - radius - 0.1), list(center + radius + 0.1)]
+    mesh = gs2m.extract_mesh(depths, cams, depth_max=4.0, bounds=bounds, free_space=True)
+    stats = mesh.metadata["gs2m"]["stats"]
+    footprint = np.median([np.median(d[(d > 0) & (d <= 4.0)]) / c.K[0, 0] for d, c in zip(depths, cams)])
+    assert stats["voxel_rule"] == "one pixel at the median depth"
+    assert abs(stats["voxel_size"] - footprint) < 0.02 * footprint  # the core subsamples ~2000 pixels a view
+    # A box so large that 512 voxels across it are coarser than a pixel: the volume rule wins.
+    side = 600 * footprint
+    wide = [list(center - side / 2), list(center + side / 2)]
+    stats = gs2m.extract_mesh(depths, cams, depth_max=4.0, bounds=wide, free_space=True).metadata["gs2m"]["stats"]
+    assert stats["voxel_rule"] == "the volume's longest side / 512" and abs(stats["voxel_size"] - side / 512) < 1e-9
+    mesh = gs2m.extract_mesh(depths, cams, depth_max=4.0, bounds=bounds, voxel_size=0.05)
+    assert mesh.metadata["gs2m"]["stats"]["voxel_rule"] == "given"
+
+
 def test_masked_fusion_ignores_masked_out_depth(sphere_views):
     cams, center, radius, data = sphere_views
     depths, masks = [], []

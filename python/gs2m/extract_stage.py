@@ -74,9 +74,9 @@ def extract_stage(trainer: Trainer, inputs: Inputs, workdir: Union[str, Path], *
     bar.close()
     write_png(workdir / "preview.png", image_grid(preview_rows))
     has_masks = data.masks is not None
-    if voxel_size is None:
-        voxel_size, why = _auto_voxel(depths, data.cameras)
-        run.notice(f"TSDF voxel size {voxel_size:.4g} ({why}); set --voxel-size to choose")
+    if not any(v.any() for v in valid):
+        raise InputError("extract: no view has depth where the render is opaque; the training did not converge — "
+                         "train longer (--iterations) or check the inputs")
     fbar = run.bar(1, "extract: fuse", unit="mesh")
     mesh = extract_mesh(depths, data.cameras, colors=colors, masks=valid, voxel_size=voxel_size,
                         free_space=has_masks, keep=default_keep(has_masks),
@@ -84,6 +84,8 @@ def extract_stage(trainer: Trainer, inputs: Inputs, workdir: Union[str, Path], *
     fbar.update(1)
     fbar.close()
     stats = dict(mesh.metadata["gs2m"]["stats"])
+    if voxel_size is None:
+        run.notice(f"TSDF voxel size {stats['voxel_size']:.4g} ({stats['voxel_rule']}); set --voxel-size to choose")
     psnr = float(-10 * np.log10(max(float(np.mean(mse)), 1e-12)))
     info = {"psnr_train": psnr, "preview": "preview.png", "stats": stats, "free_space": has_masks}
     if glb:
@@ -95,30 +97,3 @@ def extract_stage(trainer: Trainer, inputs: Inputs, workdir: Union[str, Path], *
         gbar.update(1)
         gbar.close()
     return mesh, info
-
-
-def _auto_voxel(depths: list[np.ndarray], cameras: list[Camera]) -> tuple[float, str]:
-    """The larger of one pixel's footprint at the median depth and the volume's longest side / 512.
-
-    Finer voxels than a pixel only add faces (and fusion time) without detail.
-    """
-    pts, footprints = [], []
-    for d, cam in zip(depths, cameras):
-        v, u = np.nonzero(d > 0)
-        if len(v) == 0:
-            continue
-        step = max(1, len(v) // 2000)
-        v, u, z = v[::step], u[::step], d[v[::step], u[::step]].astype(np.float64)
-        x = np.stack([(u + 0.5 - cam.K[0, 2]) / cam.K[0, 0] * z, (v + 0.5 - cam.K[1, 2]) / cam.K[1, 1] * z, z], 1)
-        pts.append((x - cam.viewmat[:3, 3]) @ cam.viewmat[:3, :3])
-        footprints.append(float(np.median(z)) / float(cam.K[0, 0]))
-    if not pts:
-        raise InputError("extract: no view has depth where the render is opaque; the training did not converge — "
-                         "train longer (--iterations) or check the inputs")
-    allp = np.concatenate(pts)
-    lo, hi = np.percentile(allp, 1, axis=0), np.percentile(allp, 99, axis=0)
-    by_volume = float((hi - lo).max()) / 512
-    by_pixel = float(np.median(footprints))
-    if by_pixel >= by_volume:
-        return by_pixel, "one pixel at the median depth"
-    return by_volume, "the volume's longest side / 512"

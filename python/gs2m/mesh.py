@@ -166,7 +166,9 @@ def extract_mesh(
             ``{"K": (N, 3, 3) or (3, 3), "viewmat": (N, 4, 4)}``.
         colors: optional (N, H, W, 3) images, uint8 or float in [0, 1]; quantised to 8 bits.
         masks: optional (N, H, W) bools, True where the depth may be used.
-        voxel_size: voxel edge; default the longest side of the volume / 512.
+        voxel_size: voxel edge; default the larger of one pixel's footprint at the median depth
+            (finer voxels add faces, not detail) and the volume's longest side / 512
+            (``stats["voxel_rule"]`` says which).
         truncation: TSDF truncation in world units; default 4 voxels (Open3D's and GS-2M's).
         depth_max: depth cut-off (depth beyond it counts as no depth); default twice the cameras'
             extent (GS-2M's ``2E``, E = 1.1 × the largest camera distance from their mean centre),

@@ -214,8 +214,7 @@ fn render(cam: &Camera, shapes: &[Shape]) -> (Vec<f32>, Vec<f32>, Vec<Option<usi
     let mut hit = vec![None; w * h];
     for py in 0..h {
         for px in 0..w {
-            let dc =
-                [(px as f64 + 0.5 - k[0][2]) / k[0][0], (py as f64 + 0.5 - k[1][2]) / k[1][1], 1.0];
+            let dc = [(px as f64 + 0.5 - k[0][2]) / k[0][0], (py as f64 + 0.5 - k[1][2]) / k[1][1], 1.0];
             let dw = rt(dc); // camera z component 1, so the ray parameter is the z-depth
             let mut best: Option<(f64, usize)> = None;
             for (si, s) in shapes.iter().enumerate() {
@@ -312,7 +311,7 @@ fn chunks_cover_every_cell_exactly_once_and_overlap_by_one_voxel() {
 
 #[test]
 fn memory_estimate_and_defaults_follow_the_extent() {
-    let spec = m::VolumeSpec::from_bounds([-1.0; 3], [1.0, 1.0, 0.5], None, None).expect("spec");
+    let spec = m::VolumeSpec::from_bounds([-1.0; 3], [1.0, 1.0, 0.5], 2.0 / 512.0, None).expect("spec");
     assert_eq!(spec.dims, [512, 512, 384]);
     assert!((spec.voxel_size - 2.0 / 512.0).abs() < 1e-12);
     assert!((spec.truncation - 4.0 * spec.voxel_size).abs() < 1e-12);
@@ -322,7 +321,7 @@ fn memory_estimate_and_defaults_follow_the_extent() {
     let report = spec.memory_report(128);
     assert!(report.contains("48.0 MiB per chunk"), "{report}");
     println!("{report}");
-    assert!(m::VolumeSpec::from_bounds([0.0; 3], [0.0, 1.0, 1.0], None, None).is_err());
+    assert!(m::VolumeSpec::from_bounds([0.0; 3], [0.0, 1.0, 1.0], 0.01, None).is_err());
     assert!(m::VolumeSpec::new([0.0; 3], 0.1, [10, 1, 10], 0.4).is_err());
 }
 
@@ -581,8 +580,9 @@ fn integration_of_a_plane_follows_open3d_rule() {
     let mut chunk = m::TsdfChunk::new(spec, region);
     let d1 = vec![1.0f32; 64 * 64];
     let col = vec![0.5f32; 64 * 64 * 3];
-    let n1 = tsdf::integrate(&mut chunk, &m::DepthView { camera: &cam, depth: &d1, color: Some(&col), mask: None }, 10.0)
-        .expect("integrate");
+    let n1 =
+        tsdf::integrate(&mut chunk, &m::DepthView { camera: &cam, depth: &d1, color: Some(&col), mask: None }, 10.0)
+            .expect("integrate");
     let d2 = vec![1.05f32; 64 * 64];
     let n2 = tsdf::integrate(&mut chunk, &m::DepthView { camera: &cam, depth: &d2, color: None, mask: None }, 10.0)
         .expect("integrate");
@@ -608,8 +608,9 @@ fn integration_of_a_plane_follows_open3d_rule() {
     // Masked-out pixels and depth beyond the cut-off are ignored.
     let mut fresh = m::TsdfChunk::new(spec, region);
     let mask = vec![false; 64 * 64];
-    let n = tsdf::integrate(&mut fresh, &m::DepthView { camera: &cam, depth: &d1, color: None, mask: Some(&mask) }, 10.0)
-        .expect("integrate");
+    let n =
+        tsdf::integrate(&mut fresh, &m::DepthView { camera: &cam, depth: &d1, color: None, mask: Some(&mask) }, 10.0)
+            .expect("integrate");
     assert_eq!(n, 0);
     let n = tsdf::integrate(&mut fresh, &m::DepthView { camera: &cam, depth: &d1, color: None, mask: None }, 0.99)
         .expect("integrate");
@@ -652,7 +653,7 @@ fn fused_sphere_is_within_half_a_voxel_and_watertight() {
     // surface outward by an amount that grows with the truncation (measured: 0.45 voxel at 2.5,
     // 0.56 at the default 4); below 2.5 voxels some voxels just inside are seen by no view.
     let v = 1.4 / 80.0;
-    let spec = m::VolumeSpec::from_bounds([-0.7; 3], [0.7; 3], Some(v), Some(2.5 * v)).expect("spec");
+    let spec = m::VolumeSpec::from_bounds([-0.7; 3], [0.7; 3], v, Some(2.5 * v)).expect("spec");
     let cams = icosahedron_cameras([0.0; 3], 2.0, 256, 300.0);
     let chunks = fuse(&spec, 48, &cams, &shapes, &[], f32::INFINITY);
     assert_eq!(chunks.len(), 8);
@@ -682,7 +683,7 @@ fn fused_box_is_within_half_a_voxel_and_watertight() {
     // negative; the bulge grows with the truncation (measured: 0.35 voxel at 1.5, 0.51 at 2,
     // 0.76 at the default 4). Half a voxel needs 1.5; the default must still be within a voxel.
     for (tv, bound) in [(1.5, 0.5), (4.0, 1.0)] {
-        let spec = m::VolumeSpec::from_bounds([-0.6; 3], [0.6; 3], Some(v), Some(tv * v)).expect("spec");
+        let spec = m::VolumeSpec::from_bounds([-0.6; 3], [0.6; 3], v, Some(tv * v)).expect("spec");
         let chunks = fuse(&spec, 40, &cams, &shapes, &[], f32::INFINITY);
         let mesh = m::extract_mesh(&chunks).expect("mesh");
         let clean = m::clean(&mesh, m::Keep::Largest).expect("clean");
@@ -703,7 +704,7 @@ fn masked_fusion_ignores_masked_out_depth() {
     let sphere = Shape::Sphere { c: [-0.3, 0.0, 0.0], r: 0.25 };
     let cube = Shape::Box { c: [0.35, 0.0, 0.0], h: [0.18, 0.18, 0.18] };
     let shapes = [sphere, cube];
-    let spec = m::VolumeSpec::from_bounds([-0.7; 3], [0.7; 3], Some(1.4 / 70.0), Some(2.5 * 1.4 / 70.0)).expect("spec");
+    let spec = m::VolumeSpec::from_bounds([-0.7; 3], [0.7; 3], 1.4 / 70.0, Some(2.5 * 1.4 / 70.0)).expect("spec");
     let cams = icosahedron_cameras([0.0; 3], 2.2, 224, 260.0);
     let sphere_sdf = sphere_sdf([-0.3, 0.0, 0.0], 0.25);
     let box_sdf = box_sdf([0.35, 0.0, 0.0], [0.18, 0.18, 0.18]);
@@ -728,7 +729,7 @@ fn masked_fusion_ignores_masked_out_depth() {
 #[test]
 fn unobserved_volume_is_a_clear_error() {
     let shapes = [Shape::Sphere { c: [0.0; 3], r: 0.4 }];
-    let spec = m::VolumeSpec::from_bounds([-0.6; 3], [0.6; 3], Some(0.04), None).expect("spec");
+    let spec = m::VolumeSpec::from_bounds([-0.6; 3], [0.6; 3], 0.04, None).expect("spec");
     let cams = icosahedron_cameras([0.0; 3], 2.0, 64, 80.0);
     // The depth cut-off (1.0) is below every depth (about 1.6): nothing is observed.
     let chunks = fuse(&spec, 32, &cams, &shapes, &[], 1.0);

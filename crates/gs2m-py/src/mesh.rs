@@ -127,6 +127,7 @@ pub fn fuse_depth<'py>(
     s.set_item("fusion_seconds", report.fusion_seconds)?;
     s.set_item("extraction_seconds", report.extraction_seconds)?;
     s.set_item("voxel_size", plan.spec.voxel_size)?;
+    s.set_item("voxel_rule", plan.voxel_rule.describe())?;
     s.set_item("truncation", plan.spec.truncation)?;
     s.set_item("depth_max", plan.rule.max_depth)?;
     s.set_item("dims", plan.spec.dims)?;

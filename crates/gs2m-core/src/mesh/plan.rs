@@ -8,7 +8,9 @@
 //! - *Volume*: the bounding box of every back-projected valid depth pixel (unmasked, `> 0`, not
 //!   beyond the cut-off), grown on every side by `1.5 · truncation + 2` voxels so the band behind
 //!   the surface fits (1.5 covers the ray's slant at the image corners of a 90° view).
-//! - *Voxel size*: the longest side of that (ungrown) box / [`DEFAULT_RESOLUTION`] (512).
+//! - *Voxel size* ([`default_voxel_size`]): the larger of one pixel's footprint at the median
+//!   depth (finer voxels add faces and fusion time, not detail) and the longest side of the
+//!   volume's box (the given bounds, or that ungrown box) / [`MAX_RESOLUTION`] (512).
 //! - *Truncation*: [`DEFAULT_TRUNCATION_VOXELS`] (4) voxels, Open3D's and GS-2M's `sdf_trunc = 4v`.
 //!
 //! **Chunks worth integrating.** A chunk can only yield triangles if one of its voxels ends with a
@@ -25,7 +27,7 @@ use rayon::prelude::*;
 
 use super::bricks::{BrickMask, Voxel, BRICK, BRICK_VOXELS};
 use super::view::check_view;
-use super::volume::{DEFAULT_RESOLUTION, DEFAULT_TRUNCATION_VOXELS};
+use super::volume::DEFAULT_TRUNCATION_VOXELS;
 use super::{invalid, ChunkRegion, DepthView, Integration, Keep, VolumeSpec};
 use crate::error::{Error, Result};
 
@@ -83,6 +85,8 @@ impl Default for FusionOptions {
 pub struct FusionPlan {
     /// The voxel volume.
     pub spec: VolumeSpec,
+    /// Where its voxel size comes from.
+    pub voxel_rule: VoxelRule,
     /// The integration rule (cut-off, free space).
     pub rule: Integration,
     /// Chunk edge of marching cubes in voxels.
@@ -140,16 +144,21 @@ impl FusionPlan {
                  the masks are true on the object, and the depth cut-off (depth_max)"
             )));
         }
+        let (lo, hi) = match opts.bounds {
+            Some(b) => (b[0], b[1]),
+            None => depth_bounds(views, max_depth),
+        };
+        let longest = (0..3).map(|a| hi[a] - lo[a]).fold(0.0, f64::max);
+        let (v, voxel_rule) = match opts.voxel_size {
+            Some(v) => (v, VoxelRule::Given),
+            None => default_voxel_size(views, max_depth, longest),
+        };
         let spec = match opts.bounds {
-            Some([lo, hi]) => VolumeSpec::from_bounds(lo, hi, opts.voxel_size, opts.truncation)?,
+            Some(_) => VolumeSpec::from_bounds(lo, hi, v, opts.truncation)?,
             None => {
-                let (lo, hi) = depth_bounds(views, max_depth);
-                let longest = (0..3).map(|a| hi[a] - lo[a]).fold(0.0, f64::max);
-                let v =
-                    opts.voxel_size.unwrap_or(if longest > 0.0 { longest / DEFAULT_RESOLUTION as f64 } else { 1e-3 });
                 let t = opts.truncation.unwrap_or(DEFAULT_TRUNCATION_VOXELS * v);
                 let m = 1.5 * t + 2.0 * v;
-                VolumeSpec::from_bounds(lo.map(|x| x - m), hi.map(|x| x + m), Some(v), Some(t))?
+                VolumeSpec::from_bounds(lo.map(|x| x - m), hi.map(|x| x + m), v, Some(t))?
             }
         };
         let c = opts.chunk_size;
@@ -174,7 +183,18 @@ impl FusionPlan {
         }
         let slot = BRICK_VOXELS as u64 * DEVICE_BYTES_PER_VOXEL;
         let bricks_per_batch = ((opts.batch_bytes / slot).max(1) as usize).min(bricks.count());
-        Ok(Self { spec, rule, chunk_size: c, total_chunks, chunks, pixels, valid_pixels, bricks, bricks_per_batch })
+        Ok(Self {
+            voxel_rule,
+            spec,
+            rule,
+            chunk_size: c,
+            total_chunks,
+            chunks,
+            pixels,
+            valid_pixels,
+            bricks,
+            bricks_per_batch,
+        })
     }
 
     /// Device bytes of one batch of bricks.
@@ -193,7 +213,7 @@ impl FusionPlan {
         let s = &self.spec;
         let cut = if self.rule.max_depth.is_finite() { format!("{:.4}", self.rule.max_depth) } else { "none".into() };
         format!(
-            "TSDF volume {}x{}x{} voxels of {:.5} (truncation {:.5} = {:.1} voxels, depth cut-off {cut}, \
+            "TSDF volume {}x{}x{} voxels of {:.5} ({}; truncation {:.5} = {:.1} voxels, depth cut-off {cut}, \
              free space {}), origin [{:.4}, {:.4}, {:.4}]: {} of {} bricks of {BRICK}³ may hold surface, \
              in {} of {} chunks of {}³; device memory {:.1} MiB for the views ({} pixels) + {:.1} MiB \
              for the brick list + {:.1} MiB per batch of {} bricks ({} batch(es)); host memory {:.1} MiB \
@@ -202,6 +222,7 @@ impl FusionPlan {
             s.dims[1],
             s.dims[2],
             s.voxel_size,
+            self.voxel_rule.describe(),
             s.truncation,
             s.truncation / s.voxel_size,
             if self.rule.free_space { "on" } else { "off" },
@@ -239,6 +260,63 @@ fn check_camera(v: &DepthView<'_>) -> std::result::Result<(), String> {
         return Err(format!("the world-to-camera matrix's last row must be [0, 0, 0, 1], got {:?}", cam.viewmat[3]));
     }
     Ok(())
+}
+
+/// Voxels along the longest side of the volume at most, by default.
+pub const MAX_RESOLUTION: usize = 512;
+
+/// Where a fusion's voxel size comes from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum VoxelRule {
+    /// `FusionOptions::voxel_size`.
+    Given,
+    /// One pixel's footprint at the median depth.
+    Pixel,
+    /// The volume's longest side / [`MAX_RESOLUTION`].
+    Volume,
+}
+
+impl VoxelRule {
+    /// The rule in words, for logs.
+    pub fn describe(self) -> &'static str {
+        match self {
+            Self::Given => "given",
+            Self::Pixel => "one pixel at the median depth",
+            Self::Volume => "the volume's longest side / 512",
+        }
+    }
+}
+
+/// The default voxel edge: the larger of one pixel's footprint at the median depth (per view,
+/// the median valid z over f_x, from about 2000 pixels; then the median over views) and the
+/// box's `longest` side / [`MAX_RESOLUTION`].
+pub fn default_voxel_size(views: &[DepthView<'_>], max_depth: f32, longest: f64) -> (f64, VoxelRule) {
+    let mut footprints: Vec<f64> = views
+        .par_iter()
+        .filter_map(|v| {
+            let valid: Vec<usize> = (0..v.depth.len()).filter(|&p| valid(v, p, max_depth)).collect();
+            let step = (valid.len() / 2000).max(1);
+            let z: Vec<f64> = valid.iter().step_by(step).map(|&p| f64::from(v.depth[p])).collect();
+            median(z).map(|z| z / f64::from(v.camera.k[0][0]).abs())
+        })
+        .collect();
+    let by_pixel = median(std::mem::take(&mut footprints)).unwrap_or(0.0);
+    let by_volume = if longest > 0.0 { longest / MAX_RESOLUTION as f64 } else { 1e-3 };
+    if by_pixel >= by_volume {
+        (by_pixel, VoxelRule::Pixel)
+    } else {
+        (by_volume, VoxelRule::Volume)
+    }
+}
+
+/// The median (the mean of the middle two for an even count), None when empty.
+fn median(mut x: Vec<f64>) -> Option<f64> {
+    if x.is_empty() {
+        return None;
+    }
+    x.sort_by(f64::total_cmp);
+    let n = x.len();
+    Some(if n % 2 == 1 { x[n / 2] } else { 0.5 * (x[n / 2 - 1] + x[n / 2]) })
 }
 
 /// Whether pixel `p` of `v` carries depth the rule uses.

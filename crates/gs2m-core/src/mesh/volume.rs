@@ -22,8 +22,6 @@ use crate::error::Result;
 pub const BYTES_PER_VOXEL: u64 = 24;
 /// Default chunk edge `C` in voxels of the CPU path (a 128³ chunk takes 48 MiB).
 pub const DEFAULT_CHUNK_SIZE: usize = 128;
-/// Default number of voxels along the longest side of the volume when no voxel size is given.
-pub const DEFAULT_RESOLUTION: usize = 512;
 /// Default truncation distance, in voxels, when none is given.
 pub const DEFAULT_TRUNCATION_VOXELS: f64 = 4.0;
 
@@ -78,10 +76,10 @@ impl VolumeSpec {
         Ok(Self { origin, voxel_size, dims, truncation })
     }
 
-    /// A spec covering the box `[min, max]`, with defaults derived from its extent: voxel size =
-    /// longest side / [`DEFAULT_RESOLUTION`], truncation = [`DEFAULT_TRUNCATION_VOXELS`] voxels.
-    /// The box is grown to a whole number of voxels (at least 2) per axis.
-    pub fn from_bounds(min: [f64; 3], max: [f64; 3], voxel_size: Option<f64>, truncation: Option<f64>) -> Result<Self> {
+    /// A spec covering the box `[min, max]` with voxels of `voxel_size` (the default is the fusion
+    /// plan's, `plan::default_voxel_size`); truncation defaults to [`DEFAULT_TRUNCATION_VOXELS`]
+    /// voxels. The box is grown to a whole number of voxels (at least 2) per axis.
+    pub fn from_bounds(min: [f64; 3], max: [f64; 3], voxel_size: f64, truncation: Option<f64>) -> Result<Self> {
         let mut extent = [0.0f64; 3];
         for a in 0..3 {
             extent[a] = max[a] - min[a];
@@ -91,8 +89,7 @@ impl VolumeSpec {
                 )));
             }
         }
-        let longest = extent.iter().cloned().fold(0.0, f64::max);
-        let v = voxel_size.unwrap_or(longest / DEFAULT_RESOLUTION as f64);
+        let v = voxel_size;
         let t = truncation.unwrap_or(DEFAULT_TRUNCATION_VOXELS * v);
         if !(v.is_finite() && v > 0.0) {
             return Err(invalid(format!("voxel size must be positive, got {v}")));
