@@ -16,45 +16,12 @@ def list_adapters() -> list[dict]:
 def read_image(path: Path) -> np.ndarray:
     """Decode a PNG/JPEG file to a (H, W, C) uint8 array."""
 
-def render(
-    means: np.ndarray,
-    quats: np.ndarray,
-    scales: np.ndarray,
-    opacities: np.ndarray,
-    colors: np.ndarray,
-    num_coeffs: int,
-    sh_degree: Optional[int],
-    features: Optional[np.ndarray],
-    viewmat: np.ndarray,
-    k: np.ndarray,
-    width: int,
-    height: int,
-    background: Optional[tuple[float, float, float]],
-    near: float,
-    far: float,
-    adapter: Optional[str],
-) -> dict:
-    """Render the G-buffer from contiguous float32 arrays (see ``gs2m.render``)."""
+def render(scene: dict, view: dict, adapter: Optional[str] = None) -> dict:
+    """Render the G-buffer of ``scene`` (means, quats, scales, opacities, colors, sh_degree,
+    features: contiguous float32 arrays) from ``view`` (K, viewmat, width, height, background,
+    near, far); see ``gs2m.render``."""
 
-def render_backward(
-    means: np.ndarray,
-    quats: np.ndarray,
-    scales: np.ndarray,
-    opacities: np.ndarray,
-    colors: np.ndarray,
-    num_coeffs: int,
-    sh_degree: Optional[int],
-    features: Optional[np.ndarray],
-    viewmat: np.ndarray,
-    k: np.ndarray,
-    width: int,
-    height: int,
-    background: Optional[tuple[float, float, float]],
-    near: float,
-    far: float,
-    adapter: Optional[str],
-    grad_outputs: dict,
-) -> dict:
+def render_backward(scene: dict, view: dict, grad_outputs: dict, adapter: Optional[str] = None) -> dict:
     """Gradients of Σ grad_outputs ⊙ outputs (see ``gs2m.render_backward``)."""
 
 def train_config_defaults() -> dict[str, int | float | bool | str]:
@@ -66,7 +33,7 @@ class Trainer:
 
     def __new__(
         cls,
-        views: list,
+        views: list[dict],
         points: Optional[np.ndarray],
         point_colors: Optional[np.ndarray],
         config: dict,
@@ -79,8 +46,8 @@ class Trainer:
         """One iteration; a dict of loss terms."""
     def last_profile(self) -> dict[str, float]:
         """The last step's milliseconds per pass label; empty unless the run profiles."""
-    def render(self, k: np.ndarray, viewmat: np.ndarray, width: int, height: int, background: Optional[tuple[float, float, float]] = None) -> dict:
-        """Render the current scene."""
+    def render(self, camera: dict, background: Optional[tuple[float, float, float]] = None) -> dict:
+        """Render the current scene from ``camera`` (``gs2m.cameras.core_camera``)."""
     def environment(self, width: int = 512) -> Optional[np.ndarray]:
         """The learned environment as an equirectangular image, or None without materials."""
     def save_checkpoint(self, path: Path) -> None:

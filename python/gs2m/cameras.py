@@ -215,3 +215,9 @@ class Camera:
                 f"det = {det:.6f}); the pose must be rigid and right-handed (no scale, no "
                 "mirroring) in OpenCV axes"
             )
+
+
+def core_camera(K: np.ndarray, viewmat: np.ndarray, width: int, height: int) -> dict:
+    """A camera as the native module takes it: float32 C-order ``K`` and ``viewmat``, the size."""
+    return {"K": np.ascontiguousarray(K, np.float32), "viewmat": np.ascontiguousarray(viewmat, np.float32),
+            "width": int(width), "height": int(height)}

@@ -11,11 +11,9 @@ from typing import Mapping, Optional, Sequence
 import numpy as np
 
 from . import _core
+from .cameras import core_camera
 
 __all__ = ["render", "render_backward"]
-
-_GRAD_KEYS = ("color", "alpha", "depth", "normal", "distance", "features")
-
 
 def _array(name: str, value: object, shape: Sequence[Optional[int]]) -> np.ndarray:
     a = np.asarray(value)
@@ -30,7 +28,10 @@ def _array(name: str, value: object, shape: Sequence[Optional[int]]) -> np.ndarr
     return a
 
 
-def _inputs(means, quats, scales, opacities, colors, viewmat, K, width, height, sh_degree, features, background):
+def _scene_and_view(means, quats, scales, opacities, colors, viewmat, K, width, height, sh_degree, features,
+                    background, near, far) -> tuple[dict, dict]:
+    """The arguments checked and converted, as the two dicts ``_core.render`` takes: the scene
+    (the splats' arrays and how colours read) and the view (camera and render options)."""
     means = _array("means", means, (None, 3))
     n = means.shape[0]
     if n == 0:
@@ -40,14 +41,14 @@ def _inputs(means, quats, scales, opacities, colors, viewmat, K, width, height, 
     opacities = _array("opacities", opacities, (n,))
     if sh_degree is None:
         colors = _array("colors", colors, (n, 3))
-        num_coeffs = 1
     else:
         if not 0 <= int(sh_degree) <= 3:
             raise ValueError(f"sh_degree: must be 0..3 or None, got {sh_degree}")
         colors = _array("colors", colors, (n, None, 3))
-        num_coeffs = colors.shape[1]
-        if num_coeffs < (int(sh_degree) + 1) ** 2:
-            raise ValueError(f"colors: SH degree {sh_degree} needs {(int(sh_degree) + 1) ** 2} coefficients, got {num_coeffs}")
+        if colors.shape[1] < (int(sh_degree) + 1) ** 2:
+            raise ValueError(f"colors: SH degree {sh_degree} needs {(int(sh_degree) + 1) ** 2} coefficients, "
+                             f"got {colors.shape[1]}")
+        sh_degree = int(sh_degree)
     if (scales <= 0).any():
         raise ValueError("scales: must be positive (they are linear, not log)")
     if ((opacities < 0) | (opacities > 1)).any():
@@ -56,12 +57,14 @@ def _inputs(means, quats, scales, opacities, colors, viewmat, K, width, height, 
         features = _array("features", features, (n, None))
         if features.shape[1] > 8:
             raise ValueError(f"features: at most 8 channels, got {features.shape[1]}")
-    viewmat = _array("viewmat", viewmat, (4, 4))
-    K = _array("K", K, (3, 3))
     if int(width) <= 0 or int(height) <= 0:
         raise ValueError(f"width/height: must be positive, got {width}x{height}")
-    bg = None if background is None else tuple(float(v) for v in _array("background", background, (3,)))
-    return means, quats, scales, opacities, colors, num_coeffs, sh_degree, features, viewmat, K, int(width), int(height), bg
+    scene = {"means": means, "quats": quats, "scales": scales, "opacities": opacities, "colors": colors,
+             "sh_degree": sh_degree, "features": features}
+    view = {"camera": core_camera(_array("K", K, (3, 3)), _array("viewmat", viewmat, (4, 4)), width, height),
+            "near": float(near), "far": float(far),
+            "background": None if background is None else tuple(float(v) for v in _array("background", background, (3,)))}
+    return scene, view
 
 
 def render(
@@ -128,8 +131,9 @@ def render(
         >>> out["color"].shape, round(float(out["alpha"][16, 16]), 2)
         ((32, 32, 3), 0.8)
     """
-    args = _inputs(means, quats, scales, opacities, colors, viewmat, K, width, height, sh_degree, features, background)
-    return _core.render(*args, float(near), float(far), adapter)
+    scene, view = _scene_and_view(means, quats, scales, opacities, colors, viewmat, K, width, height, sh_degree,
+                                  features, background, near, far)
+    return _core.render(scene, view, adapter)
 
 
 def render_backward(
@@ -166,14 +170,9 @@ def render_backward(
     Raises:
         ValueError: as :func:`render`, or an unknown key / wrong shape in ``grad_outputs``.
     """
-    args = _inputs(means, quats, scales, opacities, colors, viewmat, K, width, height, sh_degree, features, background)
-    h, w = args[11], args[10]
-    f = 0 if args[7] is None else args[7].shape[1]
-    shapes = {"color": (h, w, 3), "alpha": (h, w), "depth": (h, w), "normal": (h, w, 3), "distance": (h, w), "features": (h, w, f)}
-    grads = {}
-    for key, value in grad_outputs.items():
-        if key not in _GRAD_KEYS:
-            raise ValueError(f"grad_outputs: unknown key {key!r} (expected one of {', '.join(_GRAD_KEYS)})")
-        if value is not None:
-            grads[key] = _array(f"grad_outputs[{key!r}]", value, shapes[key])
-    return _core.render_backward(*args, float(near), float(far), adapter, grads)
+    scene, view = _scene_and_view(means, quats, scales, opacities, colors, viewmat, K, width, height, sh_degree,
+                                  features, background, near, far)
+    # The core checks each map's name and shape; here they become finite float32 arrays.
+    grads = {key: None if value is None else _array(f"grad_outputs[{key!r}]", value, np.shape(value))
+             for key, value in grad_outputs.items()}
+    return _core.render_backward(scene, view, grads, adapter)

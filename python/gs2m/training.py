@@ -15,7 +15,7 @@ from typing import Callable, Optional, Union
 import numpy as np
 
 from . import _core
-from .cameras import Camera
+from .cameras import Camera, core_camera
 from .datasets import Dataset
 
 __all__ = ["TrainConfig", "Trainer"]
@@ -116,16 +116,13 @@ def _views(dataset: Dataset) -> list:
     masks = dataset.masks or [None] * len(dataset.cameras)
     grays = dataset.ncc_images or [None] * len(dataset.cameras)
     for cam, image, mask, gray in zip(dataset.cameras, dataset.images, masks, grays):
-        views.append((
-            np.ascontiguousarray(cam.K, np.float32),
-            np.ascontiguousarray(cam.viewmat, np.float32),
-            int(cam.width),
-            int(cam.height),
-            cam.name,
-            np.ascontiguousarray(image, np.float32),
-            None if mask is None else np.ascontiguousarray(mask, np.float32),
-            None if gray is None else np.ascontiguousarray(gray, np.float32),
-        ))
+        views.append({
+            "camera": core_camera(cam.K, cam.viewmat, cam.width, cam.height),
+            "name": cam.name,
+            "image": np.ascontiguousarray(image, np.float32),
+            "mask": None if mask is None else np.ascontiguousarray(mask, np.float32),
+            "gray": None if gray is None else np.ascontiguousarray(gray, np.float32),
+        })
     return views
 
 
@@ -254,8 +251,7 @@ class Trainer:
         **roughness** and **metallic** ``[H, W]``, and the **diffuse**, **specular** and shaded
         **pbr** images ``[H, W, 3]`` under the learned environment.
         """
-        return self._core.render(np.ascontiguousarray(camera.K, np.float32), np.ascontiguousarray(camera.viewmat, np.float32),
-                                 int(camera.width), int(camera.height), background)
+        return self._core.render(core_camera(camera.K, camera.viewmat, camera.width, camera.height), background)
 
     def environment(self, width: int = 512) -> Optional[np.ndarray]:
         """The learned environment light as an equirectangular ``[width/2, width, 3]`` float32

@@ -24,13 +24,27 @@ pub fn floats(name: &str, a: &Arr<'_>, len: Option<usize>) -> PyResult<Vec<f32>>
     Ok(s.to_vec())
 }
 
-/// A camera from K (3, 3), viewmat (4, 4) and the image size.
-pub fn camera(k: &Arr<'_>, viewmat: &Arr<'_>, width: u32, height: u32) -> PyResult<Camera> {
-    let (k, v) = (floats("K", k, Some(9))?, floats("viewmat", viewmat, Some(16))?);
-    Ok(Camera {
-        viewmat: std::array::from_fn(|r| std::array::from_fn(|c| v[4 * r + c])),
-        k: std::array::from_fn(|r| std::array::from_fn(|c| k[3 * r + c])),
-        width,
-        height,
-    })
+/// A camera as Python passes it (`gs2m.cameras.core_camera`): a dict of K (3, 3) and viewmat
+/// (4, 4) as float32 arrays, width and height: the one camera type across the boundary.
+#[derive(FromPyObject)]
+#[pyo3(from_item_all)]
+pub struct CameraArgs<'py> {
+    #[pyo3(item("K"))]
+    k: Arr<'py>,
+    viewmat: Arr<'py>,
+    width: u32,
+    height: u32,
+}
+
+impl CameraArgs<'_> {
+    /// The core's camera.
+    pub fn camera(&self) -> PyResult<Camera> {
+        let (k, v) = (floats("K", &self.k, Some(9))?, floats("viewmat", &self.viewmat, Some(16))?);
+        Ok(Camera {
+            viewmat: std::array::from_fn(|r| std::array::from_fn(|c| v[4 * r + c])),
+            k: std::array::from_fn(|r| std::array::from_fn(|c| k[3 * r + c])),
+            width: self.width,
+            height: self.height,
+        })
+    }
 }

@@ -7,53 +7,62 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
-use crate::convert::{camera, slice, Arr};
+use crate::convert::{slice, Arr, CameraArgs};
 use crate::errors::IntoPy;
 
-/// The arguments both functions share, converted.
-struct Inputs<'a> {
-    splats: Splats<'a>,
-    camera: Camera,
-    opts: RenderOptions,
+/// A scene as `gs2m.rendering` passes it: a dict of the splats' arrays (float32, C order, shapes
+/// checked there) and how their colours read (`sh_degree`: None for RGB).
+#[derive(FromPyObject)]
+#[pyo3(from_item_all)]
+pub struct SceneArgs<'py> {
+    means: Arr<'py>,
+    quats: Arr<'py>,
+    scales: Arr<'py>,
+    opacities: Arr<'py>,
+    colors: Arr<'py>,
+    sh_degree: Option<u32>,
+    features: Option<Arr<'py>>,
 }
 
-#[allow(clippy::too_many_arguments)]
-fn inputs<'a>(
-    means: &'a Arr<'_>,
-    quats: &'a Arr<'_>,
-    scales: &'a Arr<'_>,
-    opacities: &'a Arr<'_>,
-    colors: &'a Arr<'_>,
-    num_coeffs: usize,
-    sh_degree: Option<u32>,
-    features: &'a Option<Arr<'_>>,
-    viewmat: &Arr<'_>,
-    k: &Arr<'_>,
-    width: u32,
-    height: u32,
+/// A view as `gs2m.rendering` passes it: the camera and the render options.
+#[derive(FromPyObject)]
+#[pyo3(from_item_all)]
+pub struct ViewArgs<'py> {
+    camera: CameraArgs<'py>,
     background: Option<[f32; 3]>,
     near: f32,
     far: f32,
-) -> PyResult<Inputs<'a>> {
-    let (features, num_features) = match features {
-        Some(f) => (slice("features", f)?, f.shape().last().copied().unwrap_or(0)),
-        None => (&[][..], 0),
-    };
-    Ok(Inputs {
-        splats: Splats {
-            means: slice("means", means)?,
-            quats: slice("quats", quats)?,
-            scales: slice("scales", scales)?,
-            opacities: slice("opacities", opacities)?,
-            colors: slice("colors", colors)?,
-            num_coeffs,
-            sh_degree,
+}
+
+impl<'py> SceneArgs<'py> {
+    /// The core's view of the arrays (SH coefficients per Gaussian from the colours' shape).
+    fn splats(&self) -> PyResult<Splats<'_>> {
+        let (features, num_features) = match &self.features {
+            Some(f) => (slice("features", f)?, f.shape().last().copied().unwrap_or(0)),
+            None => (&[][..], 0),
+        };
+        Ok(Splats {
+            means: slice("means", &self.means)?,
+            quats: slice("quats", &self.quats)?,
+            scales: slice("scales", &self.scales)?,
+            opacities: slice("opacities", &self.opacities)?,
+            colors: slice("colors", &self.colors)?,
+            num_coeffs: if self.sh_degree.is_some() { self.colors.shape().get(1).copied().unwrap_or(1) } else { 1 },
+            sh_degree: self.sh_degree,
             features,
             num_features,
-        },
-        camera: camera(k, viewmat, width, height)?,
-        opts: RenderOptions { near, far, background, observe: true },
-    })
+        })
+    }
+}
+
+impl ViewArgs<'_> {
+    fn camera(&self) -> PyResult<Camera> {
+        self.camera.camera()
+    }
+
+    fn options(&self) -> RenderOptions {
+        RenderOptions { near: self.near, far: self.far, background: self.background, observe: true }
+    }
 }
 
 pub fn array<'py>(py: Python<'py>, data: Vec<f32>, shape: &[usize]) -> PyResult<Bound<'py, PyAny>> {
@@ -62,38 +71,19 @@ pub fn array<'py>(py: Python<'py>, data: Vec<f32>, shape: &[usize]) -> PyResult<
 
 /// Renders the G-buffer; see `gs2m.render` for the documented public function.
 #[pyfunction]
-#[pyo3(signature = (means, quats, scales, opacities, colors, num_coeffs, sh_degree, features, viewmat, k, width, height, background, near, far, adapter))]
-#[allow(clippy::too_many_arguments)]
+#[pyo3(signature = (scene, view, adapter=None))]
 pub fn render<'py>(
     py: Python<'py>,
-    means: Arr<'py>,
-    quats: Arr<'py>,
-    scales: Arr<'py>,
-    opacities: Arr<'py>,
-    colors: Arr<'py>,
-    num_coeffs: usize,
-    sh_degree: Option<u32>,
-    features: Option<Arr<'py>>,
-    viewmat: Arr<'py>,
-    k: Arr<'py>,
-    width: u32,
-    height: u32,
-    background: Option<[f32; 3]>,
-    near: f32,
-    far: f32,
+    scene: SceneArgs<'py>,
+    view: ViewArgs<'py>,
     adapter: Option<&str>,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let inp = inputs(
-        &means, &quats, &scales, &opacities, &colors, num_coeffs, sh_degree, &features, &viewmat, &k, width, height,
-        background, near, far,
-    )?;
+    let (splats, camera, opts) = (scene.splats()?, view.camera()?, view.options());
     let choice = AdapterChoice::resolve(adapter);
     let out = py
-        .detach(|| {
-            GpuContext::shared(&choice).and_then(|ctx| core::render_host(&ctx, &inp.splats, &inp.camera, &inp.opts))
-        })
+        .detach(|| GpuContext::shared(&choice).and_then(|ctx| core::render_host(&ctx, &splats, &camera, &opts)))
         .py_err()?;
-    gbuffer_dict(py, out, features.is_some().then_some(inp.splats.num_features))
+    gbuffer_dict(py, out, scene.features.is_some().then_some(splats.num_features))
 }
 
 /// The G-buffer maps as a dict of numpy arrays (`features` only when `num_features` is given).
@@ -117,80 +107,71 @@ pub fn gbuffer_dict<'py>(
     Ok(d)
 }
 
-fn grad_map(grads: &Bound<'_, PyDict>, key: &str) -> PyResult<Vec<f32>> {
-    match grads.get_item(key)? {
-        None => Ok(Vec::new()),
-        Some(v) if v.is_none() => Ok(Vec::new()),
-        Some(v) => {
-            let a: Arr<'_> = v
-                .extract()
-                .map_err(|_| PyValueError::new_err(format!("grad_outputs['{key}']: expected a float32 array")))?;
-            Ok(slice(key, &a)?.to_vec())
+/// The gradient maps of `grad_outputs` (float32 arrays by map name; a missing or None map is
+/// zero), each checked to have its map's shape.
+fn grad_maps(grad_outputs: &Bound<'_, PyDict>, height: u32, width: u32, num_features: usize) -> PyResult<GBufferGrads> {
+    let mut grads = GBufferGrads::default();
+    let names = || GBufferGrads::MAPS.map(|(n, _)| n).join(", ");
+    for (key, value) in grad_outputs.iter() {
+        let key: String = key.extract()?;
+        let Some(map) = grads.map_mut(&key) else {
+            return Err(PyValueError::new_err(format!(
+                "grad_outputs: unknown key '{key}' (expected one of {})",
+                names()
+            )));
+        };
+        if value.is_none() {
+            continue;
         }
+        let a: Arr<'_> = value
+            .extract()
+            .map_err(|_| PyValueError::new_err(format!("grad_outputs['{key}']: expected a float32 array")))?;
+        let per = GBufferGrads::MAPS.iter().find(|(n, _)| *n == key).and_then(|(_, c)| *c).unwrap_or(num_features);
+        let want: Vec<usize> = if per == 1 && key != "features" {
+            vec![height as usize, width as usize]
+        } else {
+            vec![height as usize, width as usize, per]
+        };
+        if a.shape() != want.as_slice() {
+            return Err(PyValueError::new_err(format!(
+                "grad_outputs['{key}']: expected shape {want:?}, got {:?}",
+                a.shape()
+            )));
+        }
+        *map = slice(&key, &a)?.to_vec();
     }
+    Ok(grads)
 }
 
 /// Gradients of Σ grad_outputs ⊙ outputs; see `gs2m.render_backward`.
 #[pyfunction]
-#[pyo3(signature = (means, quats, scales, opacities, colors, num_coeffs, sh_degree, features, viewmat, k, width, height, background, near, far, adapter, grad_outputs))]
-#[allow(clippy::too_many_arguments)]
+#[pyo3(signature = (scene, view, grad_outputs, adapter=None))]
 pub fn render_backward<'py>(
     py: Python<'py>,
-    means: Arr<'py>,
-    quats: Arr<'py>,
-    scales: Arr<'py>,
-    opacities: Arr<'py>,
-    colors: Arr<'py>,
-    num_coeffs: usize,
-    sh_degree: Option<u32>,
-    features: Option<Arr<'py>>,
-    viewmat: Arr<'py>,
-    k: Arr<'py>,
-    width: u32,
-    height: u32,
-    background: Option<[f32; 3]>,
-    near: f32,
-    far: f32,
-    adapter: Option<&str>,
+    scene: SceneArgs<'py>,
+    view: ViewArgs<'py>,
     grad_outputs: Bound<'py, PyDict>,
+    adapter: Option<&str>,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let inp = inputs(
-        &means, &quats, &scales, &opacities, &colors, num_coeffs, sh_degree, &features, &viewmat, &k, width, height,
-        background, near, far,
-    )?;
-    for key in grad_outputs.keys() {
-        let key: String = key.extract()?;
-        if !["color", "alpha", "depth", "normal", "distance", "features"].contains(&key.as_str()) {
-            return Err(PyValueError::new_err(format!(
-                "grad_outputs: unknown key '{key}' (expected color, alpha, depth, normal, distance, features)"
-            )));
-        }
-    }
-    let grads = GBufferGrads {
-        color: grad_map(&grad_outputs, "color")?,
-        alpha: grad_map(&grad_outputs, "alpha")?,
-        depth: grad_map(&grad_outputs, "depth")?,
-        normal: grad_map(&grad_outputs, "normal")?,
-        distance: grad_map(&grad_outputs, "distance")?,
-        features: grad_map(&grad_outputs, "features")?,
-    };
+    let (splats, camera, opts) = (scene.splats()?, view.camera()?, view.options());
+    let grads = grad_maps(&grad_outputs, camera.height, camera.width, splats.num_features)?;
     let choice = AdapterChoice::resolve(adapter);
     let g = py
         .detach(|| {
             GpuContext::shared(&choice)
-                .and_then(|ctx| core::render_backward_host(&ctx, &inp.splats, &inp.camera, &inp.opts, &grads))
+                .and_then(|ctx| core::render_backward_host(&ctx, &splats, &camera, &opts, &grads))
         })
         .py_err()?;
-    let n = inp.splats.len();
+    let n = splats.len();
     let d = PyDict::new(py);
     d.set_item("means", array(py, g.means, &[n, 3])?)?;
     d.set_item("quats", array(py, g.quats, &[n, 4])?)?;
     d.set_item("scales", array(py, g.scales, &[n, 3])?)?;
     d.set_item("opacities", array(py, g.opacities, &[n])?)?;
-    let colors_shape = if sh_degree.is_some() { vec![n, num_coeffs, 3] } else { vec![n, 3] };
+    let colors_shape = if scene.sh_degree.is_some() { vec![n, splats.num_coeffs, 3] } else { vec![n, 3] };
     d.set_item("colors", array(py, g.colors, &colors_shape)?)?;
-    if features.is_some() {
-        d.set_item("features", array(py, g.features, &[n, inp.splats.num_features])?)?;
+    if scene.features.is_some() {
+        d.set_item("features", array(py, g.features, &[n, splats.num_features])?)?;
     }
     d.set_item("means2d", array(py, g.means2d, &[n, 2])?)?;
     d.set_item("means2d_abs", array(py, g.means2d_abs, &[n, 2])?)?;

@@ -10,7 +10,7 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
-use crate::convert::{camera, floats, Arr};
+use crate::convert::{floats, Arr, CameraArgs};
 use crate::errors::IntoPy;
 
 /// Sets the fields of `TrainConfig` named in `d`; an unknown key is an error naming it.
@@ -55,21 +55,31 @@ pub fn train_config_defaults(py: Python<'_>) -> PyResult<Bound<'_, PyDict>> {
     Ok(d)
 }
 
-/// One view as Python passes it: (K, viewmat, width, height, name, image, mask, gray).
-type ViewTuple<'py> = (Arr<'py>, Arr<'py>, u32, u32, String, Arr<'py>, Option<Arr<'py>>, Option<Arr<'py>>);
+/// One training view as Python passes it (`gs2m.training._views`): its camera, name, image
+/// [H, W, 3], mask [H, W] and NCC gray image, as a dict.
+#[derive(FromPyObject)]
+#[pyo3(from_item_all)]
+pub struct ViewArgs<'py> {
+    camera: CameraArgs<'py>,
+    name: String,
+    image: Arr<'py>,
+    mask: Option<Arr<'py>>,
+    gray: Option<Arr<'py>>,
+}
 
 /// Builds the core dataset from per-view tuples; `gray` is at `ncc_scale` times the image size.
 fn dataset(
-    views: Vec<ViewTuple<'_>>,
+    views: Vec<ViewArgs<'_>>,
     points: Option<Arr<'_>>,
     colors: Option<Arr<'_>>,
     ncc_scale: u32,
 ) -> PyResult<Dataset> {
     let mut data = Dataset { ncc_scale, ..Default::default() };
-    for (k, viewmat, w, h, name, image, mask, gray) in views {
-        let pixels = (w * h) as usize;
+    for ViewArgs { camera, name, image, mask, gray } in views {
+        let camera = camera.camera()?;
+        let pixels = (camera.width * camera.height) as usize;
         data.views.push(View {
-            camera: camera(&k, &viewmat, w, h)?,
+            camera,
             image: floats(&format!("image of view '{name}'"), &image, Some(3 * pixels))?,
             mask: mask.map(|m| floats(&format!("mask of view '{name}'"), &m, Some(pixels))).transpose()?,
             // Sized by Dataset::validate, whose error names the view and the scale.
@@ -100,7 +110,7 @@ impl PyTrainer {
     #[allow(clippy::too_many_arguments)] // the Python signature
     fn new(
         py: Python<'_>,
-        views: Vec<ViewTuple<'_>>,
+        views: Vec<ViewArgs<'_>>,
         points: Option<Arr<'_>>,
         point_colors: Option<Arr<'_>>,
         config: Bound<'_, PyDict>,
@@ -159,17 +169,14 @@ impl PyTrainer {
 
     /// Renders the current scene; the same maps as `gs2m.render`, plus the material maps (albedo,
     /// roughness, metallic, diffuse, specular, pbr) when the run has materials.
-    #[pyo3(signature = (k, viewmat, width, height, background=None))]
+    #[pyo3(signature = (camera, background=None))]
     fn render<'py>(
         &self,
         py: Python<'py>,
-        k: Arr<'py>,
-        viewmat: Arr<'py>,
-        width: u32,
-        height: u32,
+        camera: CameraArgs<'py>,
         background: Option<[f32; 3]>,
     ) -> PyResult<Bound<'py, PyDict>> {
-        let cam = camera(&k, &viewmat, width, height)?;
+        let cam = camera.camera()?;
         let inner = &self.inner;
         let (out, maps) = py.detach(|| cam.validate().and_then(|_| inner.render(&cam, background))).py_err()?;
         let (h, w) = (out.height, out.width);

@@ -78,17 +78,40 @@ pub struct GBufferGrads {
 }
 
 impl GBufferGrads {
+    /// The maps a gradient may be given for, by name, with their channels per pixel (`None`: the
+    /// scene's feature count), in field order.
+    pub const MAPS: [(&'static str, Option<usize>); 6] = [
+        ("color", Some(3)),
+        ("alpha", Some(1)),
+        ("depth", Some(1)),
+        ("normal", Some(3)),
+        ("distance", Some(1)),
+        ("features", None),
+    ];
+
+    /// The maps in [`Self::MAPS`] order.
+    fn maps(&self) -> [&Vec<f32>; 6] {
+        [&self.color, &self.alpha, &self.depth, &self.normal, &self.distance, &self.features]
+    }
+
+    /// The map called `name` (one of [`Self::MAPS`]), to fill.
+    pub fn map_mut(&mut self, name: &str) -> Option<&mut Vec<f32>> {
+        let at = Self::MAPS.iter().position(|(n, _)| *n == name)?;
+        let maps = [
+            &mut self.color,
+            &mut self.alpha,
+            &mut self.depth,
+            &mut self.normal,
+            &mut self.distance,
+            &mut self.features,
+        ];
+        maps.into_iter().nth(at)
+    }
+
     /// Packs the maps into the `[H, W, 7 + F + 2]` layout the backward reads (channels, alpha, depth).
     pub fn pack(&self, pixels: usize, num_features: usize) -> Result<Vec<f32>> {
-        let maps: [(&str, &Vec<f32>, usize); 6] = [
-            ("color", &self.color, 3),
-            ("alpha", &self.alpha, 1),
-            ("depth", &self.depth, 1),
-            ("normal", &self.normal, 3),
-            ("distance", &self.distance, 1),
-            ("features", &self.features, num_features),
-        ];
-        for (name, map, per) in maps {
+        for ((name, per), map) in Self::MAPS.iter().zip(self.maps()) {
+            let per = per.unwrap_or(num_features);
             if !map.is_empty() && map.len() != pixels * per {
                 return Err(Error::bad_input(
                     format!("grad_outputs['{name}']"),
