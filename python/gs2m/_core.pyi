@@ -65,22 +65,15 @@ class Trainer:
         """Scene extent."""
 
 def fuse_depth(
-    depths: list[np.ndarray],
-    ks: np.ndarray,
-    viewmats: np.ndarray,
-    colors: Optional[list[np.ndarray]],
-    masks: Optional[list[np.ndarray]],
-    voxel_size: Optional[float],
-    truncation: Optional[float],
-    depth_max: Optional[float],
-    bounds: Optional[tuple[tuple[float, float, float], tuple[float, float, float]]],
-    free_space: bool,
-    keep_min_faces: Optional[int],
-    out: Optional[str],
-    adapter: Optional[str],
-    log: Optional[Callable[[str], object]],
+    views: list[dict],
+    options: dict,
+    out: Optional[str] = None,
+    adapter: Optional[str] = None,
+    log: Optional[Callable[[str], object]] = None,
 ) -> dict:
-    """Fuse depth maps on the GPU and extract the cleaned mesh (see ``gs2m.extract_mesh``)."""
+    """Fuse depth views (camera, depth, color, mask) into a TSDF and extract the cleaned mesh
+    with ``options`` (voxel_size, truncation, depth_max, bounds, free_space, keep_min_faces);
+    see ``gs2m.extract_mesh``."""
 
 def marching_cubes(sdf: np.ndarray, origin: tuple[float, float, float], voxel_size: float) -> dict:
     """Marching cubes of a dense float32 field sdf[x, y, z] sampled at origin + index * voxel_size."""

@@ -16,6 +16,7 @@ from typing import Any, Iterator, Mapping, Optional, Sequence, Union
 import numpy as np
 
 from . import _core
+from .cameras import core_camera
 from .errors import InputError
 from .metrics import DtuProtocol
 
@@ -256,13 +257,14 @@ def extract_mesh(
             raise InputError(f"bounds: expected [[xmin, ymin, zmin], [xmax, ymax, zmax]], got shape {b.shape}")
         box = (tuple(b[0]), tuple(b[1]))
     path = None if out is None or glb else os.fspath(out)
-    result = _core.fuse_depth(
-        depth_list, ks, vms, color_list, mask_list,
-        None if voxel_size is None else float(voxel_size),
-        None if truncation is None else float(truncation),
-        None if depth_max is None else float(depth_max),
-        box, bool(free_space), keep_min, path, adapter, _log.info,
-    )
+    views = [{"camera": core_camera(ks[i], vms[i], d.shape[1], d.shape[0]), "depth": d,
+              "color": None if color_list is None else color_list[i], "mask": None if mask_list is None else mask_list[i]}
+             for i, d in enumerate(depth_list)]
+    options = {"voxel_size": None if voxel_size is None else float(voxel_size),
+               "truncation": None if truncation is None else float(truncation),
+               "depth_max": None if depth_max is None else float(depth_max),
+               "bounds": box, "free_space": bool(free_space), "keep_min_faces": keep_min}
+    result = _core.fuse_depth(views, options, path, adapter, _log.info)
     _log.info(result["report"])
     mesh = trimesh.Trimesh(
         vertices=result["vertices"],

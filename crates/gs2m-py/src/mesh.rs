@@ -4,6 +4,8 @@ use std::path::PathBuf;
 
 use gs2m_core::gpu::{AdapterChoice, GpuContext};
 use gs2m_core::mesh::{self as core, DepthView, FusionOptions, Keep, Mesh};
+
+use crate::convert::CameraArgs;
 use gs2m_core::render::Camera;
 use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray2, PyReadonlyArray3, PyUntypedArrayMethods};
 use pyo3::exceptions::PyValueError;
@@ -40,81 +42,82 @@ fn mesh_dict<'py>(py: Python<'py>, mesh: Mesh) -> PyResult<Bound<'py, PyDict>> {
     Ok(d)
 }
 
-/// Fuses depth maps into a TSDF and extracts the cleaned mesh; see `gs2m.extract_mesh`.
-///
-/// `log` (a callable taking one string) receives the memory report before fusion starts.
-#[pyfunction]
-#[pyo3(signature = (depths, ks, viewmats, colors, masks, voxel_size, truncation, depth_max, bounds, free_space, keep_min_faces, out, adapter, log))]
-#[allow(clippy::too_many_arguments)]
-pub fn fuse_depth<'py>(
-    py: Python<'py>,
-    depths: Vec<PyReadonlyArray2<'py, f32>>,
-    ks: PyReadonlyArray3<'py, f64>,
-    viewmats: PyReadonlyArray3<'py, f64>,
-    colors: Option<Vec<PyReadonlyArray3<'py, f32>>>,
-    masks: Option<Vec<PyReadonlyArray2<'py, bool>>>,
+/// One depth view as `gs2m.mesh` passes it: camera, z-depth [H, W], colour [H, W, 3], mask.
+#[derive(FromPyObject)]
+#[pyo3(from_item_all)]
+pub struct DepthViewArgs<'py> {
+    camera: CameraArgs<'py>,
+    depth: PyReadonlyArray2<'py, f32>,
+    color: Option<PyReadonlyArray3<'py, f32>>,
+    mask: Option<PyReadonlyArray2<'py, bool>>,
+}
+
+/// The fusion options as `gs2m.mesh` passes them (None: the core's default).
+#[derive(FromPyObject)]
+#[pyo3(from_item_all)]
+pub struct FusionArgs {
     voxel_size: Option<f64>,
     truncation: Option<f64>,
     depth_max: Option<f32>,
     bounds: Option<[[f64; 3]; 2]>,
     free_space: bool,
     keep_min_faces: Option<usize>,
+}
+
+impl FusionArgs {
+    fn options(&self) -> FusionOptions {
+        FusionOptions {
+            voxel_size: self.voxel_size,
+            truncation: self.truncation,
+            depth_max: self.depth_max,
+            bounds: self.bounds,
+            free_space: self.free_space,
+            keep: self.keep_min_faces.map_or(Keep::Largest, Keep::AtLeast),
+            ..Default::default()
+        }
+    }
+}
+
+/// Fuses depth maps into a TSDF and extracts the cleaned mesh (`core::fuse`); see
+/// `gs2m.extract_mesh`. `log` (a callable taking one string) receives the plan's memory report
+/// before fusion starts.
+#[pyfunction]
+#[pyo3(signature = (views, options, out=None, adapter=None, log=None))]
+pub fn fuse_depth<'py>(
+    py: Python<'py>,
+    views: Vec<DepthViewArgs<'py>>,
+    options: FusionArgs,
     out: Option<PathBuf>,
     adapter: Option<&str>,
-    log: Option<Bound<'py, PyAny>>,
+    log: Option<Py<PyAny>>,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let n = depths.len();
-    if ks.shape() != [n, 3, 3] || viewmats.shape() != [n, 4, 4] {
-        return Err(PyValueError::new_err(format!(
-            "cameras: expected K ({n}, 3, 3) and viewmat ({n}, 4, 4) for {n} depth maps, got {:?} and {:?}",
-            ks.shape(),
-            viewmats.shape()
-        )));
-    }
-    let (kk, vm) = (contiguous("K", &ks)?, contiguous("viewmat", &viewmats)?);
-    let cameras: Vec<Camera> = (0..n)
-        .map(|i| Camera {
-            k: std::array::from_fn(|r| std::array::from_fn(|c| kk[9 * i + 3 * r + c] as f32)),
-            viewmat: std::array::from_fn(|r| std::array::from_fn(|c| vm[16 * i + 4 * r + c] as f32)),
-            width: depths[i].shape()[1] as u32,
-            height: depths[i].shape()[0] as u32,
+    let cameras = views.iter().map(|v| v.camera.camera()).collect::<PyResult<Vec<Camera>>>()?;
+    let depth_views = views
+        .iter()
+        .zip(&cameras)
+        .map(|(v, camera)| {
+            Ok(DepthView {
+                camera,
+                depth: contiguous("depth", &v.depth)?,
+                color: v.color.as_ref().map(|c| contiguous("color", c)).transpose()?,
+                mask: v.mask.as_ref().map(|m| contiguous("mask", m)).transpose()?,
+            })
         })
-        .collect();
-    let mut views = Vec::with_capacity(n);
-    for (i, cam) in cameras.iter().enumerate() {
-        views.push(DepthView {
-            camera: cam,
-            depth: contiguous("depths", &depths[i])?,
-            color: match &colors {
-                Some(c) => Some(contiguous("colors", &c[i])?),
-                None => None,
-            },
-            mask: match &masks {
-                Some(m) => Some(contiguous("masks", &m[i])?),
-                None => None,
-            },
-        });
-    }
-    let keep = keep_min_faces.map_or(Keep::Largest, Keep::AtLeast);
-    let opts = FusionOptions { voxel_size, truncation, depth_max, bounds, free_space, keep, ..Default::default() };
-    let started = std::time::Instant::now();
-    let plan = py.detach(|| core::FusionPlan::new(&views, &opts)).py_err()?;
-    let planning = started.elapsed().as_secs_f64();
-    if let Some(log) = &log {
-        log.call1((plan.memory_report(),))?;
-    }
+        .collect::<PyResult<Vec<_>>>()?;
+    let opts = options.options();
     let choice = AdapterChoice::resolve(adapter);
-    let (mesh, stats, mut report) = py
+    let fused = py
         .detach(|| {
             let ctx = GpuContext::shared(&choice)?;
-            let result = core::extract_with_plan(&ctx, &plan, &views, keep)?;
-            if let Some(path) = &out {
-                core::write_ply(path, &result.0)?;
-            }
-            Ok(result)
+            let mut on_plan = |plan: &core::FusionPlan| match &log {
+                Some(log) => Python::attach(|py| log.call1(py, (plan.memory_report(),)).map(drop))
+                    .map_err(|e| gs2m_core::Error::bad_input("log", e.to_string())),
+                None => Ok(()),
+            };
+            core::fuse(&ctx, &depth_views, &opts, &mut on_plan, out.as_deref())
         })
         .py_err()?;
-    report.fusion_seconds += planning;
+    let core::Fused { mesh, stats, report, plan } = fused;
     let d = mesh_dict(py, mesh)?;
     let s = PyDict::new(py);
     s.set_item("vertices", stats.vertices)?;

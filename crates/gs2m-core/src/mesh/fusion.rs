@@ -20,13 +20,16 @@
 //! to ~1e-7 (measured on lavapipe; `tests/tsdf.rs` allows 2e-6 and 1 weight flip in 20 000 voxels).
 
 use bytemuck::Zeroable;
+use std::path::Path;
 use std::time::Instant;
 
 use rayon::prelude::*;
 
 use super::bricks::{BrickMask, SparseVolume, Voxel, BRICK, BRICK_VOXELS};
 use super::plan::{FusionOptions, FusionPlan, DEVICE_BYTES_PER_PIXEL};
-use super::{clean, extract_chunk, mesh_stats, DepthView, Integration, Keep, Mesh, MeshBuilder, MeshStats, VolumeSpec};
+use super::{
+    clean, extract_chunk, mesh_stats, write_ply, DepthView, Integration, Keep, Mesh, MeshBuilder, MeshStats, VolumeSpec,
+};
 use crate::error::{Error, Result};
 use crate::gpu::registry::{gpu_struct, StructLayout};
 use crate::gpu::{record, shaders, GpuContext, KernelSpec, Work};
@@ -322,12 +325,42 @@ pub fn extract_from_depth(
     views: &[DepthView<'_>],
     opts: &FusionOptions,
 ) -> Result<(Mesh, MeshStats, FusionReport)> {
+    fuse(ctx, views, opts, &mut |_| Ok(()), None).map(|f| (f.mesh, f.stats, f.report))
+}
+
+/// What [`fuse`] produced: the mesh, its statistics, the report and the plan it followed.
+#[derive(Debug)]
+pub struct Fused {
+    /// The cleaned mesh.
+    pub mesh: Mesh,
+    /// Its statistics.
+    pub stats: MeshStats,
+    /// Sizes and times of the fusion.
+    pub report: FusionReport,
+    /// The volume and rule it fused with.
+    pub plan: FusionPlan,
+}
+
+/// A whole fusion as a caller asks for it: the plan, handed to `on_plan` before anything runs on
+/// the device (to log its memory report; an error stops there), then [`extract_with_plan`], and
+/// the mesh written to `out` (binary PLY, atomically) when given.
+pub fn fuse(
+    ctx: &GpuContext,
+    views: &[DepthView<'_>],
+    opts: &FusionOptions,
+    on_plan: &mut dyn FnMut(&FusionPlan) -> Result<()>,
+    out: Option<&Path>,
+) -> Result<Fused> {
     let t = Instant::now();
     let plan = FusionPlan::new(views, opts)?;
     let planning = t.elapsed().as_secs_f64();
+    on_plan(&plan)?;
     let (mesh, stats, mut report) = extract_with_plan(ctx, &plan, views, opts.keep)?;
     report.fusion_seconds += planning;
-    Ok((mesh, stats, report))
+    if let Some(path) = out {
+        write_ply(path, &mesh)?;
+    }
+    Ok(Fused { mesh, stats, report, plan })
 }
 
 /// Runs a plan: integrates its bricks batch by batch, runs marching cubes over its chunks, merges,

@@ -21,7 +21,7 @@ pub mod volume;
 
 pub use bricks::{BrickMask, SparseVolume, Voxel, BRICK};
 pub use components::{clean, mesh_stats, Keep, MeshStats};
-pub use fusion::{extract_from_depth, extract_with_plan, FusionReport, GpuFusion};
+pub use fusion::{extract_from_depth, extract_with_plan, fuse, Fused, FusionReport, GpuFusion};
 pub use marching_cubes::{extract_chunk, extract_mesh, ChunkSurface, MeshBuilder};
 pub use plan::{default_voxel_size, FusionOptions, FusionPlan, VoxelRule};
 pub use ply::{read_ply, write_ply};
