@@ -10,7 +10,7 @@ mod common;
 
 use gs2m_core::gpu::GpuContext;
 use gs2m_core::loss::geometry::depth_normal_loss;
-use gs2m_core::loss::multiview::{multiview_loss, MultiViewWeights};
+use gs2m_core::loss::multiview::{multiview_loss, MultiViewWeights, MvSide};
 use gs2m_core::loss::{Gray, ImageView};
 use gs2m_core::render::params::GEOM_CHANNELS;
 use gs2m_core::render::{self, Camera, GBuffer, GaussianBuffers, RenderOptions, Splats};
@@ -168,22 +168,16 @@ fn a_multiview_step_pulls_a_shifted_plane_back() {
         let ns = render::render(&ctx, &g, &nc, &RenderOptions::default()).unwrap();
         let (vr, vn, terms) = (v_buffer(&ctx), v_buffer(&ctx), ctx.buffer_zeroed::<f32>("terms", 4).unwrap());
         let mut enc = ctx.device.create_command_encoder(&Default::default());
-        multiview_loss(
-            &ctx,
-            &mut enc,
-            ImageView { buffer: &rs.gbuffer, stride: STRIDE, offset: 0 },
-            Gray { buffer: &ref_gray, scale: 1 },
-            &rc,
-            ImageView { buffer: &ns.gbuffer, stride: STRIDE, offset: 0 },
-            Gray { buffer: &nb_gray, scale: 1 },
-            &nc,
-            [0, 0],
-            &MultiViewWeights::default(),
-            grad_view(&vr),
-            grad_view(&vn),
-            &terms,
-        )
-        .unwrap();
+        let side = |gbuffer, gray, camera, grad| MvSide {
+            gbuffer: ImageView { buffer: gbuffer, stride: STRIDE, offset: 0 },
+            gray: Gray { buffer: gray, scale: 1 },
+            camera,
+            features: 0,
+            grad,
+        };
+        let (reference, neighbour) =
+            (side(&rs.gbuffer, &ref_gray, &rc, grad_view(&vr)), side(&ns.gbuffer, &nb_gray, &nc, grad_view(&vn)));
+        multiview_loss(&ctx, &mut enc, &reference, &neighbour, &MultiViewWeights::default(), &terms).unwrap();
         ctx.queue.submit([enc.finish()]);
         let t: Vec<f32> = ctx.read(&terms, 4).unwrap();
         assert!(t[3] > 0.5 && t[2] > 0.0, "shift {shift}: too few valid pixels or no NCC: {t:?}");

@@ -8,7 +8,7 @@ mod common;
 
 use glam::{DVec2, DVec3};
 use gs2m_core::gpu::GpuContext;
-use gs2m_core::loss::multiview::{multiview_loss, neighbours, to_gray, MultiViewWeights};
+use gs2m_core::loss::multiview::{multiview_loss, neighbours, to_gray, MultiViewWeights, MvSide};
 use gs2m_core::loss::{Gray, ImageView};
 use gs2m_core::reference::multiview::{self as rm, MvView, MvWeights};
 use gs2m_core::reference::{self as r, SplitMix64};
@@ -187,22 +187,21 @@ fn gpu_with(ctx: &GpuContext, rv: &View, nv: &View, w: &MultiViewWeights, nf: us
     let view = |b, stride| ImageView { buffer: b, stride: stride as u32, offset: 0 };
     let mut enc = ctx.device.create_command_encoder(&Default::default());
     let (rc, nc) = (f32_camera(&rv.cam), f32_camera(&nv.cam));
-    multiview_loss(
-        ctx,
-        &mut enc,
-        view(&rg, 10 + F),
-        Gray { buffer: &rgray, scale: rv.gray_scale as u32 },
-        &rc,
-        view(&ng, 10 + nf),
-        Gray { buffer: &ngray, scale: nv.gray_scale as u32 },
-        &nc,
-        [F as u32, nf as u32],
-        w,
-        view(&vr, vs),
-        view(&vn, ns),
-        &terms,
-    )
-    .unwrap();
+    let reference = MvSide {
+        gbuffer: view(&rg, 10 + F),
+        gray: Gray { buffer: &rgray, scale: rv.gray_scale as u32 },
+        camera: &rc,
+        features: F as u32,
+        grad: view(&vr, vs),
+    };
+    let neighbour = MvSide {
+        gbuffer: view(&ng, 10 + nf),
+        gray: Gray { buffer: &ngray, scale: nv.gray_scale as u32 },
+        camera: &nc,
+        features: nf as u32,
+        grad: view(&vn, ns),
+    };
+    multiview_loss(ctx, &mut enc, &reference, &neighbour, w, &terms).unwrap();
     ctx.queue.submit([enc.finish()]);
     let t: Vec<f32> = ctx.read(&terms, 4).unwrap();
     let (ar, an): (Vec<f32>, Vec<f32>) = (ctx.read(&vr, br.len()).unwrap(), ctx.read(&vn, bn.len()).unwrap());

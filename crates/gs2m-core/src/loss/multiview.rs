@@ -227,87 +227,18 @@ pub fn to_gray(
 /// than the renders: the NCC taps are then gray pixels around s·p + ⌊s/2⌋, each warped from its own
 /// centre, with the plane of p.
 /// Nothing runs until the caller submits `enc`.
-#[allow(clippy::too_many_arguments)]
 pub fn multiview_loss(
     ctx: &GpuContext,
     enc: &mut wgpu::CommandEncoder,
-    ref_gbuffer: ImageView,
-    ref_gray: Gray,
-    ref_cam: &Camera,
-    nb_gbuffer: ImageView,
-    nb_gray: Gray,
-    nb_cam: &Camera,
-    num_features: [u32; 2],
+    reference: &MvSide<'_>,
+    neighbour: &MvSide<'_>,
     w: &MultiViewWeights,
-    v_ref: ImageView,
-    v_nb: ImageView,
     terms: &wgpu::Buffer,
 ) -> Result<()> {
-    let n = pixel_count("multiview_loss ref_cam", ref_cam)?;
-    let nb = pixel_count("multiview_loss nb_cam", nb_cam)?;
-    let [num_features, nb_features] = num_features;
-    let (ch, nb_ch) = (9 + num_features, 9 + nb_features);
-    if w.roughness_weighted && num_features < 4 {
-        return Err(Error::bad_input(
-            "multiview_loss roughness_weighted",
-            format!("needs the roughness (feature 3), but the G-buffer has {num_features} features"),
-        ));
-    }
-    check_view("multiview_loss ref_gbuffer", &ref_gbuffer, ch, n)?;
-    check_view("multiview_loss nb_gbuffer", &nb_gbuffer, nb_ch, nb)?;
-    check_view("multiview_loss v_ref", &v_ref, ch, n)?;
-    check_view("multiview_loss v_nb", &v_nb, nb_ch, nb)?;
-    let gray_scale = check_grays("multiview_loss", (&ref_gray, ref_cam), (&nb_gray, nb_cam))?;
-    let (ref_gray, nb_gray) = (ref_gray.buffer, nb_gray.buffer);
-    check_floats("multiview_loss terms", terms, 4)?;
-    let inputs = [ref_gbuffer.buffer, nb_gbuffer.buffer, ref_gray, nb_gray, terms];
-    if v_ref.buffer == v_nb.buffer || inputs.iter().any(|b| *b == v_ref.buffer || *b == v_nb.buffer) {
-        return Err(Error::bad_input(
-            "multiview_loss v_ref/v_nb",
-            "need buffers of their own, apart from each other and from every input",
-        ));
-    }
-    let finite = [w.geo, w.ncc, w.occlusion, w.angle_factor, w.max_pixel_error, w.max_angle_deg, w.decay, w.ncc_max];
-    if finite.iter().any(|v| !v.is_finite()) || w.patch_half > MAX_PATCH_HALF {
-        return Err(Error::bad_input(
-            "multiview_loss weights",
-            format!("must be finite with patch_half ≤ {MAX_PATCH_HALF}, got {w:?}"),
-        ));
-    }
-    let groups = n.div_ceil(MV_WORKGROUP);
-    let p = MvParams {
-        rel: relative(ref_cam, nb_cam),
-        ref_rot: rotation_rows(ref_cam),
-        nb_rot: rotation_rows(nb_cam),
-        ref_k: k4(ref_cam),
-        nb_k: k4(nb_cam),
-        ref_size: [ref_cam.width, ref_cam.height],
-        nb_size: [nb_cam.width, nb_cam.height],
-        ref_gb: [ref_gbuffer.stride, ref_gbuffer.offset],
-        nb_gb: [nb_gbuffer.stride, nb_gbuffer.offset],
-        v_ref: [v_ref.stride, v_ref.offset],
-        v_nb: [v_nb.stride, v_nb.offset],
-        num_features,
-        sample_stride: n.div_ceil(NCC_SAMPLE_CAP),
-        num_partials: groups,
-        patch_half: w.patch_half,
-        geo: w.geo,
-        ncc: w.ncc,
-        occlusion: w.occlusion,
-        angle_factor: w.angle_factor,
-        max_pixel_error: w.max_pixel_error,
-        max_angle: w.max_angle_deg.to_radians(),
-        decay: w.decay,
-        ncc_max: w.ncc_max,
-        min_z: MIN_NEIGHBOUR_Z,
-        nb_pixels: nb,
-        gray_stride: 0,
-        gray_offset: 0,
-        rough_weight: u32::from(w.roughness_weighted),
-        gray_scale,
-        nb_features,
-        pad: 0,
-    };
+    let p = mv_params(reference, neighbour, w, terms)?;
+    let (n, nb, groups) = (p.ref_size[0] * p.ref_size[1], p.nb_pixels, p.num_partials);
+    let (ref_gray, nb_gray) = (reference.gray.buffer, neighbour.gray.buffer);
+    let (v_ref, v_nb) = (&reference.grad, &neighbour.grad);
     let mp = ctx.params("multiview_loss params", &p);
     let nu = n as usize;
     let geo = ctx.buffer_zeroed::<f32>("mv confidence", nu)?;
@@ -320,7 +251,7 @@ pub fn multiview_loss(
     let vals = ctx.buffer_zeroed::<u32>("mv neighbour values", nu)?;
     let ranges = ctx.buffer_zeroed::<u32>("mv neighbour ranges", 2 * nb as usize)?;
     let threads = Work::Threads(n);
-    let (rg, ng) = (ref_gbuffer.buffer, nb_gbuffer.buffer);
+    let (rg, ng) = (reference.gbuffer.buffer, neighbour.gbuffer.buffer);
     record(
         ctx,
         enc,
@@ -375,6 +306,92 @@ pub fn multiview_loss(
         ("v_nb", v_nb.buffer),
     ];
     record(ctx, enc, &spec("mv_nb_grad"), &b, Work::Threads(nb))
+}
+
+/// One side of L_mv: a render's G-buffer, its gray image and camera, its feature count, and the
+/// gradient map L_mv adds into.
+#[derive(Clone, Copy, Debug)]
+pub struct MvSide<'a> {
+    /// The G-buffer (`9 + features` channels a pixel).
+    pub gbuffer: ImageView<'a>,
+    /// The NCC gray image.
+    pub gray: Gray<'a>,
+    /// The camera of the render.
+    pub camera: &'a Camera,
+    /// Features of the render (the neighbour's are never read).
+    pub features: u32,
+    /// Where the gradients are added (a buffer of its own).
+    pub grad: ImageView<'a>,
+}
+
+/// Checks both sides and the weights, and fills the kernels' parameter block.
+fn mv_params(r: &MvSide<'_>, nbs: &MvSide<'_>, w: &MultiViewWeights, terms: &wgpu::Buffer) -> Result<MvParams> {
+    let (ref_gbuffer, ref_gray, ref_cam, num_features, v_ref) = (r.gbuffer, r.gray, r.camera, r.features, r.grad);
+    let (nb_gbuffer, nb_gray, nb_cam, nb_features, v_nb) = (nbs.gbuffer, nbs.gray, nbs.camera, nbs.features, nbs.grad);
+    let n = pixel_count("multiview_loss ref_cam", ref_cam)?;
+    let nb = pixel_count("multiview_loss nb_cam", nb_cam)?;
+    let (ch, nb_ch) = (9 + num_features, 9 + nb_features);
+    if w.roughness_weighted && num_features < 4 {
+        return Err(Error::bad_input(
+            "multiview_loss roughness_weighted",
+            format!("needs the roughness (feature 3), but the G-buffer has {num_features} features"),
+        ));
+    }
+    check_view("multiview_loss ref_gbuffer", &ref_gbuffer, ch, n)?;
+    check_view("multiview_loss nb_gbuffer", &nb_gbuffer, nb_ch, nb)?;
+    check_view("multiview_loss v_ref", &v_ref, ch, n)?;
+    check_view("multiview_loss v_nb", &v_nb, nb_ch, nb)?;
+    let gray_scale = check_grays("multiview_loss", (&ref_gray, ref_cam), (&nb_gray, nb_cam))?;
+    let (ref_gray, nb_gray) = (ref_gray.buffer, nb_gray.buffer);
+    check_floats("multiview_loss terms", terms, 4)?;
+    let inputs = [ref_gbuffer.buffer, nb_gbuffer.buffer, ref_gray, nb_gray, terms];
+    if v_ref.buffer == v_nb.buffer || inputs.iter().any(|b| *b == v_ref.buffer || *b == v_nb.buffer) {
+        return Err(Error::bad_input(
+            "multiview_loss v_ref/v_nb",
+            "need buffers of their own, apart from each other and from every input",
+        ));
+    }
+    let finite = [w.geo, w.ncc, w.occlusion, w.angle_factor, w.max_pixel_error, w.max_angle_deg, w.decay, w.ncc_max];
+    if finite.iter().any(|v| !v.is_finite()) || w.patch_half > MAX_PATCH_HALF {
+        return Err(Error::bad_input(
+            "multiview_loss weights",
+            format!("must be finite with patch_half ≤ {MAX_PATCH_HALF}, got {w:?}"),
+        ));
+    }
+    let groups = n.div_ceil(MV_WORKGROUP);
+    Ok(MvParams {
+        rel: relative(ref_cam, nb_cam),
+        ref_rot: rotation_rows(ref_cam),
+        nb_rot: rotation_rows(nb_cam),
+        ref_k: k4(ref_cam),
+        nb_k: k4(nb_cam),
+        ref_size: [ref_cam.width, ref_cam.height],
+        nb_size: [nb_cam.width, nb_cam.height],
+        ref_gb: [ref_gbuffer.stride, ref_gbuffer.offset],
+        nb_gb: [nb_gbuffer.stride, nb_gbuffer.offset],
+        v_ref: [v_ref.stride, v_ref.offset],
+        v_nb: [v_nb.stride, v_nb.offset],
+        num_features,
+        sample_stride: n.div_ceil(NCC_SAMPLE_CAP),
+        num_partials: groups,
+        patch_half: w.patch_half,
+        geo: w.geo,
+        ncc: w.ncc,
+        occlusion: w.occlusion,
+        angle_factor: w.angle_factor,
+        max_pixel_error: w.max_pixel_error,
+        max_angle: w.max_angle_deg.to_radians(),
+        decay: w.decay,
+        ncc_max: w.ncc_max,
+        min_z: MIN_NEIGHBOUR_Z,
+        nb_pixels: nb,
+        gray_stride: 0,
+        gray_offset: 0,
+        rough_weight: u32::from(w.roughness_weighted),
+        gray_scale,
+        nb_features,
+        pad: 0,
+    })
 }
 
 /// Distances below this × extent do not count as a neighbour (the reference's 0.01 at E = 2.5).
