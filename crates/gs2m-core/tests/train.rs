@@ -186,6 +186,19 @@ fn opacity_raises_follow_the_schedule_and_bound_from_below() {
     assert!(m.groups[3].iter().chain(&v.groups[3]).all(|&x| x == 0.0));
     densify::reset_opacity(&mut host, &mut m, &mut v, 0.01);
     assert!((0..3).all(|i| host.row(3, i)[0] <= (0.01f32 / 0.99).ln()));
+    // Normal propagation: only the smooth Gaussians (roughness logit −3 → 0.047 < 0.3) grow,
+    // on their two larger axes; the smallest (the normal) is kept.
+    let mut host = HostParams::default();
+    for (scales, rough) in [([-3.0f32, -5.0, -4.0], -3.0f32), ([-3.0, -5.0, -4.0], 2.0), ([-4.0, -4.0, -4.0], -3.0)] {
+        host.push([&[0.0; 3], &[1.0, 0.0, 0.0, 0.0], &scales, &[0.0], &[0.0; 3], &[0.0; 45], &[1.0; 3], &[rough]]);
+    }
+    let (mut m, mut v) = (host.clone(), host.clone());
+    assert_eq!(densify::propagate_scales(&mut host, &mut m, &mut v, 1.5, 0.3), 2);
+    let g = 1.5f32.ln();
+    assert_eq!(host.row(2, 0), [-3.0 + g, -5.0, -4.0 + g]);
+    assert_eq!(host.row(2, 1), [-3.0, -5.0, -4.0], "a rough Gaussian is left alone");
+    assert_eq!(host.row(2, 2), [-4.0, -4.0 + g, -4.0 + g], "ties: the first axis is the normal");
+    assert_eq!(m.row(2, 0), [0.0, -5.0, 0.0]);
 }
 
 /// The same criteria written out directly, one Gaussian at a time.

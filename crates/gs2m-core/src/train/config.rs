@@ -164,6 +164,13 @@ train_config! {
         opacity_raise_from: u32 = 5000,
         /// The opacity they are raised to (at least; 3DGS-DR: 0.9).
         opacity_raise_value: f32 = 0.9,
+        /// At each opacity raise, the two larger scales of the Gaussians smoother than
+        /// `propagate_max_roughness` grow by this factor (1 = off; 3DGS-DR's normal propagation:
+        /// 1.5), so that their reflections' gradients reach their neighbours' normals.
+        propagate_scale: f32 = 1.0,
+        /// The roughness below which a Gaussian counts as reflective for `propagate_scale`
+        /// (Ref-Gaussian: 0.01 on its own roughness scale; GS-2M's metallic is 1 − R).
+        propagate_max_roughness: f32 = 0.3,
         /// For this many iterations after a raise the opacities are held (learning rate 0), so
         /// the shading adapts before opacity can fall back (3DGS-DR's `opac_lr0_interval`).
         opacity_raise_hold: u32 = 200,

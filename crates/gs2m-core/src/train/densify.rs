@@ -142,3 +142,32 @@ fn bound_opacity(
     m.groups[3].iter_mut().for_each(|x| *x = 0.0);
     v.groups[3].iter_mut().for_each(|x| *x = 0.0);
 }
+
+/// Normal propagation (3DGS-DR): the two larger log-scales of every Gaussian whose roughness is
+/// below `max_roughness` grow by ln `factor` (the smallest, its normal axis, is kept); their Adam
+/// moments restart. Returns how many grew.
+pub fn propagate_scales(
+    params: &mut HostParams,
+    m: &mut HostParams,
+    v: &mut HostParams,
+    factor: f32,
+    max_roughness: f32,
+) -> usize {
+    let grow = factor.ln();
+    let limit = (max_roughness / (1.0 - max_roughness)).ln(); // the roughness logit
+    let mut grown = 0;
+    for i in 0..params.len() {
+        if params.groups[7][i] >= limit {
+            continue;
+        }
+        let s = &mut params.groups[2][3 * i..3 * i + 3];
+        let smallest = (0..3).fold(0, |a, k| if s[k] < s[a] { k } else { a });
+        for k in (0..3).filter(|&k| k != smallest) {
+            s[k] += grow;
+            m.groups[2][3 * i + k] = 0.0;
+            v.groups[2][3 * i + k] = 0.0;
+        }
+        grown += 1;
+    }
+    grown
+}

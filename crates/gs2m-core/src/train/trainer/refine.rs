@@ -30,6 +30,9 @@ impl Trainer {
         }
         if cfg.raises_opacity_at(it) {
             densify::raise_opacity(&mut host, &mut m, &mut v, cfg.opacity_raise_value);
+            if cfg.propagate_scale != 1.0 && self.materials.is_some() {
+                densify::propagate_scales(&mut host, &mut m, &mut v, cfg.propagate_scale, cfg.propagate_max_roughness);
+            }
         }
         if host.is_empty() {
             return Err(Error::bad_input(
