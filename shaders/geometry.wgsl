@@ -25,20 +25,16 @@ const BIG: f32 = 3.0e38;
 
 // Mirrored by loss::geometry::GeoParams.
 struct GeoParams {
-    rot: array<vec4<f32>, 3>,   // rows of R (world → camera), xyz
-    focal: vec2<f32>,
-    principal: vec2<f32>,       // pixel (0,0)'s centre is at (0.5, 0.5)
-    width: u32, height: u32,
+    cam: PixelCamera,
     count: u32,                 // Gaussians (plane) or pixels (depth–normal)
     num_partials: u32,          // ceil(count / GEO_WG)
-    gb_stride: u32, gb_offset: u32,
-    img_stride: u32, img_offset: u32,
-    vg_stride: u32, vg_offset: u32,
+    gb: MapView,
+    img: MapView,
+    vg: MapView,
     num_features: u32,
     fixed_denominator: u32,     // 1: terms[0] = sum / denominator; 0: sum / count
     weight: f32,
     denominator: f32,
-    _pad0: u32, _pad1: u32,
 }
 
 @group(0) @binding(0) var<storage, read> gp: GeoParams;
@@ -103,12 +99,12 @@ fn plane_grad(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgr
 }
 
 fn gt_rgb(x: u32, y: u32) -> vec3<f32> {
-    let b = (y * gp.width + x) * gp.img_stride + gp.img_offset;
+    let b = (y * gp.cam.width + x) * gp.img.stride + gp.img.offset;
     return vec3<f32>(dn_image[b], dn_image[b + 1u], dn_image[b + 2u]);
 }
 
 fn interior(x: u32, y: u32) -> bool {
-    return x >= 1u && y >= 1u && x + 1u < gp.width && y + 1u < gp.height;
+    return x >= 1u && y >= 1u && x + 1u < gp.cam.width && y + 1u < gp.cam.height;
 }
 
 @compute @workgroup_size(256)
@@ -119,8 +115,8 @@ fn dn_image_grad(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_i
     let p = linear_index(gid, nwg, GEO_WG);
     var mm = vec2<f32>(BIG, -BIG);
     if p < gp.count {
-        let x = p % gp.width;
-        let y = p / gp.width;
+        let x = p % gp.cam.width;
+        let y = p / gp.cam.width;
         var g = 1.0; // the border: weight 0
         if interior(x, y) {
             let dx = abs(gt_rgb(x + 1u, y) - gt_rgb(x - 1u, y));
@@ -149,19 +145,19 @@ fn dn_image_range(@builtin(local_invocation_index) lid: u32) {
 }
 
 fn rot_mul(v: vec3<f32>) -> vec3<f32> {  // R v
-    return vec3<f32>(dot(gp.rot[0].xyz, v), dot(gp.rot[1].xyz, v), dot(gp.rot[2].xyz, v));
+    return vec3<f32>(dot(gp.cam.rot[0].xyz, v), dot(gp.cam.rot[1].xyz, v), dot(gp.cam.rot[2].xyz, v));
 }
 
 fn rot_t_mul(v: vec3<f32>) -> vec3<f32> { // Rᵀ v
-    return gp.rot[0].xyz * v.x + gp.rot[1].xyz * v.y + gp.rot[2].xyz * v.z;
+    return gp.cam.rot[0].xyz * v.x + gp.cam.rot[1].xyz * v.y + gp.cam.rot[2].xyz * v.z;
 }
 
 fn ray_at(x: u32, y: u32) -> vec3<f32> {
-    return vec3<f32>((vec2<f32>(f32(x), f32(y)) + 0.5 - gp.principal) / gp.focal, 1.0);
+    return vec3<f32>((vec2<f32>(f32(x), f32(y)) + 0.5 - gp.cam.principal) / gp.cam.focal, 1.0);
 }
 
 fn gb_base(x: u32, y: u32) -> u32 {
-    return (y * gp.width + x) * gp.gb_stride + gp.gb_offset;
+    return (y * gp.cam.width + x) * gp.gb.stride + gp.gb.offset;
 }
 
 // Camera-space back-projected point of a pixel.
@@ -177,8 +173,8 @@ fn dn_forward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invo
     let p = linear_index(gid, nwg, GEO_WG);
     var sums = vec2<f32>(0.0);
     if p < gp.count {
-        let x = p % gp.width;
-        let y = p / gp.width;
+        let x = p % gp.cam.width;
+        let y = p / gp.cam.width;
         var ga = vec3<f32>(0.0);
         var gb = vec3<f32>(0.0);
         let range = stats_in[1] - stats_in[0];
@@ -200,7 +196,7 @@ fn dn_forward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invo
             // Backward (scale = weight / (H·W)).
             let g_dep = gp.weight / gp.denominator * w * sign(diff);
             let g_n = rot_mul(-g_dep);
-            let vo = p * gp.vg_stride + gp.vg_offset;
+            let vo = p * gp.vg.stride + gp.vg.offset;
             dn_vgrad[vo + 3u] += g_n.x;
             dn_vgrad[vo + 4u] += g_n.y;
             dn_vgrad[vo + 5u] += g_n.z;
@@ -224,12 +220,12 @@ fn dn_forward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invo
 }
 
 fn diff_a(x: u32, y: u32) -> vec3<f32> {
-    let d = 6u * (y * gp.width + x);
+    let d = 6u * (y * gp.cam.width + x);
     return vec3<f32>(dn_diff_in[d], dn_diff_in[d + 1u], dn_diff_in[d + 2u]);
 }
 
 fn diff_b(x: u32, y: u32) -> vec3<f32> {
-    let d = 6u * (y * gp.width + x) + 3u;
+    let d = 6u * (y * gp.cam.width + x) + 3u;
     return vec3<f32>(dn_diff_in[d], dn_diff_in[d + 1u], dn_diff_in[d + 2u]);
 }
 
@@ -237,14 +233,14 @@ fn diff_b(x: u32, y: u32) -> vec3<f32> {
 fn dn_depth_grad(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let p = linear_index(gid, nwg, GEO_WG);
     if p >= gp.count { return; }
-    let x = p % gp.width;
-    let y = p / gp.width;
+    let x = p % gp.cam.width;
+    let y = p / gp.cam.width;
     // X(x, y) is X(x'+1) of the pixel to its left, X(x'−1) of the one to its right, X(y'−1) of the
     // one below and X(y'+1) of the one above (border pixels stored zeros).
     var g = vec3<f32>(0.0);
     if x >= 1u { g += diff_a(x - 1u, y); }
-    if x + 1u < gp.width { g -= diff_a(x + 1u, y); }
-    if y + 1u < gp.height { g += diff_b(x, y + 1u); }
+    if x + 1u < gp.cam.width { g -= diff_a(x + 1u, y); }
+    if y + 1u < gp.cam.height { g += diff_b(x, y + 1u); }
     if y >= 1u { g -= diff_b(x, y - 1u); }
-    dn_vgrad[p * gp.vg_stride + gp.vg_offset + 8u + gp.num_features] += dot(ray_at(x, y), g);
+    dn_vgrad[p * gp.vg.stride + gp.vg.offset + 8u + gp.num_features] += dot(ray_at(x, y), g);
 }

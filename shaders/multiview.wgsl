@@ -33,8 +33,8 @@ struct MvParams {
     ref_k: vec4<f32>,              // fx, fy, cx, cy
     nb_k: vec4<f32>,
     ref_size: vec2<u32>, nb_size: vec2<u32>,
-    ref_gb: vec2<u32>, nb_gb: vec2<u32>,   // stride, offset of each G-buffer view
-    v_ref: vec2<u32>, v_nb: vec2<u32>,     // stride, offset of each gradient view
+    ref_gb: MapView, nb_gb: MapView,       // the G-buffer views
+    v_ref: MapView, v_nb: MapView,         // the gradient views
     num_features: u32, sample_stride: u32, num_partials: u32, patch_half: u32, // features: the reference's
     geo: f32, ncc: f32, occlusion: f32, angle_factor: f32,
     max_pixel_error: f32, max_angle: f32, decay: f32, ncc_max: f32,
@@ -97,11 +97,11 @@ fn normalize_vjp(v: vec3<f32>, g: vec3<f32>) -> vec3<f32> {
     return g / s - v * (dot(v, g) / (s * s * max(len, 1e-30)));
 }
 
-fn ref_base(i: u32) -> u32 { return i * mp.ref_gb.x + mp.ref_gb.y; }
+fn ref_base(i: u32) -> u32 { return i * mp.ref_gb.stride + mp.ref_gb.offset; }
 
 // Neighbour depth and camera normal at a pixel.
 fn nb_tap(x: u32, y: u32) -> vec4<f32> {
-    let o = (y * mp.nb_size.x + x) * mp.nb_gb.x + mp.nb_gb.y;
+    let o = (y * mp.nb_size.x + x) * mp.nb_gb.stride + mp.nb_gb.offset;
     return vec4<f32>(nb_gbuf[o + 8u + mp.nb_features], nb_gbuf[o + 3u], nb_gbuf[o + 4u], nb_gbuf[o + 5u]);
 }
 
@@ -339,7 +339,7 @@ fn mv_ref_grad(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workg
         g_depth = dot(g.ray, rows_t_mul(mp.rel, g_xn));
     }
     let nc = stats_in[2] * ncc_in[i];
-    let vo = i * mp.v_ref.x + mp.v_ref.y;
+    let vo = i * mp.v_ref.stride + mp.v_ref.offset;
     v_ref[vo + 3u] += g_n.x + nc.x;
     v_ref[vo + 4u] += g_n.y + nc.y;
     v_ref[vo + 5u] += g_n.z + nc.z;
@@ -384,7 +384,7 @@ fn mv_nb_grad(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgr
             acc += wgt * vec4<f32>(nb_rec_in[o], nb_rec_in[o + 1u], nb_rec_in[o + 2u], nb_rec_in[o + 3u]);
         }
     }
-    let vo = j * mp.v_nb.x + mp.v_nb.y;
+    let vo = j * mp.v_nb.stride + mp.v_nb.offset;
     v_nb[vo + 8u + mp.nb_features] += acc.x;
     v_nb[vo + 3u] += acc.y;
     v_nb[vo + 4u] += acc.z;

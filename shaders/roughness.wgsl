@@ -34,8 +34,8 @@ struct RoParams {
     ref_focal: vec2<f32>, ref_principal: vec2<f32>,
     nb_focal: vec2<f32>, nb_principal: vec2<f32>,
     ref_w: u32, ref_h: u32, nb_w: u32, nb_h: u32,
-    gb_stride: u32, gb_offset: u32, nb_stride: u32, nb_offset: u32,
-    vg_stride: u32, vg_offset: u32, num_partials: u32, gray_scale: u32,
+    gb: MapView, nb: MapView,
+    vg: MapView, num_partials: u32, gray_scale: u32,
     lambda_ref: f32, k_ro: f32, weight: f32, _p1: f32,
 }
 
@@ -62,11 +62,11 @@ fn nb_depth(s: vec2<f32>) -> f32 {
     let i0 = vec2<u32>(floor(c));
     let i1 = min(i0 + 1u, vec2<u32>(rp.nb_w - 1u, rp.nb_h - 1u));
     let f = c - vec2<f32>(i0);
-    let ch = rp.nb_offset; // the depth channel: the nearby render's feature count is its own
-    let d00 = nb_gbuffer[(i0.y * rp.nb_w + i0.x) * rp.nb_stride + ch];
-    let d10 = nb_gbuffer[(i0.y * rp.nb_w + i1.x) * rp.nb_stride + ch];
-    let d01 = nb_gbuffer[(i1.y * rp.nb_w + i0.x) * rp.nb_stride + ch];
-    let d11 = nb_gbuffer[(i1.y * rp.nb_w + i1.x) * rp.nb_stride + ch];
+    let ch = rp.nb.offset; // the depth channel: the nearby render's feature count is its own
+    let d00 = nb_gbuffer[(i0.y * rp.nb_w + i0.x) * rp.nb.stride + ch];
+    let d10 = nb_gbuffer[(i0.y * rp.nb_w + i1.x) * rp.nb.stride + ch];
+    let d01 = nb_gbuffer[(i1.y * rp.nb_w + i0.x) * rp.nb.stride + ch];
+    let d11 = nb_gbuffer[(i1.y * rp.nb_w + i1.x) * rp.nb.stride + ch];
     return mix(mix(d00, d10, f.x), mix(d01, d11, f.x), f.y);
 }
 
@@ -136,7 +136,7 @@ fn ro_error(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invoca
     var sums = vec4<f32>(0.0);
     if p < rp.ref_w * rp.ref_h {
         e_map[p] = 0.0;
-        let b = p * rp.gb_stride + rp.gb_offset;
+        let b = p * rp.gb.stride + rp.gb.offset;
         let depth = ro_gbuffer[b + GEOM_CHANNELS + NUM_FEATURES + 1u];
         let n = vec3<f32>(ro_gbuffer[b + 3u], ro_gbuffer[b + 4u], ro_gbuffer[b + 5u]);
         let dist = ro_gbuffer[b + 6u];
@@ -216,5 +216,5 @@ fn ro_grad(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
     if p >= rp.ref_w * rp.ref_h { return; }
     let e = e_map_in[p];
     if e == 0.0 { return; }
-    v_gbuffer[p * rp.vg_stride + rp.vg_offset + GEOM_CHANNELS + 3u] += rp.weight * e / max(ro_terms_in[1], 1.0);
+    v_gbuffer[p * rp.vg.stride + rp.vg.offset + GEOM_CHANNELS + 3u] += rp.weight * e / max(ro_terms_in[1], 1.0);
 }

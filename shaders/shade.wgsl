@@ -23,13 +23,11 @@ const LUT_N: u32 = 256u;
 
 // Mirrored by shading::shade::ShadeParams.
 struct ShadeParams {
-    rot: array<vec4<f32>, 3>,  // rows of R (world → camera)
-    focal: vec2<f32>,
-    principal: vec2<f32>,
-    width: u32, height: u32,
-    gb_stride: u32, gb_offset: u32,
-    vp_stride: u32, vp_offset: u32,   // dL/dpbr view
-    vg_stride: u32, vg_offset: u32,   // v_gbuffer view (channel 0 of its layout)
+    cam: PixelCamera,
+    gb: MapView,
+    vp: MapView,                      // dL/dpbr view
+    vg: MapView,                      // v_gbuffer view (channel 0 of its layout)
+    _p0: vec2<u32>,
     background: vec4<f32>,
     num_entries: u32,
     grads: u32,                       // bit 0: the normal's gradient, bit 1: the roughness's
@@ -78,7 +76,7 @@ struct Shaded {
 }
 
 fn to_world(d: vec3<f32>) -> vec3<f32> {
-    return d.x * sp.rot[0].xyz + d.y * sp.rot[1].xyz + d.z * sp.rot[2].xyz;
+    return d.x * sp.cam.rot[0].xyz + d.y * sp.cam.rot[1].xyz + d.z * sp.cam.rot[2].xyz;
 }
 
 fn gb(b: u32, c: u32) -> f32 { return gbuffer[b + c]; }
@@ -145,7 +143,7 @@ fn mip_level_grad(r: f32, num_levels: u32) -> f32 {
 
 fn shade_pixel(p: u32) -> Shaded {
     var s: Shaded;
-    let b = p * sp.gb_stride + sp.gb_offset;
+    let b = p * sp.gb.stride + sp.gb.offset;
     let nc = vec3<f32>(gb(b, 3u), gb(b, 4u), gb(b, 5u));
     s.alpha = gb(b, GEOM_CHANNELS + NUM_FEATURES);
     s.fg = s.alpha > SHADE_ALPHA_MIN && dot(nc, nc) > NORMAL_MIN_SQ;
@@ -153,8 +151,8 @@ fn shade_pixel(p: u32) -> Shaded {
     let u = to_world(nc);
     s.n_len = length(u);
     s.n = u / s.n_len;
-    let px = vec2<f32>(f32(p % sp.width), f32(p / sp.width));
-    let ray = vec3<f32>((px + 0.5 - sp.principal) / sp.focal, 1.0);
+    let px = vec2<f32>(f32(p % sp.cam.width), f32(p / sp.cam.width));
+    let ray = vec3<f32>((px + 0.5 - sp.cam.principal) / sp.cam.focal, 1.0);
     s.v = -normalize(to_world(ray));
     s.nv = dot(s.n, s.v);
     s.refl = 2.0 * max(s.nv, 0.0) * s.n - s.v;
@@ -184,7 +182,7 @@ fn shade_pixel(p: u32) -> Shaded {
 @compute @workgroup_size(256)
 fn shade(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let p = linear_index(gid, nwg, SHADE_WG);
-    if p >= sp.width * sp.height { return; }
+    if p >= sp.cam.width * sp.cam.height { return; }
     let s = shade_pixel(p);
     var pbr = sp.background.xyz;
     var diff = vec3<f32>(0.0);
@@ -213,7 +211,7 @@ fn emit(e: u32, key: u32, c: vec3<f32>) {
 @compute @workgroup_size(256)
 fn shade_backward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let p = linear_index(gid, nwg, SHADE_WG);
-    if p >= sp.width * sp.height { return; }
+    if p >= sp.cam.width * sp.cam.height { return; }
     let e0 = ENTRIES_PER_PIXEL * p;
     let s = shade_pixel(p);
     if !s.fg {
@@ -222,14 +220,14 @@ fn shade_backward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_wo
         }
         return;
     }
-    let vb = p * sp.vp_stride + sp.vp_offset;
+    let vb = p * sp.vp.stride + sp.vp.offset;
     let rgb = s.diff + s.spec;
     let inside = (rgb >= vec3<f32>(0.0)) & (rgb <= vec3<f32>(1.0));
     let g = select(vec3<f32>(0.0), vec3<f32>(v_pbr[vb], v_pbr[vb + 1u], v_pbr[vb + 2u]), inside);
     // Albedo: through diffuse = Irr·a and F0 = 0.04(1 − m) + a·m; the clamp passes [0, 1].
     let a_in = (s.raw_a >= vec3<f32>(0.0)) & (s.raw_a <= vec3<f32>(1.0));
     let da = select(vec3<f32>(0.0), g * (s.irr + s.pref * (s.lut.ab.x * s.m)), a_in);
-    let gbo = p * sp.vg_stride + sp.vg_offset + GEOM_CHANNELS;
+    let gbo = p * sp.vg.stride + sp.vg.offset + GEOM_CHANNELS;
     v_gbuffer[gbo] += da.x;
     v_gbuffer[gbo + 1u] += da.y;
     v_gbuffer[gbo + 2u] += da.z;
@@ -285,10 +283,10 @@ fn shade_backward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_wo
         }
         // n = u/|u|, u = Rᵀ·N_cam: dL/dN_cam = R·(dL/dn − n(n·dL/dn))/|u|.
         let d_u = (d_n - s.n * dot(s.n, d_n)) / s.n_len;
-        let gn = p * sp.vg_stride + sp.vg_offset + 3u;
-        v_gbuffer[gn] += dot(sp.rot[0].xyz, d_u);
-        v_gbuffer[gn + 1u] += dot(sp.rot[1].xyz, d_u);
-        v_gbuffer[gn + 2u] += dot(sp.rot[2].xyz, d_u);
+        let gn = p * sp.vg.stride + sp.vg.offset + 3u;
+        v_gbuffer[gn] += dot(sp.cam.rot[0].xyz, d_u);
+        v_gbuffer[gn + 1u] += dot(sp.cam.rot[1].xyz, d_u);
+        v_gbuffer[gn + 2u] += dot(sp.cam.rot[2].xyz, d_u);
     }
 }
 

@@ -15,12 +15,11 @@ const SM_WG: u32 = REDUCE_WG;
 
 // Mirrored by loss::smoothness::SmParams.
 struct SmParams {
-    rot: array<vec4<f32>, 3>,   // rows of R (world → camera)
-    width: u32, height: u32,
-    gb_stride: u32, gb_offset: u32,
-    img_stride: u32, img_offset: u32,
-    vg_stride: u32, vg_offset: u32,
-    num_partials: u32, _p0: u32, _p1: u32, _p2: u32,
+    cam: PixelCamera,           // rotation and size (the intrinsics are not read)
+    gb: MapView,
+    img: MapView,
+    vg: MapView,
+    num_partials: u32, _p0: u32,
     inv_y: f32,                 // 1 / ((H − 1)·W), 0 when H = 1
     inv_x: f32,                 // 1 / (H·(W − 1)), 0 when W = 1
     w_a: f32,
@@ -35,10 +34,10 @@ struct SmParams {
 @group(0) @binding(5) var<storage, read> sm_partials_in: array<vec2<f32>>;
 @group(0) @binding(6) var<storage, read_write> sm_terms: array<f32>;
 
-fn chan(p: u32, c: u32) -> f32 { return sm_gbuffer[p * smp.gb_stride + smp.gb_offset + c]; }
+fn chan(p: u32, c: u32) -> f32 { return sm_gbuffer[p * smp.gb.stride + smp.gb.offset + c]; }
 
 fn img(p: u32) -> vec3<f32> {
-    let b = p * smp.img_stride + smp.img_offset;
+    let b = p * smp.img.stride + smp.img.offset;
     return vec3<f32>(sm_image[b], sm_image[b + 1u], sm_image[b + 2u]);
 }
 
@@ -49,7 +48,7 @@ fn edge(p: u32, q: u32) -> f32 {
 
 fn world_normal(p: u32) -> vec3<f32> {
     let n = vec3<f32>(chan(p, 3u), chan(p, 4u), chan(p, 5u));
-    return n.x * smp.rot[0].xyz + n.y * smp.rot[1].xyz + n.z * smp.rot[2].xyz;
+    return n.x * smp.cam.rot[0].xyz + n.y * smp.cam.rot[1].xyz + n.z * smp.cam.rot[2].xyz;
 }
 
 fn rough_weight(p: u32) -> f32 {
@@ -64,13 +63,13 @@ fn albedo(p: u32) -> vec3<f32> {
 struct Pair { q: u32, scale: f32, first: bool, ok: bool }
 
 fn pair(p: u32, k: u32) -> Pair {
-    let x = p % smp.width;
-    let y = p / smp.width;
+    let x = p % smp.cam.width;
+    let y = p / smp.cam.width;
     var r: Pair;
     switch k {
-        case 0u: { r = Pair(p + smp.width, smp.inv_y, true, y + 1u < smp.height); }
-        case 1u: { r = Pair(p + 1u, smp.inv_x, true, x + 1u < smp.width); }
-        case 2u: { r = Pair(p - smp.width, smp.inv_y, false, y > 0u); }
+        case 0u: { r = Pair(p + smp.cam.width, smp.inv_y, true, y + 1u < smp.cam.height); }
+        case 1u: { r = Pair(p + 1u, smp.inv_x, true, x + 1u < smp.cam.width); }
+        case 2u: { r = Pair(p - smp.cam.width, smp.inv_y, false, y > 0u); }
         default: { r = Pair(p - 1u, smp.inv_x, false, x > 0u); }
     }
     return r;
@@ -83,7 +82,7 @@ fn normal_tv(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invoc
     if group >= smp.num_partials { return; }
     let p = linear_index(gid, nwg, SM_WG);
     var sums = vec2<f32>(0.0);
-    if p < smp.width * smp.height {
+    if p < smp.cam.width * smp.cam.height {
         let np = world_normal(p);
         let wp = rough_weight(p);
         var g = vec3<f32>(0.0);
@@ -101,8 +100,8 @@ fn normal_tv(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invoc
                 g += c * sign(np - nq);
             }
         }
-        let gc = smp.w_a * vec3<f32>(dot(smp.rot[0].xyz, g), dot(smp.rot[1].xyz, g), dot(smp.rot[2].xyz, g));
-        let o = p * smp.vg_stride + smp.vg_offset + 3u;
+        let gc = smp.w_a * vec3<f32>(dot(smp.cam.rot[0].xyz, g), dot(smp.cam.rot[1].xyz, g), dot(smp.cam.rot[2].xyz, g));
+        let o = p * smp.vg.stride + smp.vg.offset + 3u;
         v_gbuffer[o] += gc.x;
         v_gbuffer[o + 1u] += gc.y;
         v_gbuffer[o + 2u] += gc.z;
@@ -120,7 +119,7 @@ fn brdf_tv(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invocat
     if group >= smp.num_partials { return; }
     let p = linear_index(gid, nwg, SM_WG);
     var sums = vec2<f32>(0.0);
-    if p < smp.width * smp.height {
+    if p < smp.cam.width * smp.cam.height {
         let rp = chan(p, GEOM_CHANNELS + 3u);
         let ap = albedo(p);
         var gr = 0.0;
@@ -142,7 +141,7 @@ fn brdf_tv(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invocat
                 ga += e / 3.0 * sign(ap - aq);
             }
         }
-        let o = p * smp.vg_stride + smp.vg_offset + GEOM_CHANNELS;
+        let o = p * smp.vg.stride + smp.vg.offset + GEOM_CHANNELS;
         v_gbuffer[o] += smp.w_b * ga.x;
         v_gbuffer[o + 1u] += smp.w_b * ga.y;
         v_gbuffer[o + 2u] += smp.w_b * ga.z;

@@ -98,5 +98,6 @@ pub fn struct_layouts() -> Vec<StructLayout> {
         shading::shade::layout(),
     ];
     all.extend(mesh::fusion::layouts());
+    all.extend(loss::frame_layouts());
     all
 }

@@ -13,12 +13,13 @@
 //! `crate::reference::geometry`.
 
 use super::image::ImageView;
-use super::{check_floats, check_view, rotation_rows};
+use super::{check_floats, check_view, MapView, PixelCamera};
 use crate::error::{Error, Result};
 use crate::gpu::registry::{gpu_struct, StructLayout};
 use crate::gpu::{record, shaders, GpuContext, KernelSpec, Work};
 use crate::render::params::SPLAT_STRIDE;
 use crate::render::Camera;
+use bytemuck::Zeroable;
 
 /// Invocations per workgroup of every geometry kernel; one partial sum per workgroup.
 pub const GEO_WORKGROUP: u32 = 256;
@@ -26,33 +27,19 @@ pub const GEO_WORKGROUP: u32 = 256;
 gpu_struct! {
     /// Parameter block of the geometry kernels; mirrors `GeoParams` in geometry.wgsl.
     pub struct GeoParams {
-        /// Rows of R (world → camera), xyz used.
-        pub rot: [[f32; 4]; 3],
-        /// fx, fy.
-        pub focal: [f32; 2],
-        /// cx, cy.
-        pub principal: [f32; 2],
-        /// W.
-        pub width: u32,
-        /// H.
-        pub height: u32,
+        /// The camera (depth–normal).
+        pub cam: PixelCamera,
         /// Gaussians (plane) or pixels (depth–normal).
         pub count: u32,
         /// ceil(count / 256).
         pub num_partials: u32,
         /// G-buffer view.
-        pub gb_stride: u32,
-        /// G-buffer view offset.
-        pub gb_offset: u32,
+        pub gb: MapView,
         /// GT image view.
-        pub img_stride: u32,
-        /// GT image view offset.
-        pub img_offset: u32,
-        /// Gradient view.
-        pub vg_stride: u32,
-        /// Gradient view offset.
-        pub vg_offset: u32,
-        /// F.
+        pub img: MapView,
+        /// Upstream-gradient view.
+        pub vg: MapView,
+        /// Features of the G-buffer.
         pub num_features: u32,
         /// 1: terms\[0\] = sum / denominator; 0: sum / count.
         pub fixed_denominator: u32,
@@ -60,8 +47,6 @@ gpu_struct! {
         pub weight: f32,
         /// The fixed denominator (H·W for L_dn).
         pub denominator: f32,
-        /// Padding to 16 bytes.
-        pub pad: [u32; 2],
     }
 }
 
@@ -84,24 +69,16 @@ fn spec(entry: &'static str) -> KernelSpec {
 
 fn params(count: u32) -> GeoParams {
     GeoParams {
-        rot: [[0.0; 4]; 3],
-        focal: [1.0; 2],
-        principal: [0.0; 2],
-        width: 0,
-        height: 0,
+        cam: PixelCamera { focal: [1.0; 2], ..PixelCamera::zeroed() },
         count,
         num_partials: count.div_ceil(GEO_WORKGROUP),
-        gb_stride: 0,
-        gb_offset: 0,
-        img_stride: 0,
-        img_offset: 0,
-        vg_stride: 0,
-        vg_offset: 0,
+        gb: MapView::zeroed(),
+        img: MapView::zeroed(),
+        vg: MapView::zeroed(),
         num_features: 0,
         fixed_denominator: 0,
         weight: 0.0,
         denominator: 0.0,
-        pad: [0; 2],
     }
 }
 
@@ -204,17 +181,10 @@ pub fn depth_normal_loss(
         return Err(Error::bad_input("depth_normal_loss weight", format!("{weight} must be finite")));
     }
     let p = GeoParams {
-        rot: rotation_rows(camera),
-        focal: [camera.k[0][0], camera.k[1][1]],
-        principal: [camera.k[0][2], camera.k[1][2]],
-        width: w,
-        height: h,
-        gb_stride: gbuffer.stride,
-        gb_offset: gbuffer.offset,
-        img_stride: image.stride,
-        img_offset: image.offset,
-        vg_stride: v_gbuffer.stride,
-        vg_offset: v_gbuffer.offset,
+        cam: camera.into(),
+        gb: gbuffer.into(),
+        img: image.into(),
+        vg: v_gbuffer.into(),
         num_features,
         fixed_denominator: 1,
         weight,

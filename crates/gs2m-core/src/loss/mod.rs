@@ -56,6 +56,7 @@ pub(crate) fn check_grays(what: &str, (r, r_cam): (&Gray, &Camera), (n, n_cam): 
 }
 
 use crate::error::{Error, Result};
+use crate::gpu::registry::{gpu_struct, StructLayout};
 use crate::render::Camera;
 
 /// Checks that `view` holds `channels` floats from its offset for each of `pixels` pixels.
@@ -100,4 +101,57 @@ pub(crate) fn check_distinct(what: &str, out: &wgpu::Buffer, inputs: &[&wgpu::Bu
 pub(crate) fn rotation_rows(camera: &Camera) -> [[f32; 4]; 3] {
     let m = camera.viewmat;
     std::array::from_fn(|r| [m[r][0], m[r][1], m[r][2], 0.0])
+}
+
+gpu_struct! {
+    /// `MapView` of frame.wgsl: an [`ImageView`]'s stride and offset inside a parameter block.
+    pub struct MapView {
+        /// Floats per pixel.
+        pub stride: u32,
+        /// Index of the first channel used.
+        pub offset: u32,
+    }
+}
+
+impl From<ImageView<'_>> for MapView {
+    fn from(v: ImageView<'_>) -> Self {
+        Self { stride: v.stride, offset: v.offset }
+    }
+}
+
+gpu_struct! {
+    /// `PixelCamera` of frame.wgsl: a camera inside a parameter block.
+    pub struct PixelCamera {
+        /// Rows of R (world → camera), xyz used.
+        pub rot: [[f32; 4]; 3],
+        /// fx, fy.
+        pub focal: [f32; 2],
+        /// cx, cy.
+        pub principal: [f32; 2],
+        /// W.
+        pub width: u32,
+        /// H.
+        pub height: u32,
+        /// Alignment.
+        pub pad: [u32; 2],
+    }
+}
+
+impl From<&Camera> for PixelCamera {
+    fn from(c: &Camera) -> Self {
+        Self {
+            rot: rotation_rows(c),
+            focal: [c.k[0][0], c.k[1][1]],
+            principal: [c.k[0][2], c.k[1][2]],
+            width: c.width,
+            height: c.height,
+            pad: [0; 2],
+        }
+    }
+}
+
+/// The layouts of the blocks frame.wgsl shares, each checked in a kernel that composes it.
+pub fn frame_layouts() -> Vec<StructLayout> {
+    let kernel = geometry::kernel_specs().remove(0);
+    vec![StructLayout::of::<MapView>(kernel.clone()), StructLayout::of::<PixelCamera>(kernel)]
 }

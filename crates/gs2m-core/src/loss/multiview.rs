@@ -25,7 +25,7 @@ use bytemuck::Zeroable;
 use glam::DVec3;
 
 use super::image::ImageView;
-use super::{check_floats, check_grays, check_view, rotation_rows, Gray};
+use super::{check_floats, check_grays, check_view, rotation_rows, Gray, MapView};
 use crate::error::{Error, Result};
 use crate::gpu::registry::{gpu_struct, StructLayout};
 use crate::gpu::{record, shaders, sort, GpuContext, KernelSpec, Work};
@@ -98,10 +98,10 @@ gpu_struct! {
         nb_k: [f32; 4],
         ref_size: [u32; 2],
         nb_size: [u32; 2],
-        ref_gb: [u32; 2],
-        nb_gb: [u32; 2],
-        v_ref: [u32; 2],
-        v_nb: [u32; 2],
+        ref_gb: MapView,
+        nb_gb: MapView,
+        v_ref: MapView,
+        v_nb: MapView,
         num_features: u32,
         sample_stride: u32,
         num_partials: u32,
@@ -367,10 +367,10 @@ fn mv_params(r: &MvSide<'_>, nbs: &MvSide<'_>, w: &MultiViewWeights, terms: &wgp
         nb_k: k4(nb_cam),
         ref_size: [ref_cam.width, ref_cam.height],
         nb_size: [nb_cam.width, nb_cam.height],
-        ref_gb: [ref_gbuffer.stride, ref_gbuffer.offset],
-        nb_gb: [nb_gbuffer.stride, nb_gbuffer.offset],
-        v_ref: [v_ref.stride, v_ref.offset],
-        v_nb: [v_nb.stride, v_nb.offset],
+        ref_gb: ref_gbuffer.into(),
+        nb_gb: nb_gbuffer.into(),
+        v_ref: v_ref.into(),
+        v_nb: v_nb.into(),
         num_features,
         sample_stride: n.div_ceil(NCC_SAMPLE_CAP),
         num_partials: groups,

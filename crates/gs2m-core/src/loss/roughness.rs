@@ -21,7 +21,7 @@
 use crate::error::{Error, Result};
 use crate::gpu::registry::{gpu_struct, StructLayout};
 use crate::gpu::{record, shaders, GpuContext, KernelSpec, Work};
-use crate::loss::{check_grays, Gray, ImageView};
+use crate::loss::{check_grays, Gray, ImageView, MapView};
 use crate::render::params::{GEOM_CHANNELS, MAX_FEATURES};
 use crate::render::Camera;
 use crate::shading::{check_distinct, check_floats, check_view};
@@ -47,12 +47,9 @@ gpu_struct! {
         ref_h: u32,
         nb_w: u32,
         nb_h: u32,
-        gb_stride: u32,
-        gb_offset: u32,
-        nb_stride: u32,
-        nb_offset: u32,
-        vg_stride: u32,
-        vg_offset: u32,
+        gb: MapView,
+        nb: MapView,
+        vg: MapView,
         num_partials: u32,
         gray_scale: u32,
         lambda_ref: f32,
@@ -176,12 +173,9 @@ pub fn roughness_loss(
         ref_h: ref_cam.height,
         nb_w: nb_cam.width,
         nb_h: nb_cam.height,
-        gb_stride: ref_gbuffer.stride,
-        gb_offset: ref_gbuffer.offset,
-        nb_stride: nb_depth.stride,
-        nb_offset: nb_depth.offset,
-        vg_stride: v_gbuffer.stride,
-        vg_offset: v_gbuffer.offset,
+        gb: ref_gbuffer.into(),
+        nb: nb_depth.into(),
+        vg: v_gbuffer.into(),
         num_partials,
         gray_scale,
         lambda_ref,

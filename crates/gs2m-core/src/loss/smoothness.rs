@@ -8,30 +8,26 @@
 //! (the G-buffer holds camera normals; the gradient goes back by R). Blended maps are used as
 //! rendered (not normalised, not clamped).
 
+use super::{MapView, PixelCamera};
 use crate::error::{Error, Result};
 use crate::gpu::registry::{gpu_struct, StructLayout};
 use crate::gpu::{record, shaders, GpuContext, KernelSpec, Work};
 use crate::loss::ImageView;
 use crate::render::params::{GEOM_CHANNELS, MAX_FEATURES};
 use crate::render::Camera;
-use crate::shading::{check_distinct, check_floats, check_view, rotation_rows};
+use crate::shading::{check_distinct, check_floats, check_view};
 
 const SM_WG: u32 = 256;
 
 gpu_struct! {
     /// `SmParams` of smoothness.wgsl, byte for byte.
     struct SmParams {
-        rot: [[f32; 4]; 3],
-        width: u32,
-        height: u32,
-        gb_stride: u32,
-        gb_offset: u32,
-        img_stride: u32,
-        img_offset: u32,
-        vg_stride: u32,
-        vg_offset: u32,
+        cam: PixelCamera,
+        gb: MapView,
+        img: MapView,
+        vg: MapView,
         num_partials: u32,
-        pad: [u32; 3],
+        pad: u32,
         inv_y: f32,
         inv_x: f32,
         w_a: f32,
@@ -88,17 +84,12 @@ fn run(
     let inv = |n: u32| if n == 0 { 0.0 } else { (1.0 / f64::from(n)) as f32 };
     let num_partials = pixels.div_ceil(SM_WG);
     let p = SmParams {
-        rot: rotation_rows(camera),
-        width: w,
-        height: h,
-        gb_stride: gbuffer.stride,
-        gb_offset: gbuffer.offset,
-        img_stride: image.stride,
-        img_offset: image.offset,
-        vg_stride: v_gbuffer.stride,
-        vg_offset: v_gbuffer.offset,
+        cam: camera.into(),
+        gb: gbuffer.into(),
+        img: image.into(),
+        vg: v_gbuffer.into(),
         num_partials,
-        pad: [0; 3],
+        pad: 0,
         inv_y: inv((h - 1) * w),
         inv_x: inv(h * (w - 1)),
         w_a: weights[0],

@@ -18,11 +18,11 @@
 //! the metallic 1 − R). The alpha inside the metallic is always detached.
 
 use super::envmap::EnvMips;
-use super::{check_distinct, check_floats, check_view, rotation_rows, LUT_RES};
+use super::{check_distinct, check_floats, check_view, LUT_RES};
 use crate::error::{Error, Result};
 use crate::gpu::registry::{gpu_struct, StructLayout};
 use crate::gpu::{record, shaders, sort, GpuContext, KernelSpec, Work};
-use crate::loss::ImageView;
+use crate::loss::{ImageView, MapView, PixelCamera};
 use crate::render::params::{GEOM_CHANNELS, MAX_FEATURES};
 use crate::render::Camera;
 
@@ -38,17 +38,11 @@ pub const SHADE_ALPHA_MIN: f32 = 1e-4;
 gpu_struct! {
     /// `ShadeParams` of shade.wgsl, byte for byte.
     struct ShadeParams {
-        rot: [[f32; 4]; 3],
-        focal: [f32; 2],
-        principal: [f32; 2],
-        width: u32,
-        height: u32,
-        gb_stride: u32,
-        gb_offset: u32,
-        vp_stride: u32,
-        vp_offset: u32,
-        vg_stride: u32,
-        vg_offset: u32,
+        cam: PixelCamera,
+        gb: MapView,
+        vp: MapView,
+        vg: MapView,
+        pad0: [u32; 2],
         background: [f32; 4],
         num_entries: u32,
         grads: u32,
@@ -118,17 +112,11 @@ fn setup(
     check_view(&format!("{what} gbuffer"), gbuffer, GEOM_CHANNELS as u32 + num_features + 2, pixels)?;
     check_floats(&format!("{what} lut"), lut, 2 * u64::from(LUT_RES * LUT_RES))?;
     let p = ShadeParams {
-        rot: rotation_rows(camera),
-        focal: [camera.k[0][0], camera.k[1][1]],
-        principal: [camera.k[0][2], camera.k[1][2]],
-        width: camera.width,
-        height: camera.height,
-        gb_stride: gbuffer.stride,
-        gb_offset: gbuffer.offset,
-        vp_stride: 0,
-        vp_offset: 0,
-        vg_stride: 0,
-        vg_offset: 0,
+        cam: camera.into(),
+        gb: (*gbuffer).into(),
+        vp: MapView { stride: 0, offset: 0 },
+        vg: MapView { stride: 0, offset: 0 },
+        pad0: [0; 2],
         background: [0.0; 4],
         num_entries: pixels * ENTRIES_PER_PIXEL,
         grads: 0,
@@ -200,10 +188,8 @@ pub fn shade_backward(
         v_gbuffer.buffer,
         &[gbuffer.buffer, v_pbr.buffer, lut, &mips.maps, &mips.grad_maps],
     )?;
-    p.vp_stride = v_pbr.stride;
-    p.vp_offset = v_pbr.offset;
-    p.vg_stride = v_gbuffer.stride;
-    p.vg_offset = v_gbuffer.offset;
+    p.vp = v_pbr.into();
+    p.vg = v_gbuffer.into();
     let n = p.num_entries;
     let sp = ctx.params("shade params", &p);
     let keys = ctx.buffer_zeroed::<u32>("shade entry keys", n as usize)?;
