@@ -124,9 +124,11 @@ fn every_struct_shared_with_wgsl_has_its_twins_layout() {
         // A Rust array may stand for several WGSL scalars (`pad: [u32; 3]` for `_p0, _p1, _p2`,
         // `color: [f32; 3]` for `r, g, b`), so every Rust field must start where a WGSL member
         // does, and the sizes must agree: a field added, dropped or moved on one side only fails.
+        // A field whose name both sides use must sit at the same offset (two fields swapped).
         let size = layouter[handle].size as usize;
         let starts = layout.fields.iter().all(|(_, offset)| wgsl.iter().any(|m| m.1 == *offset));
-        if size != layout.size || !starts {
+        let named = layout.fields.iter().all(|(name, offset)| wgsl.iter().all(|m| m.0 != *name || m.1 == *offset));
+        if size != layout.size || !starts || !named {
             failures.push(format!(
                 "{}: Rust {} B {:?}\n   WGSL {size} B {wgsl:?}",
                 layout.name, layout.size, layout.fields
