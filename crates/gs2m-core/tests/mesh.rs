@@ -936,9 +936,21 @@ fn ply_reader_accepts_ascii_doubles_polygons_and_extra_elements() {
     );
 }
 
+/// The development scenes' folder as the Python tests find it: `$GS2M_SCENES`, else
+/// `<repo>/shared/scenes`, else `<repo>/../shared/scenes`.
+fn scenes_dir() -> Option<PathBuf> {
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let mut roots: Vec<PathBuf> = std::env::var_os("GS2M_SCENES").map(PathBuf::from).into_iter().collect();
+    roots.extend([repo.join("shared/scenes"), repo.join("../shared/scenes")]);
+    roots.into_iter().find(|r| r.join("shiny_courtyard_256").is_dir())
+}
+
 #[test]
 fn ground_truth_meshes_load() {
-    let scenes = Path::new("/work/shared/scenes");
+    let Some(scenes) = scenes_dir() else {
+        eprintln!("shared/scenes is not available: nothing to load");
+        return;
+    };
     for name in ["shiny_courtyard_256", "ground_checker_256"] {
         let path = scenes.join(name).join("gt_mesh.ply");
         if name != "shiny_courtyard_256" && !path.exists() {
