@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -32,8 +33,9 @@ def build(spec: str, work: Path) -> Path:
     if spec.endswith(".whl"):
         return Path(spec).resolve()
     out = work / f"wheel-{spec}"
-    if out.exists() and any(out.glob("*.whl")):
-        return next(out.glob("*.whl"))
+    if spec != "worktree" and out.exists() and any(out.glob("*.whl")):
+        return next(out.glob("*.whl"))  # a commit's wheel does not change; the working tree's may
+    shutil.rmtree(out, ignore_errors=True)
     src = REPO
     if spec != "worktree":
         src = work / f"tree-{spec}"
@@ -45,12 +47,12 @@ def build(spec: str, work: Path) -> Path:
     return next(out.glob("*.whl"))
 
 
-def install(wheel: Path, work: Path) -> Path:
+def install(wheel: Path, work: Path, side: str) -> Path:
     """A folder holding ``wheel`` alone (its dependencies come from this interpreter)."""
-    target = work / f"site-{wheel.stem}"
-    if not target.exists():
-        subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--target", str(target), str(wheel)],
-                       check=True)
+    target = work / f"site-{side}"
+    shutil.rmtree(target, ignore_errors=True)
+    subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--target", str(target), str(wheel)],
+                   check=True)
     return target
 
 
@@ -109,7 +111,7 @@ def main() -> None:
         print(json.dumps(measure(a)))
         return
     a.work.mkdir(parents=True, exist_ok=True)
-    sites = {side: install(build(spec, a.work), a.work) for side, spec in (("old", a.old), ("new", a.new))}
+    sites = {side: install(build(spec, a.work), a.work, side) for side, spec in (("old", a.old), ("new", a.new))}
     child = [sys.executable, str(HERE / "compare.py"), a.old, "--child", "--steps", str(a.steps), "--downscale",
              str(a.downscale), "--init-points", str(a.init_points), "--scene", str(a.scene)]
     if a.adapter:
