@@ -201,6 +201,35 @@ fn opacity_raises_follow_the_schedule_and_bound_from_below() {
     assert_eq!(m.row(2, 0), [0.0, -5.0, 0.0]);
 }
 
+/// In a run, a raise step leaves every opacity at 0.9 or above, and the hold that follows keeps
+/// them exactly (opacity learning rate 0) while the other parameters still train.
+#[test]
+fn a_run_raises_and_then_holds_the_opacities() {
+    let data = dataset(4);
+    let cfg = TrainConfig {
+        opacity_raise_every: 5,
+        opacity_raise_from: 0,
+        opacity_raise_hold: 2,
+        densify_from: 1000,
+        trim_every: 0,
+        ..config(20)
+    };
+    let mut t = Trainer::new(common::gpu(), data, cfg).unwrap();
+    for _ in 0..5 {
+        t.step().unwrap();
+    }
+    let raised = t.host_params().unwrap();
+    let floor = (0.9f32 / 0.1).ln() - 1e-5;
+    assert!(raised.groups[3].iter().all(|&l| l >= floor), "every opacity ≥ 0.9 after the raise");
+    t.step().unwrap();
+    t.step().unwrap();
+    let held = t.host_params().unwrap();
+    assert_eq!(held.groups[3], raised.groups[3], "held for 2 iterations");
+    assert_ne!(held.groups[0], raised.groups[0], "the means still train");
+    t.step().unwrap();
+    assert_ne!(t.host_params().unwrap().groups[3], raised.groups[3], "free again after the hold");
+}
+
 /// The same criteria written out directly, one Gaussian at a time.
 #[test]
 fn densify_decisions_follow_the_criteria_and_the_budget() {
