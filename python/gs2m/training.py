@@ -67,6 +67,7 @@ class TrainConfig:
     opacity_raise_value: float = _DEFAULTS["opacity_raise_value"]
     propagate_scale: float = _DEFAULTS["propagate_scale"]  # 3DGS-DR's normal propagation (1 = off)
     propagate_max_roughness: float = _DEFAULTS["propagate_max_roughness"]
+    opacity_raise_max_roughness: float = _DEFAULTS["opacity_raise_max_roughness"]
     opacity_raise_hold: int = _DEFAULTS["opacity_raise_hold"]
     trim_every: int = _DEFAULTS["trim_every"]
     trim_min_views: int = _DEFAULTS["trim_min_views"]

@@ -179,7 +179,13 @@ fn opacity_raises_follow_the_schedule_and_bound_from_below() {
         host.push([&[0.0; 3], &[1.0, 0.0, 0.0, 0.0], &[0.0; 3], &[logit], &[0.0; 3], &[0.0; 45], &[1.0; 3], &[1.0]]);
     }
     let (mut m, mut v) = (host.clone(), host.clone());
-    densify::raise_opacity(&mut host, &mut m, &mut v, 0.9);
+    let mut only_smooth = host.clone();
+    only_smooth.groups[7] = vec![-3.0, 2.0, -3.0]; // roughness 0.05, 0.88, 0.05
+    let (mut ms, mut vs) = (only_smooth.clone(), only_smooth.clone());
+    densify::raise_opacity(&mut only_smooth, &mut ms, &mut vs, 0.9, 0.5);
+    assert_eq!(only_smooth.row(3, 1)[0], 1.0, "a rough Gaussian is not raised");
+    assert!((only_smooth.row(3, 0)[0] - (0.9f32 / 0.1).ln()).abs() < 1e-6);
+    densify::raise_opacity(&mut host, &mut m, &mut v, 0.9, 1.0);
     let opacity: Vec<f32> = (0..3).map(|i| 1.0 / (1.0 + (-host.row(3, i)[0]).exp())).collect();
     assert!((opacity[0] - 0.9).abs() < 1e-6 && (opacity[1] - 0.9).abs() < 1e-6, "{opacity:?}");
     assert_eq!(host.row(3, 2)[0], 3.0, "an opacity above the value is kept");

@@ -171,6 +171,10 @@ train_config! {
         /// The roughness below which a Gaussian counts as reflective for `propagate_scale`
         /// (Ref-Gaussian: 0.01 on its own roughness scale; GS-2M's metallic is 1 − R).
         propagate_max_roughness: f32 = 0.3,
+        /// Raise only the Gaussians smoother than this (1 = all, 3DGS-DR). Measured at 128²: raising
+        /// all costs 1–4 dB of PSNR on every object and the background, not only on the mirror.
+        /// Below 1 it needs the material stage (the roughness trains there).
+        opacity_raise_max_roughness: f32 = 1.0,
         /// For this many iterations after a raise the opacities are held (learning rate 0), so
         /// the shading adapts before opacity can fall back (3DGS-DR's `opac_lr0_interval`).
         opacity_raise_hold: u32 = 200,

@@ -122,9 +122,21 @@ pub fn reset_opacity(params: &mut HostParams, m: &mut HostParams, v: &mut HostPa
     bound_opacity(params, m, v, value, f32::min);
 }
 
-/// Opacity raise: opacity ← max(opacity, value); the opacity moments restart from zero.
-pub fn raise_opacity(params: &mut HostParams, m: &mut HostParams, v: &mut HostParams, value: f32) {
-    bound_opacity(params, m, v, value, f32::max);
+/// Opacity raise: opacity ← max(opacity, value) for the Gaussians whose roughness is below
+/// `max_roughness` (all at 1); the opacity moments restart from zero.
+pub fn raise_opacity(params: &mut HostParams, m: &mut HostParams, v: &mut HostParams, value: f32, max_roughness: f32) {
+    if max_roughness >= 1.0 {
+        bound_opacity(params, m, v, value, f32::max);
+        return;
+    }
+    let (limit, rough) = ((value / (1.0 - value)).ln(), (max_roughness / (1.0 - max_roughness)).ln());
+    for i in 0..params.len() {
+        if params.groups[7][i] < rough {
+            params.groups[3][i] = params.groups[3][i].max(limit);
+            m.groups[3][i] = 0.0;
+            v.groups[3][i] = 0.0;
+        }
+    }
 }
 
 /// Applies `bound(logit, logit(value))` to every opacity logit and zeroes its Adam moments.

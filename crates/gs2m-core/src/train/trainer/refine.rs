@@ -29,7 +29,7 @@ impl Trainer {
             densify::reset_opacity(&mut host, &mut m, &mut v, cfg.opacity_reset_value);
         }
         if cfg.raises_opacity_at(it) {
-            densify::raise_opacity(&mut host, &mut m, &mut v, cfg.opacity_raise_value);
+            densify::raise_opacity(&mut host, &mut m, &mut v, cfg.opacity_raise_value, cfg.opacity_raise_max_roughness);
             if cfg.propagate_scale != 1.0 && self.materials.is_some() {
                 densify::propagate_scales(&mut host, &mut m, &mut v, cfg.propagate_scale, cfg.propagate_max_roughness);
             }
