@@ -114,7 +114,7 @@ fn grad_maps(grad_outputs: &Bound<'_, PyDict>, height: u32, width: u32, num_feat
     let names = || GBufferGrads::MAPS.map(|(n, _)| n).join(", ");
     for (key, value) in grad_outputs.iter() {
         let key: String = key.extract()?;
-        let Some(map) = grads.map_mut(&key) else {
+        let Some((map, per)) = grads.map_mut(&key) else {
             return Err(PyValueError::new_err(format!(
                 "grad_outputs: unknown key '{key}' (expected one of {})",
                 names()
@@ -126,11 +126,10 @@ fn grad_maps(grad_outputs: &Bound<'_, PyDict>, height: u32, width: u32, num_feat
         let a: Arr<'_> = value
             .extract()
             .map_err(|_| PyValueError::new_err(format!("grad_outputs['{key}']: expected a float32 array")))?;
-        let per = GBufferGrads::MAPS.iter().find(|(n, _)| *n == key).and_then(|(_, c)| *c).unwrap_or(num_features);
-        let want: Vec<usize> = if per == 1 && key != "features" {
-            vec![height as usize, width as usize]
-        } else {
-            vec![height as usize, width as usize, per]
+        // One-channel maps are [H, W]; the others (features too, even at one) [H, W, C].
+        let want: Vec<usize> = match per {
+            Some(1) => vec![height as usize, width as usize],
+            per => vec![height as usize, width as usize, per.unwrap_or(num_features)],
         };
         if a.shape() != want.as_slice() {
             return Err(PyValueError::new_err(format!(

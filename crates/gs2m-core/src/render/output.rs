@@ -94,8 +94,9 @@ impl GBufferGrads {
         [&self.color, &self.alpha, &self.depth, &self.normal, &self.distance, &self.features]
     }
 
-    /// The map called `name` (one of [`Self::MAPS`]), to fill.
-    pub fn map_mut(&mut self, name: &str) -> Option<&mut Vec<f32>> {
+    /// The map called `name` (one of [`Self::MAPS`]), to fill, with its channels per pixel
+    /// (`None`: one per feature).
+    pub fn map_mut(&mut self, name: &str) -> Option<(&mut Vec<f32>, Option<usize>)> {
         let at = Self::MAPS.iter().position(|(n, _)| *n == name)?;
         let maps = [
             &mut self.color,
@@ -105,7 +106,7 @@ impl GBufferGrads {
             &mut self.distance,
             &mut self.features,
         ];
-        maps.into_iter().nth(at)
+        maps.into_iter().nth(at).map(|map| (map, Self::MAPS[at].1))
     }
 
     /// Packs the maps into the `[H, W, 7 + F + 2]` layout the backward reads (channels, alpha, depth).
