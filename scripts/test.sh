@@ -13,6 +13,14 @@ if ! ls /usr/share/vulkan/icd.d/lvp_icd.*.json >/dev/null 2>&1; then
     $sudo apt-get update -qq
     DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq mesa-vulkan-drivers libvulkan1 >/dev/null
 fi
+# Chromium (headless, WebGL through SwiftShader) loads the viewer's page in its tests.
+if ! command -v chromium >/dev/null 2>&1; then
+    echo "== installing chromium (the viewer's browser test)"
+    sudo=""
+    [ "$(id -u)" -eq 0 ] || sudo="sudo"
+    $sudo apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq --no-install-recommends chromium fonts-liberation >/dev/null
+fi
 export GS2M_ADAPTER="${GS2M_ADAPTER:-cpu}"
 
 # 2. Python: a virtualenv with the test tools and gs2m itself (built by maturin, release).
@@ -22,9 +30,9 @@ if [ -z "${VIRTUAL_ENV:-}" ]; then
     . .venv/bin/activate
 fi
 python -m pip install -q --upgrade pip >/dev/null
-python -m pip install -q "maturin>=1.7,<2" pytest mypy scikit-image pygltflib
-echo "== building the gs2m wheel"
-python -m pip install -q "$root"
+python -m pip install -q "maturin>=1.7,<2" pytest mypy scikit-image pygltflib playwright
+echo "== building the gs2m wheel (with the batch and viewer extras)"
+python -m pip install -q "$root[batch,viewer]"
 
 # 3. Rust: formatting and lints, then every kernel against the reference, gradients against finite
 #    differences (tests/registry.rs checks every kernel and shared struct without a GPU).

@@ -8,10 +8,11 @@ that needs one does.
 from __future__ import annotations
 
 from ._core import __version__
+from .batch import Failure, ObjectResult, batch
 from .cameras import Camera
 from .datasets import Dataset, load_dataset
 from .devices import adapter_info, list_adapters
-from .errors import AdapterError, DeviceLostError, GpuError, GpuMemoryError, InputError, SfmError
+from .errors import AdapterError, DeviceLostError, GpuError, GpuMemoryError, InputError, MissingDependencyError, SfmError
 from .mesh import evaluate, extract_mesh
 from .metrics import DtuProtocol, evaluate_views
 from .reconstruct import Result, reconstruct
@@ -35,10 +36,14 @@ __all__ = [
     "evaluate_views",
     "reconstruct",
     "Result",
+    "batch",
+    "ObjectResult",
+    "Failure",
     "InputError",
     "SfmError",
     "AdapterError",
     "GpuMemoryError",
     "DeviceLostError",
     "GpuError",
+    "MissingDependencyError",
 ]

@@ -54,6 +54,8 @@ class Trainer:
         """Write a checkpoint atomically."""
     def export_splats(self, path: Path) -> None:
         """Write the INRIA splat PLY."""
+    def gaussians(self) -> dict[str, np.ndarray]:
+        """The raw means, quats, log_scales, logits and sh_dc, read back."""
     @property
     def iteration(self) -> int:
         """Iterations completed."""

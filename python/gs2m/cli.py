@@ -7,9 +7,9 @@ import sys
 from enum import IntEnum
 from typing import Optional, Sequence
 
-from .errors import AdapterError, DeviceLostError, InputError
+from .errors import AdapterError, DeviceLostError, InputError, MissingDependencyError
 
-__all__ = ["main", "build_parser", "Exit"]
+__all__ = ["main", "build_parser", "add_options", "options_from_args", "Exit"]
 
 
 class Exit(IntEnum):
@@ -21,11 +21,16 @@ class Exit(IntEnum):
     ADAPTER = 3  #: no GPU adapter
     MEMORY = 4  #: out of (GPU) memory: the message names the option to lower
     DEVICE_LOST = 5  #: the GPU device was lost (driver reset or hang): re-run with --resume
+    SOME_FAILED = 6  #: gs2m batch: some objects failed (the others finished): see OUT/summary.md
+    MISSING_EXTRA = 7  #: an optional dependency is not installed: the message names the pip install
     INTERRUPTED = 130  #: Ctrl-C: re-run with --resume
 
 
 _EXIT_HELP = ("Exit codes: 0 done, 1 internal error (a bug), 2 bad input, 3 no GPU adapter, 4 out of memory, "
-              "5 GPU device lost, 130 interrupted.")
+              "5 GPU device lost, 6 some objects failed (batch), 7 optional dependency missing, 130 interrupted.")
+
+
+_ADAPTER_HELP = "auto, cpu, gpu:N (the N-th GPU in PCI bus order) or part of an adapter name (default: $GS2M_ADAPTER or auto)"
 
 
 def _exit_code(err: BaseException) -> tuple[Exit, str]:
@@ -35,6 +40,8 @@ def _exit_code(err: BaseException) -> tuple[Exit, str]:
                                   "directory; re-run the same command with --resume to continue")
     if isinstance(err, InputError):  # SfmError included
         return Exit.INPUT, f"gs2m: error: {err}"
+    if isinstance(err, MissingDependencyError):
+        return Exit.MISSING_EXTRA, f"gs2m: error: {err}"
     if isinstance(err, AdapterError):
         return Exit.ADAPTER, f"gs2m: error: {err}"
     if isinstance(err, MemoryError):  # GpuMemoryError included
@@ -91,13 +98,25 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _reconstruct(args: argparse.Namespace) -> int:
-    from .reconstruct import load_config, reconstruct
+#: The ReconstructOptions fields :func:`add_options` has a flag for (``--config`` aside).
+_OPTIONS = ("preset", "input_format", "iterations", "resolution", "max_gaussians", "masks", "voxel_size", "materials",
+            "lambda_ref", "seed", "adapter", "checkpoint_every", "matcher", "sfm_threads", "glb")
+
+
+def options_from_args(args: argparse.Namespace) -> dict:
+    """The ReconstructOptions that ``--config`` and the flags of :func:`add_options` give (a flag wins)."""
+    from .options import load_config
 
     options: dict = load_config(args.config) if args.config else {}
-    for key in ("preset", "input_format", "iterations", "resolution", "max_gaussians", "masks", "voxel_size",
-                "materials", "lambda_ref", "seed", "adapter", "workdir", "checkpoint_every", "matcher", "sfm_threads",
-                "glb", "log_json"):
+    options.update({key: getattr(args, key) for key in _OPTIONS if getattr(args, key) is not None})
+    return options
+
+
+def _reconstruct(args: argparse.Namespace) -> int:
+    from .reconstruct import reconstruct
+
+    options = options_from_args(args)
+    for key in ("workdir", "log_json", "viewer"):
         value = getattr(args, key)
         if value is not None:
             options[key] = value
@@ -118,39 +137,46 @@ def _add_reconstruct(sub: "argparse._SubParsersAction[argparse.ArgumentParser]")
     )
     rc.add_argument("input", help="folder of photos, COLMAP workspace, NeRF transforms folder or DTU folder")
     rc.add_argument("--out", default=None, help="the mesh (.ply) or a folder for it (default: only in the work directory)")
-    rc.add_argument("--preset", choices=("fast", "default", "quality"), default=None,
-                    help="fast (minutes on a CPU), default (7000 iterations) or quality (30000); default: default")
-    rc.add_argument("--input-format", choices=("auto", "images", "colmap", "nerf", "dtu"), default=None,
-                    help="force the input kind (default: detected)")
-    rc.add_argument("--iterations", type=int, default=None, help="training iterations in total (default: from the preset)")
-    rc.add_argument("--resolution", type=int, default=None,
-                    help="long side of the working images; larger photos are downscaled (default 1600; 0: full size)")
-    rc.add_argument("--max-gaussians", type=int, default=None, help="cap on the number of Gaussians (memory)")
-    rc.add_argument("--masks", default=None, help="folder of masks <image stem>.png, white = object (default: the alpha)")
-    rc.add_argument("--voxel-size", type=float, default=None,
-                    help="TSDF voxel size in scene units (default: one pixel at the median depth, at least the volume / 512)")
-    rc.add_argument("--glb", action=argparse.BooleanOptionalAction, default=None,
-                    help="also write the mesh as a textured glTF 2.0 asset next to the PLY (default: on)")
-    rc.add_argument("--materials", action=argparse.BooleanOptionalAction, default=None,
-                    help="GS-2M materials: albedo/roughness under a learned light (default: on, except --preset fast)")
-    rc.add_argument("--lambda-ref", type=float, default=None,
-                    help="roughness supervision threshold: 0.9-1.1 mirror-like, 0.6-0.9 semi-glossy, >=1 diffuse (default 0.9)")
-    rc.add_argument("--seed", type=int, default=None,
-                    help="seed of structure from motion and training: the same seed gives the same mesh (default 0)")
-    rc.add_argument("--adapter", default=None, help="auto, cpu or part of an adapter name (default: $GS2M_ADAPTER or auto)")
     rc.add_argument("--workdir", default=None, help="work directory (default: <out stem>_gs2m next to --out)")
     rc.add_argument("--resume", action="store_true", help="continue an interrupted training from its checkpoint")
-    rc.add_argument("--checkpoint-every", type=int, default=None, help="iterations between checkpoints (default: a tenth)")
-    rc.add_argument("--matcher", choices=("auto", "exhaustive", "sequential"), default=None, help="SfM feature matching")
-    rc.add_argument("--sfm-threads", type=int, default=None,
-                    help="threads of structure from motion: 1 (default) is repeatable run to run; 0 uses every core, "
-                         "faster on large photo sets but the poses vary slightly between runs")
-    rc.add_argument("--config", default=None, help="a config.toml (flat key = value; train.<field> for TrainConfig)")
+    add_options(rc)
     rc.add_argument("--quiet", action="store_true", help="no progress bars, notices or summary")
     rc.add_argument("--verbose", action="store_true",
                     help="show COLMAP's own log on the console (default: WORKDIR/sfm/colmap.log, shown on failure)")
     rc.add_argument("--log-json", default=None, metavar="FILE", help="write JSON events (one a line) to FILE ('-': stdout)")
+    rc.add_argument("--viewer", nargs="?", const="8080", default=None, metavar="[HOST:]PORT",
+                    help="watch the training in the browser (gs2m[viewer]) at 127.0.0.1:8080, or at [HOST:]PORT")
     rc.set_defaults(run=_reconstruct)
+
+
+def add_options(parser: argparse.ArgumentParser) -> None:
+    """The reconstruction flags ``reconstruct`` and ``batch`` share (read back by :func:`options_from_args`)."""
+    parser.add_argument("--preset", choices=("fast", "default", "quality"), default=None,
+                        help="fast (minutes on a CPU), default (7000 iterations) or quality (30000); default: default")
+    parser.add_argument("--input-format", choices=("auto", "images", "colmap", "nerf", "dtu"), default=None,
+                        help="force the input kind (default: detected)")
+    parser.add_argument("--iterations", type=int, default=None, help="training iterations in total (default: from the preset)")
+    parser.add_argument("--resolution", type=int, default=None,
+                        help="long side of the working images; larger photos are downscaled (default 1600; 0: full size)")
+    parser.add_argument("--max-gaussians", type=int, default=None, help="cap on the number of Gaussians (memory)")
+    parser.add_argument("--masks", default=None, help="folder of masks <image stem>.png, white = object (default: the alpha)")
+    parser.add_argument("--voxel-size", type=float, default=None,
+                        help="TSDF voxel size in scene units (default: one pixel at the median depth, at least the volume / 512)")
+    parser.add_argument("--glb", action=argparse.BooleanOptionalAction, default=None,
+                        help="also write the mesh as a textured glTF 2.0 asset next to the PLY (default: on)")
+    parser.add_argument("--materials", action=argparse.BooleanOptionalAction, default=None,
+                        help="GS-2M materials: albedo/roughness under a learned light (default: on, except --preset fast)")
+    parser.add_argument("--lambda-ref", type=float, default=None,
+                        help="roughness supervision threshold: 0.9-1.1 mirror-like, 0.6-0.9 semi-glossy, >=1 diffuse (default 0.9)")
+    parser.add_argument("--seed", type=int, default=None,
+                        help="seed of structure from motion and training: the same seed gives the same mesh (default 0)")
+    parser.add_argument("--adapter", default=None, help=_ADAPTER_HELP)
+    parser.add_argument("--checkpoint-every", type=int, default=None, help="iterations between checkpoints (default: a tenth)")
+    parser.add_argument("--matcher", choices=("auto", "exhaustive", "sequential"), default=None, help="SfM feature matching")
+    parser.add_argument("--sfm-threads", type=int, default=None,
+                        help="threads of structure from motion: 1 (default) is repeatable run to run; 0 uses every core, "
+                             "faster on large photo sets but the poses vary slightly between runs")
+    parser.add_argument("--config", default=None, help="a config.toml (flat key = value; train.<field> for TrainConfig)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -159,7 +185,7 @@ def build_parser() -> argparse.ArgumentParser:
                                      epilog=_EXIT_HELP)
     sub = parser.add_subparsers(dest="command", required=True)
     devices = sub.add_parser("devices", help="list the GPU adapters gs2m can use")
-    devices.add_argument("--adapter", default=None, help="auto, cpu or part of an adapter name (default: $GS2M_ADAPTER or auto)")
+    devices.add_argument("--adapter", default=None, help=_ADAPTER_HELP)
     devices.set_defaults(run=_devices)
     ev = sub.add_parser(
         "evaluate", help="Chamfer distance and F1 of a mesh against a reference mesh, or DTU's protocol",
@@ -176,6 +202,12 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--samples", type=int, default=200_000, help="points sampled on each mesh (default 200000; not used by the DTU protocol)")
     ev.set_defaults(run=_evaluate)
     _add_reconstruct(sub)
+    from .batch import add_parser as add_batch_parser  # here: batch.py imports this module
+
+    add_batch_parser(sub)
+    from .viewer import add_parser as add_view_parser
+
+    add_view_parser(sub)
     return parser
 
 

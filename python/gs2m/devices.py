@@ -14,8 +14,9 @@ def adapter_info(adapter: Optional[str] = None) -> dict:
 
     Args:
         adapter: "auto" (a real GPU if present, else the CPU adapter), "cpu" (Mesa lavapipe or
-            another software adapter) or part of an adapter's name. Default: the ``GS2M_ADAPTER``
-            environment variable, else "auto".
+            another software adapter), "gpu:N" (the N-th hardware GPU, counted from 0 in PCI bus
+            order, as ``nvidia-smi`` does) or part of an adapter's name. Default: the
+            ``GS2M_ADAPTER`` environment variable, else "auto".
 
     Returns:
         dict with **name**, **backend** ("Vulkan", "Metal", "Dx12"), **device_type** ("DiscreteGpu",

@@ -14,6 +14,7 @@ __all__ = [
     "GpuMemoryError",
     "DeviceLostError",
     "GpuError",
+    "MissingDependencyError",
 ]
 
 
@@ -39,3 +40,7 @@ class DeviceLostError(RuntimeError):
 
 class GpuError(RuntimeError):
     """A shader or validation failure inside gs2m: a bug, please report it."""
+
+
+class MissingDependencyError(ImportError):
+    """An optional dependency is not installed (the message names the ``pip install`` that adds it)."""

@@ -40,7 +40,7 @@ PRESETS: dict[str, dict[str, Any]] = {
 #: Runs shorter than this (any preset) get the short-run schedule of ``fast``.
 _SHORT_RUN = 3000
 #: Options that belong to one invocation, not to the reconstruction: not read from a config file.
-_PER_RUN = ("quiet", "verbose", "log_json", "resume")
+_PER_RUN = ("quiet", "verbose", "log_json", "resume", "viewer")
 
 
 @dataclass
@@ -83,7 +83,8 @@ class ReconstructOptions:
     (initialisation, view order, densification). The same seed, inputs and adapter give the same
     mesh, bit for bit."""
     adapter: Optional[str] = None
-    """``auto``, ``cpu`` or part of an adapter name; default ``$GS2M_ADAPTER`` or auto."""
+    """``auto``, ``cpu``, ``gpu:N`` (the N-th GPU in PCI bus order) or part of an adapter name;
+    default ``$GS2M_ADAPTER`` or auto."""
     workdir: Optional[str] = None
     """The work directory; default next to ``out`` (``<out stem>_gs2m/``) or ``./<input>_gs2m/``."""
     resume: bool = False
@@ -105,6 +106,9 @@ class ReconstructOptions:
     ``WORKDIR/sfm/colmap.log``, and its last lines are shown if a stage fails."""
     log_json: Optional[str] = None
     """Write machine-readable events, one JSON object a line, to this file (``-``: stdout)."""
+    viewer: Optional[str] = None
+    """Watch the training in the browser (:mod:`gs2m.viewer`, the ``gs2m[viewer]`` extra) at this
+    ``[HOST:]PORT`` (``"8080"``: 127.0.0.1:8080); None: no viewer. It never changes the run."""
     train: dict = field(default_factory=dict)
     """Overrides of :class:`gs2m.TrainConfig` fields (``train.lr_means = 1e-4`` in a config file)."""
 
@@ -188,6 +192,21 @@ def write_config(path: Union[str, Path], options: ReconstructOptions, train: Opt
     write_atomic(Path(path), "\n".join(lines) + "\n")
 
 
+def read_toml(path: Path, what: str) -> dict:
+    """Parse a TOML file; InputError names ``what`` (the flag or argument that gave it) and the fix."""
+    try:
+        import tomllib  # type: ignore[import-not-found]
+    except ImportError:  # Python < 3.11
+        try:
+            import tomli as tomllib  # type: ignore[import-not-found, no-redef]
+        except ImportError as err:
+            raise InputError(f"{what} needs Python 3.11+ (tomllib) or `pip install tomli`") from err
+    try:
+        return tomllib.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        raise InputError(f"{what} {path}: not a valid TOML file ({err}); fix the line it names") from err
+
+
 def load_config(path: Union[str, Path]) -> dict:
     """Read a ``config.toml`` into a dict of :class:`ReconstructOptions` fields.
 
@@ -197,17 +216,7 @@ def load_config(path: Union[str, Path]) -> dict:
     path = Path(path)
     if not path.is_file():
         raise InputError(f"--config {path} does not exist; check the path (a run's config is WORKDIR/config.toml)")
-    try:
-        import tomllib  # type: ignore[import-not-found]
-    except ImportError:  # Python < 3.11
-        try:
-            import tomli as tomllib  # type: ignore[import-not-found, no-redef]
-        except ImportError as err:
-            raise InputError("--config needs Python 3.11+ (tomllib) or `pip install tomli`") from err
-    try:
-        data = tomllib.loads(path.read_text())
-    except (OSError, ValueError) as err:
-        raise InputError(f"--config {path}: not a valid TOML file ({err}); fix the line it names") from err
+    data = read_toml(path, "--config")
     known = {f.name for f in dataclasses.fields(ReconstructOptions)} - set(_PER_RUN)
     train_fields = _train_fields()
     out: dict = {}

@@ -148,6 +148,7 @@ def _reconstruct(input_path: Path, out: Optional[Union[str, Path]], opts: Recons
     adapter = adapter_info(opts.adapter)  # AdapterError before anything is written
     if kind == "images":
         check_photos(input_path, opts.masks)  # bad photos are refused before the work directory exists
+    viewer = _open_viewer(opts.viewer) if opts.viewer else None  # so is a viewer port in use
     created = not workdir.exists()
     workdir.mkdir(parents=True, exist_ok=True)
     state = read_state(workdir)
@@ -183,6 +184,7 @@ def _reconstruct(input_path: Path, out: Optional[Union[str, Path]], opts: Recons
         data = inputs.dataset
         cap = fit_memory(data, opts, adapter, run.notice)
         config = train_config(opts, cap)
+        live = _live_view(viewer, data, config.iterations) if viewer is not None else None
         write_config(workdir / "config.toml", opts, config)
         est = estimate_memory(data, cap)
         c0 = data.cameras[0]
@@ -197,7 +199,10 @@ def _reconstruct(input_path: Path, out: Optional[Union[str, Path]], opts: Recons
             t0 = time.perf_counter()
             trained = True
             trainer, history, note = train_stage(inputs, workdir, config, adapter=opts.adapter, resume=opts.resume,
-                                                 checkpoint_every=opts.checkpoint_every, run=run, state=state)
+                                                 checkpoint_every=opts.checkpoint_every, run=run, state=state,
+                                                 callback=None if live is None else live.update)
+            if live is not None:
+                live.done(trainer, f"Extracting the mesh; when the run ends, look at the result with: gs2m view {workdir}")
             done_here = len([h for h in history if not note.startswith("skipped")])
             rec["note"] = note or f"{config.iterations} iterations, {trainer.num_gaussians:,} Gaussians"
             train_seconds = time.perf_counter() - t0
@@ -242,6 +247,28 @@ def _reconstruct(input_path: Path, out: Optional[Union[str, Path]], opts: Recons
             write_report(workdir, report)
         run.event("error", error=type(err).__name__, message=str(err))
         raise
+    finally:
+        if viewer is not None:
+            viewer.close()
+
+
+def _open_viewer(address: str) -> Any:
+    """The live viewer's server (``--viewer [HOST:]PORT``), its address printed."""
+    from .viewer import Viewer, address_lines, parse_address
+
+    host, port = parse_address(address)
+    viewer = Viewer(host, port, flag="--viewer")
+    print(address_lines(host, port), file=sys.stderr, flush=True)
+    return viewer
+
+
+def _live_view(viewer: Any, data: Any, iterations: int) -> Any:
+    """The training's view in ``viewer``: the cameras with their photos, then the Gaussians as they train."""
+    from .viewer import LiveView
+
+    photos = [np.clip(np.asarray(im) * 255 + 0.5, 0, 255).astype(np.uint8) for im in data.images]
+    viewer.set_cameras(list(data.cameras), photos)
+    return LiveView(viewer, iterations)
 
 
 def _evaluate_held_out(trainer: Trainer, inputs: Inputs, train_note: str, run: Run, state: dict, workdir: Path,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 from pathlib import Path
-from typing import Optional, Union
+from typing import Callable, Optional, Union
 
 from .errors import GpuMemoryError, InputError
 from .inputs import Inputs
@@ -17,11 +17,14 @@ from .workdir import fingerprint, write_atomic, write_state
 
 def train_stage(inputs: Inputs, workdir: Union[str, Path], config: TrainConfig, *, adapter: Optional[str] = None,
                 resume: bool = False, checkpoint_every: Optional[int] = None, run: Optional[Run] = None,
-                state: Optional[dict] = None) -> tuple[Trainer, list[list[float]], str]:
+                state: Optional[dict] = None,
+                callback: Optional[Callable[[Trainer, dict], None]] = None) -> tuple[Trainer, list[list[float]], str]:
     """Stage 2: train the Gaussians (or take a finished training from the work directory).
 
     Writes ``workdir/checkpoints/train.ckpt`` and ``history.json`` every ``checkpoint_every``
     iterations and at the end; on Ctrl-C it checkpoints and re-raises ``KeyboardInterrupt``.
+
+    ``callback(trainer, step)``, when given, runs after every step (the live viewer's hook).
 
     Returns:
         ``(trainer, history, note)``: the trained trainer, ``[[iteration, loss, #Gaussians], ...]``
@@ -95,6 +98,8 @@ def train_stage(inputs: Inputs, workdir: Union[str, Path], config: TrainConfig, 
                                      "lower --max-gaussians or --resolution") from err
             history.append([s["iteration"], round(float(s["loss"]), 6), s["num_gaussians"]])
             bar.update(1)
+            if callback is not None:
+                callback(trainer, s)
             report = s["iteration"] % 10 == 0 or s["iteration"] == config.iterations
             if report or psnr is None:
                 # A running PSNR: one training view every 10 iterations, in turn (one extra render).

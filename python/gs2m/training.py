@@ -268,3 +268,15 @@ class Trainer:
     def export_splats(self, path: Union[str, Path]) -> None:
         """Write the scene in the INRIA 3DGS ``.ply`` layout (SuperSplat and other viewers open it)."""
         self._core.export_splats(Path(path))
+
+    def gaussians(self) -> dict[str, np.ndarray]:
+        """The Gaussians' raw (pre-activation) parameters now, read back from the GPU: what
+        :meth:`export_splats` writes, without the SH rest and the materials. Reading changes
+        nothing in the run (``gs2m reconstruct --viewer`` reads them while training).
+
+        Returns:
+            dict of float32 arrays: **means** ``(N, 3)``, **quats** ``(N, 4)`` (w, x, y, z, not
+            normalised), **log_scales** ``(N, 3)``, **logits** ``(N,)`` (opacity = sigmoid) and
+            **sh_dc** ``(N, 3)`` (colour = 0.5 + C0 · DC).
+        """
+        return self._core.gaussians()

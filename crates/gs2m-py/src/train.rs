@@ -5,6 +5,7 @@ use std::sync::Arc;
 
 use gs2m_core::gpu::{AdapterChoice, GpuContext};
 use gs2m_core::train::config::Field;
+use gs2m_core::train::params::GROUPS;
 use gs2m_core::train::{Background, Dataset, TrainConfig, Trainer, View};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
@@ -204,6 +205,25 @@ impl PyTrainer {
         let inner = &self.inner;
         let env = py.detach(|| inner.environment(width)).py_err()?;
         env.map(|e| crate::render::array(py, e, &[(width / 2) as usize, width as usize, 3])).transpose()
+    }
+
+    /// The Gaussians' raw parameters, read back: a dict of float32 arrays named as the core's
+    /// groups (`means` [N, 3], `quats` [N, 4], `log_scales` [N, 3], `logits` [N], `sh_dc` [N, 3]).
+    fn gaussians<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let inner = &self.inner;
+        // What a viewer draws: the geometry, the opacity and the DC colour (not SH rest, materials).
+        let wanted: Vec<usize> = (0..GROUPS.len())
+            .filter(|&g| matches!(GROUPS[g].0, "means" | "quats" | "log_scales" | "logits" | "sh_dc"))
+            .collect();
+        let groups =
+            py.detach(|| wanted.iter().map(|&g| inner.read_group(g)).collect::<Result<Vec<_>, _>>()).py_err()?;
+        let (n, d) = (inner.num_gaussians(), PyDict::new(py));
+        for (&g, data) in wanted.iter().zip(groups) {
+            let (name, width) = GROUPS[g];
+            let shape: &[usize] = if width == 1 { &[n] } else { &[n, width] };
+            d.set_item(name, crate::render::array(py, data, shape)?)?;
+        }
+        Ok(d)
     }
 
     /// Writes a checkpoint atomically.

@@ -1,8 +1,9 @@
 //! The wgpu instance, adapter choice and device: one [`GpuContext`] per process and adapter.
 //!
 //! Adapter choice: `auto` (a real GPU if there is one, else the CPU adapter), `cpu` (Mesa lavapipe
-//! or any other software adapter) or a case-insensitive part of an adapter's name. Only the native
-//! backends are compiled in (Vulkan, Metal, DX12), so the GL llvmpipe adapter is never picked.
+//! or any other software adapter), `gpu:N` (the N-th hardware GPU in PCI bus order) or a
+//! case-insensitive part of an adapter's name. Only the native backends are compiled in (Vulkan,
+//! Metal, DX12), so the GL llvmpipe adapter is never picked.
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex, OnceLock};
@@ -35,14 +36,22 @@ pub enum AdapterChoice {
     Auto,
     /// A software adapter (lavapipe, SwiftShader, WARP).
     Cpu,
+    /// The N-th hardware GPU (`gpu:N`, from 0) in PCI bus order: the order of `nvidia-smi` and of
+    /// CUDA under `CUDA_DEVICE_ORDER=PCI_BUS_ID`, so a scheduler's GPU index (Ray's
+    /// `CUDA_VISIBLE_DEVICES`, which Vulkan ignores) names one device. See [`gpus_in_bus_order`].
+    Gpu(usize),
     /// The first adapter whose name contains this text (case-insensitive).
     Name(String),
 }
 
 impl AdapterChoice {
-    /// Parses `auto`, `cpu` or a name fragment.
+    /// Parses `auto`, `cpu`, `gpu:N` or a name fragment.
     pub fn parse(text: &str) -> Self {
-        match text.trim().to_ascii_lowercase().as_str() {
+        let lower = text.trim().to_ascii_lowercase();
+        if let Some(n) = lower.strip_prefix("gpu:").and_then(|n| n.parse().ok()) {
+            return Self::Gpu(n);
+        }
+        match lower.as_str() {
             "" | "auto" => Self::Auto,
             "cpu" => Self::Cpu,
             _ => Self::Name(text.trim().to_string()),
@@ -146,6 +155,19 @@ fn rank(info: &wgpu::AdapterInfo) -> u32 {
     }
 }
 
+/// Indices of the hardware adapters, in PCI bus order (those without a bus id last, as enumerated).
+/// A GPU that two backends expose (Vulkan and DX12 on Windows) counts once: only Vulkan's are
+/// kept when Vulkan sees any. Vulkan's own order is the driver's, not the bus's, hence the sort.
+fn gpus_in_bus_order(infos: &[wgpu::AdapterInfo]) -> Vec<usize> {
+    let mut gpus: Vec<usize> = (0..infos.len()).filter(|&i| !is_software(&infos[i])).collect();
+    if gpus.iter().any(|&i| infos[i].backend == wgpu::Backend::Vulkan) {
+        gpus.retain(|&i| infos[i].backend == wgpu::Backend::Vulkan);
+    }
+    // The bus id is zero-padded hex (`0000:41:00.0`), so text order is bus order.
+    gpus.sort_by_key(|&i| (infos[i].device_pci_bus_id.is_empty(), infos[i].device_pci_bus_id.clone()));
+    gpus
+}
+
 fn pick(adapters: Vec<wgpu::Adapter>, choice: &AdapterChoice) -> Result<wgpu::Adapter> {
     if adapters.is_empty() {
         let tried = ["Vulkan", "Metal", "DX12"]
@@ -161,6 +183,10 @@ fn pick(adapters: Vec<wgpu::Adapter>, choice: &AdapterChoice) -> Result<wgpu::Ad
     let found = match choice {
         AdapterChoice::Auto => adapters.iter().min_by_key(|a| rank(&a.get_info())),
         AdapterChoice::Cpu => adapters.iter().find(|a| is_software(&a.get_info())),
+        AdapterChoice::Gpu(n) => {
+            let infos: Vec<_> = adapters.iter().map(|a| a.get_info()).collect();
+            gpus_in_bus_order(&infos).get(*n).map(|&i| &adapters[i])
+        }
         AdapterChoice::Name(part) => {
             let part = part.to_ascii_lowercase();
             adapters.iter().find(|a| a.get_info().name.to_ascii_lowercase().contains(&part))
@@ -172,6 +198,7 @@ fn pick(adapters: Vec<wgpu::Adapter>, choice: &AdapterChoice) -> Result<wgpu::Ad
             wanted: match choice {
                 AdapterChoice::Auto => "auto".into(),
                 AdapterChoice::Cpu => "cpu (a software adapter such as lavapipe)".into(),
+                AdapterChoice::Gpu(n) => format!("gpu:{n} (hardware GPUs count from 0 in PCI bus order)"),
                 AdapterChoice::Name(n) => n.clone(),
             },
             available: available(),
@@ -313,5 +340,42 @@ impl GpuContext {
     /// True when the device runs on the CPU (lavapipe and friends).
     pub fn is_software(&self) -> bool {
         self.report.device_type == "Cpu"
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn info(name: &str, device_type: wgpu::DeviceType, backend: wgpu::Backend, bus: &str) -> wgpu::AdapterInfo {
+        wgpu::AdapterInfo {
+            name: name.into(),
+            device_pci_bus_id: bus.into(),
+            ..wgpu::AdapterInfo::new(device_type, backend)
+        }
+    }
+
+    #[test]
+    fn gpu_n_parses_to_an_index_and_anything_else_stays_a_name() {
+        assert_eq!(AdapterChoice::parse("gpu:0"), AdapterChoice::Gpu(0));
+        assert_eq!(AdapterChoice::parse(" GPU:12 "), AdapterChoice::Gpu(12));
+        assert_eq!(AdapterChoice::parse("gpu:x"), AdapterChoice::Name("gpu:x".into()));
+        assert_eq!(AdapterChoice::parse("GeForce"), AdapterChoice::Name("GeForce".into()));
+        assert_eq!(AdapterChoice::parse("CPU"), AdapterChoice::Cpu);
+    }
+
+    #[test]
+    fn gpus_count_in_bus_order_once_each_without_software_adapters() {
+        use wgpu::{Backend::*, DeviceType::*};
+        let infos = [
+            info("llvmpipe", Cpu, Vulkan, ""),
+            info("B", DiscreteGpu, Vulkan, "0000:c1:00.0"),
+            info("A", DiscreteGpu, Vulkan, "0000:41:00.0"),
+            info("A (DX12)", DiscreteGpu, Dx12, ""),
+            info("no bus id", IntegratedGpu, Vulkan, ""),
+        ];
+        assert_eq!(gpus_in_bus_order(&infos), [2, 1, 4]);
+        assert_eq!(gpus_in_bus_order(&infos[3..4]), [0]); // no Vulkan: the other backend's GPUs count
+        assert!(gpus_in_bus_order(&infos[..1]).is_empty());
     }
 }

@@ -353,6 +353,13 @@ impl Trainer {
         self.params.read_groups(&self.ctx, &self.params.params)
     }
 
+    /// The raw parameters of group `g` of [`GROUPS`] (`[N, width]` row-major), read back: the
+    /// live viewer's snapshot, lighter than [`Self::host_params`] (it skips the 45 SH rest floats
+    /// a Gaussian carries). A copy to a staging buffer: the run's state and bits are untouched.
+    pub fn read_group(&self, g: usize) -> Result<Vec<f32>> {
+        self.ctx.read(&self.params.params[g], self.num_gaussians() * GROUPS[g].1)
+    }
+
     /// Everything needed to continue this run bit-identically.
     pub fn checkpoint(&self) -> Result<Checkpoint> {
         let ctx = &self.ctx;
