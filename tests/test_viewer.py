@@ -26,7 +26,7 @@ import viser  # noqa: F401  the viewer extra: without it (or playwright) these t
 
 import gs2m
 from gs2m.cli import Exit, main
-from gs2m.viewer import load_scene, read_cameras, read_splats, splat_arrays
+from gs2m.viewer import Viewer, load_scene, read_cameras, read_splats, splat_arrays
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "examples" / "sample"
@@ -191,6 +191,31 @@ def test_trainer_gaussians_are_the_exported_splats_and_reading_changes_nothing(w
     g, f = read.gaussians(), read_splats(tmp_path / "splats.ply")
     assert g.keys() == f.keys() and all(np.array_equal(g[k], f[k]) for k in g)
     assert g["means"].shape == (read.num_gaussians, 3) and g["logits"].shape == (read.num_gaussians,)
+
+
+def test_a_work_directorys_glb_is_shown_where_its_ply_and_gaussians_are(workdir, tmp_path):
+    """write_glb turns the asset so that the capture's up is glTF's +Y; the viewer, with the
+    cameras, turns it back into their frame (else the textured mesh floats beside the splats)."""
+    import trimesh
+    from gs2m.glb import prepare_mesh, up_direction, write_glb
+
+    wd = tmp_path / "wd"
+    shutil.copytree(workdir, wd, ignore=shutil.ignore_patterns("checkpoints", "maps"))
+    ply = trimesh.load(wd / "mesh.ply", process=False)
+    prepared = prepare_mesh(ply, max_faces=5000, texture_size=64)
+    up = up_direction([c.viewmat for c in read_cameras(wd / "cameras")])
+    assert abs(up[1]) < 0.9  # the SfM frame's up is not +Y: the turn is a real one
+    write_glb(prepared, wd / "mesh.glb", np.full((64, 64, 3), 0.5), up=up)
+    viewer = Viewer(port=_free_port())
+    try:
+        viewer.show(load_scene(wd))
+        turn = viser.transforms.SO3(np.asarray(viewer._nodes["Mesh"][0].wxyz)).as_matrix()
+    finally:
+        viewer.close()
+    asset = trimesh.load(wd / "mesh.glb", force="mesh", process=False)
+    placed = asset.vertices @ turn.T
+    np.testing.assert_allclose(placed.min(axis=0), prepared.vertices.min(axis=0), atol=1e-4)
+    np.testing.assert_allclose(placed.max(axis=0), prepared.vertices.max(axis=0), atol=1e-4)
 
 
 def test_view_opens_a_splat_file_and_a_mesh(workdir, tmp_path):

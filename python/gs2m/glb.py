@@ -42,6 +42,7 @@ __all__ = [
     "prepare_mesh",
     "sample_texture",
     "up_direction",
+    "upright_rotation",
     "write_glb",
 ]
 
@@ -391,8 +392,9 @@ def _material(base_color: np.ndarray, roughness: Optional[np.ndarray], metallic:
                                                roughnessFactor=1.0, metallicFactor=1.0)
 
 
-def _upright(up: Optional[np.ndarray]) -> np.ndarray:
-    """The smallest rotation taking ``up`` to glTF's +Y (identity for None)."""
+def upright_rotation(up: Optional[np.ndarray]) -> np.ndarray:
+    """The smallest rotation taking ``up`` to glTF's +Y (identity for None): the turn
+    :func:`write_glb` gives the asset (its transpose brings the asset back into the mesh's frame)."""
     if up is None:
         return np.eye(3)
     up = np.asarray(up, np.float64)
@@ -422,7 +424,7 @@ def write_glb(mesh: trimesh.Trimesh, path: Union[str, Path], base_color: np.ndar
     """
     uv = _uv(mesh)
     material = _material(np.asarray(base_color, np.float64), roughness, metallic)
-    turn = _upright(up)
+    turn = upright_rotation(up)
     asset = trimesh.Trimesh(mesh.vertices @ turn.T, mesh.faces, vertex_normals=mesh.vertex_normals @ turn.T,
                             visual=trimesh.visual.TextureVisuals(uv=uv, material=material), process=False)
     path = Path(path)

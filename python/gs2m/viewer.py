@@ -366,10 +366,19 @@ class Viewer:
         self._nodes["Gaussians"] = [node]
 
     def set_mesh(self, path: Union[str, Path]) -> None:
-        """Show a mesh file (a ``.glb`` as it is, with its textures; anything else through trimesh)."""
+        """Show a mesh file (a ``.glb`` with its textures, in the cameras' frame when they are shown;
+        anything else through trimesh)."""
         path = Path(path)
         if path.suffix.lower() == ".glb":
-            node = self.server.scene.add_glb("/mesh", path.read_bytes(), visible=self._visible("Mesh"))
+            # gs2m's GLB is turned so that the capture's up is glTF's +Y (glb.write_glb): with the
+            # cameras shown, turn it back into their frame, the Gaussians' and the PLY's.
+            wxyz = np.array([1.0, 0.0, 0.0, 0.0])
+            if self.cameras:
+                from .glb import up_direction, upright_rotation
+
+                turn = upright_rotation(up_direction([c.viewmat for c in self.cameras]))
+                wxyz = self._so3.from_matrix(turn.T).wxyz
+            node = self.server.scene.add_glb("/mesh", path.read_bytes(), wxyz=wxyz, visible=self._visible("Mesh"))
         else:
             import trimesh
 
