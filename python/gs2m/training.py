@@ -69,6 +69,7 @@ class TrainConfig:
     propagate_max_roughness: float = _DEFAULTS["propagate_max_roughness"]
     opacity_raise_max_roughness: float = _DEFAULTS["opacity_raise_max_roughness"]
     opacity_raise_hold: int = _DEFAULTS["opacity_raise_hold"]
+    opacity_raise_densify_every: int = _DEFAULTS["opacity_raise_densify_every"]
     trim_every: int = _DEFAULTS["trim_every"]
     trim_min_views: int = _DEFAULTS["trim_min_views"]
     background: str = _DEFAULTS["background"]  # "black", "white" or "random" (new every iteration)
@@ -109,7 +110,8 @@ class TrainConfig:
         floors = {"lr_means_steps": 1, "sh_up_every": 1, "densify_from": 1, "densify_until": 1, "geometry_from_iter": 1,
                   "plane_from_iter": 0, "material_from_iter": 1,
                   "densify_every": 10, "prune_big_from": 1, "opacity_reset_every": 10, "trim_every": 10,
-                  "opacity_raise_every": 10, "opacity_raise_from": 1, "opacity_raise_hold": 1}
+                  "opacity_raise_every": 10, "opacity_raise_from": 1, "opacity_raise_hold": 1,
+                  "opacity_raise_densify_every": 10}
         changes = {k: max(low, round(getattr(self, k) * f)) if getattr(self, k) else 0 for k, low in floors.items()}
         return dataclasses.replace(self, iterations=iterations, **changes)
 

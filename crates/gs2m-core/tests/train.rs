@@ -166,6 +166,11 @@ fn opacity_raises_follow_the_schedule_and_bound_from_below() {
     let raised: Vec<u32> = (1..=cfg.iterations).filter(|&it| cfg.raises_opacity_at(it)).collect();
     assert_eq!(raised, [4000, 5000, 7000, 8000, 10000, 11000, 13000, 14000]);
     assert!(!TrainConfig::default().raises_opacity_at(4000), "off by default (GS-2M)");
+    // 3DGS-DR densifies every 500 while it propagates, every 100 before.
+    let slow = TrainConfig { opacity_raise_densify_every: 500, ..cfg.clone() };
+    let densified: Vec<u32> = (2800..=4000).filter(|&it| slow.densifies_at(it)).collect();
+    assert_eq!(densified, [2800, 2900, 3000, 3500, 4000]);
+    assert_eq!((2800..=4000).filter(|&it| cfg.densifies_at(it)).count(), 13, "0: densify_every throughout");
     for it in [4001, 4200, 14200] {
         assert!(cfg.holds_opacity_at(it), "{it}");
         assert_eq!(cfg.learning_rates(it, 1.0)[3], 0.0);

@@ -178,6 +178,11 @@ train_config! {
         /// For this many iterations after a raise the opacities are held (learning rate 0), so
         /// the shading adapts before opacity can fall back (3DGS-DR's `opac_lr0_interval`).
         opacity_raise_hold: u32 = 200,
+        /// While raises run (after `opacity_raise_from`), densify every this many iterations instead
+        /// of `densify_every` (0 = `densify_every`). 3DGS-DR densifies every 500 while propagating
+        /// against 100 otherwise: a raised, opaque Gaussian's large gradients would split it again
+        /// and again (at 128², raising every 50 grew the model 2.7×).
+        opacity_raise_densify_every: u32 = 0,
         /// Multi-view trim every this many iterations (while densifying; 0 = never).
         trim_every: u32 = 1000,
         /// A Gaussian must be observed in at least this many training views to survive a trim.
@@ -273,7 +278,10 @@ impl TrainConfig {
 
     /// Whether densification (clone/split/prune) runs after iteration `it`.
     pub fn densifies_at(&self, it: u32) -> bool {
-        it > self.densify_from && it <= self.densify_until && self.densify_every > 0 && it % self.densify_every == 0
+        let raising =
+            self.opacity_raise_every > 0 && self.opacity_raise_densify_every > 0 && it > self.opacity_raise_from;
+        let every = if raising { self.opacity_raise_densify_every } else { self.densify_every };
+        it > self.densify_from && it <= self.densify_until && every > 0 && it % every == 0
     }
 
     /// Whether opacities are reset after iteration `it`.
