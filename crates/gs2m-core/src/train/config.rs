@@ -179,9 +179,10 @@ train_config! {
         /// the shading adapts before opacity can fall back (3DGS-DR's `opac_lr0_interval`).
         opacity_raise_hold: u32 = 200,
         /// While raises run (after `opacity_raise_from`), densify every this many iterations instead
-        /// of `densify_every` (0 = `densify_every`). 3DGS-DR densifies every 500 while propagating
-        /// against 100 otherwise: a raised, opaque Gaussian's large gradients would split it again
-        /// and again (at 128², raising every 50 grew the model 2.7×).
+        /// of `densify_every` (0 = `densify_every`; 3DGS-DR: 500 against 100). Measured at 128²:
+        /// 5× slower densification keeps the model at 62k Gaussians (159k) and the PSNR (25.6 dB
+        /// against 22.8), but the mirror sphere falls back behind its surface: the raise builds
+        /// the first surface from the Gaussians it densifies.
         opacity_raise_densify_every: u32 = 0,
         /// Multi-view trim every this many iterations (while densifying; 0 = never).
         trim_every: u32 = 1000,
