@@ -41,6 +41,8 @@ SIDE = 400
 #: (fp16 covariances, no 0.3 px² blur, its own alpha cut) and both silhouettes are of a blurry
 #: 30-iteration model; a wrong pose, axis or field of view gives < 0.5.
 IOU_BOUND = 0.7
+#: Iterations of the live run: long enough that a page loaded under load still sees it train.
+LIVE_ITERATIONS = 120
 #: A pixel belongs to the object where showing the Gaussians changes it by more than this (0–255).
 DIFF = 25
 
@@ -155,15 +157,15 @@ def test_reconstruct_viewer_shows_the_training_and_changes_nothing(workdir, brow
     runs = {}
     for name in ("viewer", "plain"):
         wd = tmp_path / name
-        shutil.copytree(workdir, wd)  # SfM is reused; 60 iterations is another training, so it re-runs
-        args = ["reconstruct", str(SAMPLE), "--workdir", str(wd), *FAST, "--iterations", "60", "--log-json",
+        shutil.copytree(workdir, wd)  # SfM is reused; another iteration count is another training, so it re-runs
+        args = ["reconstruct", str(SAMPLE), "--workdir", str(wd), *FAST, "--iterations", str(LIVE_ITERATIONS), "--log-json",
                 str(wd / "log.jsonl")]
         if name == "viewer":
             port = _free_port()
             with _gs2m(*args, "--viewer", str(port)) as proc:
                 page = _open(browser, port, proc)
                 while proc.poll() is None:
-                    m = re.search(r"iteration (\d+) / 60", page.inner_text("body"))
+                    m = re.search(rf"iteration (\d+) / {LIVE_ITERATIONS}", page.inner_text("body"))
                     if m and (not seen or seen[-1] != int(m[1])):
                         seen.append(int(m[1]))
                     time.sleep(0.2)
@@ -175,7 +177,9 @@ def test_reconstruct_viewer_shows_the_training_and_changes_nothing(workdir, brow
                   if e.get("event") == "progress" and e.get("stage") == "train"]
         runs[name] = (losses, json.loads((wd / "checkpoints" / "history.json").read_text()),
                       (wd / "splats.ply").read_bytes())
-    assert len(set(seen)) >= 3, f"the page's iteration counter did not move: {seen}"
+    # The page connects while the run trains (chromium's start varies with the machine's load):
+    # two values it showed are the counter moving.
+    assert len(set(seen)) >= 2, f"the page's iteration counter did not move: {seen}"
     assert runs["viewer"][0] and runs["viewer"] == runs["plain"]
 
 
