@@ -118,8 +118,16 @@ def _shot(page) -> np.ndarray:
 
 
 def _check(page, label: str, on: bool) -> None:
+    """Set a panel checkbox; a busy page (SwiftShader on loaded cores) may miss a click: retry."""
     box = page.get_by_role("checkbox", name=label, exact=True)
-    box.check(force=True) if on else box.uncheck(force=True)
+    for attempt in range(3):
+        try:
+            box.set_checked(on, force=True)
+            return
+        except playwright.Error:
+            if attempt == 2:
+                raise
+            time.sleep(1.0)
 
 
 def test_view_shows_the_gaussians_where_gs2m_renders_them(workdir, browser):
