@@ -14,8 +14,9 @@ full model) and each ``--variant``: the full model with TrainConfig fields chang
 run continues where it stopped and a finished run is only evaluated, so variants trained in
 separate commands can be tabled together.
 
-The objects are the connected components of ``gt_mesh.ply`` (the sphere is the roundest, the cube
-the most box-like); a Gaussian belongs to the object whose surface is nearest, within 2 % of the
+The objects are from the connected components of ``gt_mesh.ply`` (the sphere is the roundest closed
+one, the cube the most box-like, Suzanne the rest: her head and eyes); an object's Chamfer distance
+is over the mesh's faces nearest to it; a Gaussian belongs to the object whose surface is nearest, within 2 % of the
 scene's size, and an object's roughness (metallic) is the opacity-weighted median over its
 Gaussians. Depth errors are over the test views' pixels whose true point is on the object
 (signed > 0: the learned surface lies behind the true one, as where a mirror's reflections are
@@ -67,27 +68,37 @@ class Objects:
     radius: float
     trees: list[cKDTree]
 
+    def nearest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per point, the index of the object whose surface is nearest, and that distance."""
+        d = np.stack([tree.query(points)[0] for tree in self.trees], 1)
+        return d.argmin(1), d.min(1)
+
     def owners(self, points: np.ndarray) -> np.ndarray:
         """Per point, the index of the object whose surface is nearest (within the radius), else −1."""
-        d = np.stack([tree.query(points)[0] for tree in self.trees], 1)
-        return np.where(d.min(1) < self.radius, d.argmin(1), -1)
+        k, d = self.nearest(points)
+        return np.where(d < self.radius, k, -1)
 
 
-def objects(gt: trimesh.Trimesh) -> Objects:
-    """The scene's three objects: the roundest component is the sphere, the most box-like the cube."""
-    parts = sorted(gt.split(only_watertight=False), key=lambda m: -len(m.faces))[:3]
+def objects(gt: trimesh.Trimesh, floor: float | None = None) -> Objects:
+    """The scene's three objects: the roundest closed component is the sphere, the most box-like
+    closed one the cube, and every other component is Suzanne (her head and two eyes are three).
+    With ``floor``, each object is cut to z > floor (what stands on the ground: its hidden base)."""
+    closed = [m for m in gt.split(only_watertight=False) if m.is_watertight]
+    if len(closed) < 2:
+        raise ValueError(f"gt_mesh.ply: expected a closed sphere and a closed cube, found {len(closed)} closed parts")
 
-    def sphericity(m: trimesh.Trimesh) -> float:
-        r = np.linalg.norm(m.vertices - m.vertices.mean(0), axis=1)
-        return float(r.std() / r.mean())
+    def sphericity(m: trimesh.Trimesh) -> float:  # Wadell's: 1 for a ball, 0.81 for a cube
+        return float(np.pi ** (1 / 3) * (6 * m.volume) ** (2 / 3) / m.area)
 
-    def boxiness(m: trimesh.Trimesh) -> float:
-        return float(m.volume / m.bounding_box_oriented.volume) if m.is_watertight else abs(m.area / m.bounding_box_oriented.area)
-
-    sphere = min(parts, key=sphericity)
-    rest = [p for p in parts if p is not sphere]
-    cube = max(rest, key=boxiness)
-    meshes = {"sphere": sphere, "cube": cube, "suzanne": next(p for p in rest if p is not cube)}
+    sphere = max(closed, key=sphericity)
+    cube = max((m for m in closed if m is not sphere), key=lambda m: m.volume / m.bounding_box_oriented.volume)
+    rest = [m for m in gt.split(only_watertight=False) if not (np.array_equal(m.vertices, sphere.vertices)
+                                                               or np.array_equal(m.vertices, cube.vertices))]
+    meshes = {"sphere": sphere, "cube": cube, "suzanne": trimesh.util.concatenate(rest)}
+    if floor is not None:
+        meshes = {n: trimesh.Trimesh(*trimesh.intersections.slice_faces_plane(
+            m.vertices, m.faces, plane_normal=[0.0, 0.0, 1.0], plane_origin=[0.0, 0.0, floor])[:2], process=False)
+            for n, m in meshes.items()}
     trees = [cKDTree(trimesh.sample.sample_surface(m, 20_000, seed=0)[0]) for m in meshes.values()]
     return Objects(meshes, 0.02 * float(np.linalg.norm(gt.bounds[1] - gt.bounds[0])), trees)
 
@@ -123,17 +134,17 @@ def per_object_depth(trainer: gs2m.Trainer, test: gs2m.Dataset, scene: Path, dow
             for k, name in enumerate(objs.meshes) if (owner == k).any()}
 
 
-def cropped_chamfer(mesh: trimesh.Trimesh, reference: trimesh.Trimesh, samples: int = 20_000) -> float:
-    """Chamfer distance of ``mesh`` cropped to ``reference``'s box (padded by 10 % of its longest
-    side) to ``reference``: one object's error in a mesh of several (NaN when nothing is left)."""
-    lo, hi = reference.bounds
-    pad = 0.1 * (hi - lo).max()
-    inside = np.all((mesh.vertices > lo - pad) & (mesh.vertices < hi + pad), axis=1)
-    faces = mesh.faces[inside[mesh.faces].all(1)]
-    if len(faces) == 0:
-        return float("nan")
-    crop = trimesh.Trimesh(mesh.vertices, faces, process=False)
-    return float(gs2m.evaluate(crop, reference, samples=samples)["chamfer"])
+def object_chamfers(mesh: trimesh.Trimesh, objs: Objects, samples: int = 20_000) -> dict[str, float]:
+    """Per object, the Chamfer distance between its surface and the faces of ``mesh`` nearest to it
+    (of all the objects): one object's error in a mesh of several, where objects nearly touch (the
+    cube and Suzanne: 3 mm). NaN where no face is nearest to an object."""
+    owner, _ = objs.nearest(mesh.triangles_center)
+    out = {}
+    for k, (name, reference) in enumerate(objs.meshes.items()):
+        faces = mesh.faces[owner == k]
+        out[name] = (float(gs2m.evaluate(trimesh.Trimesh(mesh.vertices, faces, process=False), reference,
+                                         samples=samples)["chamfer"]) if len(faces) else float("nan"))
+    return out
 
 
 def per_object_chamfer(trainer: gs2m.Trainer, objs: Objects) -> dict[str, float]:
@@ -142,7 +153,7 @@ def per_object_chamfer(trainer: gs2m.Trainer, objs: Objects) -> dict[str, float]
     except gs2m.errors.InputError as err:  # too short a run to have a surface
         print(f"  no mesh: {err}")
         return {name: float("nan") for name in objs.meshes}
-    return {name: cropped_chamfer(mesh, m) for name, m in objs.meshes.items()}
+    return object_chamfers(mesh, objs)
 
 
 @dataclasses.dataclass

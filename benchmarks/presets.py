@@ -8,8 +8,10 @@ schedule), and at --points evenly spaced iterations the mesh is extracted and sc
   mesh into the ground truth's frame;
 - the mesh is cropped to the objects' box (`gt_mesh.ply`'s bounds with 5 % of its diagonal around
   it, the bottom raised 2 % above the ground the objects stand on, so the ground disk is left out),
-  and its Chamfer distance to `gt_mesh.ply` is given as a percentage of that diagonal (issue 18's
-  target: ≤ 1.5 %, with the train-view PSNR ≥ 24 dB).
+  the ground truth cut at the same height (the objects' bases on the ground are seen by no
+  camera), and their Chamfer distance is given as a percentage of that diagonal (issue 18's
+  target: ≤ 1.5 %, with the train-view PSNR ≥ 24 dB); per object (sphere, cube, Suzanne) over the
+  mesh's faces nearest to it.
 
 Wall time is SfM + training up to that iteration; the extraction's own time is printed beside it.
 
@@ -36,7 +38,7 @@ from gs2m.inputs import prepare_inputs
 from gs2m.memory import fit_memory
 from gs2m.options import PRESETS, resolve_options, train_config
 from gs2m.sfm import align_similarity
-from materials import cropped_chamfer, objects
+from materials import object_chamfers, objects
 from timing import commit
 
 HERE = Path(__file__).resolve().parent
@@ -45,7 +47,8 @@ SCENE = HERE.parent.parent / "shared" / "scenes" / "ground_checker_256"
 
 
 def objects_score(mesh: trimesh.Trimesh, cameras: list[gs2m.Camera], scene: Path) -> dict:
-    """Chamfer (and F1) of the mesh cropped to the objects' box, in % of the objects' diagonal."""
+    """Chamfer (and F1) of the mesh and of the ground truth, both cropped to the objects' box, in % of
+    the objects' diagonal; per object over the mesh's faces nearest to it."""
     truth = {Path(c["image"]).name: np.array(c["c2w_opencv"])[:3, 3]
              for c in json.loads((scene / "cameras.json").read_text())["cameras"] if c["split"] == "train"}
     src = np.array([c.center for c in cameras])
@@ -61,8 +64,11 @@ def objects_score(mesh: trimesh.Trimesh, cameras: list[gs2m.Camera], scene: Path
     if len(faces) == 0:
         return {"chamfer_pct": float("inf"), "f1": 0.0, "faces": 0}
     cropped = trimesh.Trimesh(verts, faces, process=False)
-    r = gs2m.evaluate(cropped, gt, samples=100_000)
-    each = {name: 100 * cropped_chamfer(cropped, part) / diag for name, part in objects(gt).meshes.items()}
+    # The truth is cut at the same height: the bases on the ground (the cube's bottom face, the
+    # sphere's contact cap) are seen by no camera, as DTU's protocol drops what is below its plane.
+    objs = objects(gt, floor=float(lo[2]))
+    r = gs2m.evaluate(cropped, trimesh.util.concatenate(list(objs.meshes.values())), samples=100_000)
+    each = {name: 100 * c / diag for name, c in object_chamfers(cropped, objs).items()}
     return {"chamfer_pct": 100 * r["chamfer"] / diag, "f1": r["f1"], "faces": len(faces), "objects_pct": each}
 
 

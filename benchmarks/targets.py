@@ -33,7 +33,7 @@ import trimesh
 import gs2m
 from gs2m.memory import peak_rss_mib
 from geometry import depth_error
-from materials import LAMBDA_REF, objects, per_object_depth, per_object_roughness, sphere_chamfer
+from materials import LAMBDA_REF, objects, per_object_chamfer, per_object_depth, per_object_materials
 from timing import checkpoint_for, commit, resumed_steps, same_scene_ms, scene_parser, stage_table, timed_training
 from train import psnr
 
@@ -67,9 +67,10 @@ def main() -> None:
         for k, (abs_e, e) in per_object_depth(trainer, test, a.scene, a.downscale, objs).items():
             row[f"depth_{k}"], row[f"depth_signed_{k}"] = abs_e, e
         if name != "RGB only":
-            row["sphere_chamfer"] = sphere_chamfer(trainer, objs.meshes["sphere"])
+            row["sphere_chamfer"] = per_object_chamfer(trainer, objs)["sphere"]
         if name == "full":
-            row.update({f"roughness_{k}": v for k, v in per_object_roughness(trainer, objs).items()})
+            row.update({f"roughness_{k}": v["roughness"] for k, v in per_object_materials(trainer, objs).items()
+                        if "roughness" in v})
         if name in SAME_SCENE:
             row["same_scene_ratio"] = same_scene_ms(trainer, train, cfg, a.adapter, **SAME_SCENE[name])[2]
             _, per_stage = resumed_steps(trainer, train, cfg, a.adapter, profile=True)

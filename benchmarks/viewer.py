@@ -4,7 +4,11 @@ connected (WebGL through SwiftShader: on a CPU-only machine the browser's drawin
 the training for the cores); ratios against the run without viewer, and the time spent inside the
 viewer's updates (read-back, conversion, sending); losses checked bit-identical.
 
-    python benchmarks/viewer.py WORKDIR [--iterations 200] [--repeats 2] [--adapter cpu]
+    python benchmarks/viewer.py WORKDIR [--iterations 200] [--repeats 2] [--adapter cpu] [--browser-cpus 1]
+
+``--browser-cpus`` stands in for a browser on another machine: chromium (and Playwright's driver)
+run on those CPUs only, and every mode's training on the others (lavapipe's threads capped to
+them), so the ratio holds what the viewer costs the training process, not the cores it shares.
 
 WORKDIR is a work directory of ``gs2m reconstruct examples/sample --preset fast`` (its SfM is reused,
 the training is the fast preset's schedule at 128 px). The modes alternate, ``--repeats`` times,
@@ -14,6 +18,7 @@ so that a change in the machine's load falls on all of them. Not a test.
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import socket
 import time
@@ -30,6 +35,12 @@ from timing import commit
 
 ROOT = Path(__file__).resolve().parents[1]
 MODES = ("no viewer", "viewer, no browser", "viewer + chromium")
+
+
+def _pin(cpus: set[int]) -> None:
+    """Every thread of this process onto ``cpus``; threads started later inherit it."""
+    for tid in os.listdir("/proc/self/task"):
+        os.sched_setaffinity(int(tid), cpus)
 
 
 def _run(data, config, adapter, live=None) -> tuple[float, float, list]:
@@ -55,7 +66,14 @@ def main() -> None:
     ap.add_argument("--iterations", type=int, default=200)
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--adapter", default=None)
+    ap.add_argument("--browser-cpus", type=lambda v: {int(c) for c in v.split(",")}, default=None,
+                    help="comma-separated CPUs for the browser alone (the training gets the rest)")
     args = ap.parse_args()
+    train_cpus = os.sched_getaffinity(0) - (args.browser_cpus or set())
+    if args.browser_cpus:
+        if not train_cpus:
+            ap.error("--browser-cpus leaves no CPU for the training")
+        os.environ["LP_NUM_THREADS"] = str(len(train_cpus))  # read when lavapipe's device starts
     from playwright.sync_api import sync_playwright
 
     inputs = reload_sfm(ROOT / "examples" / "sample", args.workdir, read_state(args.workdir)["inputs"], lambda _: None)
@@ -65,7 +83,8 @@ def main() -> None:
     info = gs2m.adapter_info(args.adapter)
     print(f"gs2m viewer benchmark — the sample, {len(data.cameras)} views at {data.cameras[0].width}x"
           f"{data.cameras[0].height}, {args.iterations} iterations (fast preset), adapter {info['name']} "
-          f"({info['backend']}), commit {commit()}")
+          f"({info['backend']}), commit {commit()}, training on CPUs {sorted(train_cpus)}, browser on "
+          f"{sorted(args.browser_cpus or train_cpus)}")
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
@@ -73,7 +92,10 @@ def main() -> None:
     seconds: dict[str, list[float]] = {m: [] for m in MODES}
     direct: dict[str, list[float]] = {m: [] for m in MODES}
     losses = {}
+    if args.browser_cpus:
+        _pin(args.browser_cpus)  # the driver and chromium, started now, inherit these CPUs
     with sync_playwright() as p:
+        _pin(train_cpus)
         browser = p.chromium.launch(executable_path=shutil.which("chromium"),
                                     args=["--use-angle=swiftshader", "--enable-unsafe-swiftshader",
                                           "--ignore-gpu-blocklist"])
