@@ -7,7 +7,7 @@ viewer's updates (read-back, conversion, sending); losses checked bit-identical.
     python benchmarks/viewer.py WORKDIR [--iterations 200] [--repeats 2] [--adapter cpu] [--browser-cpus 1]
 
 ``--browser-cpus`` stands in for a browser on another machine: chromium (and Playwright's driver)
-run on those CPUs only, and every mode's training on the others (lavapipe's threads capped to
+run on those CPUs only (every thread, SwiftShader's self-pinned workers included), and every mode's training on the others (lavapipe's threads capped to
 them), so the ratio holds what the viewer costs the training process, not the cores it shares.
 
 WORKDIR is a work directory of ``gs2m reconstruct examples/sample --preset fast`` (its SfM is reused,
@@ -37,10 +37,33 @@ ROOT = Path(__file__).resolve().parents[1]
 MODES = ("no viewer", "viewer, no browser", "viewer + chromium")
 
 
-def _pin(cpus: set[int]) -> None:
-    """Every thread of this process onto ``cpus``; threads started later inherit it."""
-    for tid in os.listdir("/proc/self/task"):
-        os.sched_setaffinity(int(tid), cpus)
+def _pin(cpus: set[int], pid: str = "self") -> None:
+    """Every thread of process ``pid`` onto ``cpus``; threads started later inherit it."""
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        try:
+            os.sched_setaffinity(int(tid), cpus)
+        except (ProcessLookupError, PermissionError):  # a thread that ended, or not ours to move
+            pass
+
+
+def _pin_descendants(cpus: set[int]) -> None:
+    """Every thread of every process below this one onto ``cpus``. Chromium's GPU process runs
+    SwiftShader, whose worker threads pin themselves one per core (and at nice −8), so the mask
+    they inherited does not hold them."""
+    parent = {}
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            status = Path(f"/proc/{pid}/status").read_text()
+        except OSError:
+            continue
+        parent[pid] = next(line.split()[1] for line in status.splitlines() if line.startswith("PPid:"))
+    ours, grew = {str(os.getpid())}, True
+    while grew:
+        new = {pid for pid, pp in parent.items() if pp in ours} - ours
+        ours |= new
+        grew = bool(new)
+    for pid in ours - {str(os.getpid())}:
+        _pin(cpus, pid)
 
 
 def _run(data, config, adapter, live=None) -> tuple[float, float, list]:
@@ -107,6 +130,9 @@ def main() -> None:
                     page.goto(f"http://127.0.0.1:{port}")
                     while not viewer.server.get_clients():
                         time.sleep(0.1)
+                    if args.browser_cpus:
+                        time.sleep(2)  # the page's WebGL context (SwiftShader's threads) comes up
+                        _pin_descendants(args.browser_cpus)
                 live = None if mode == MODES[0] else LiveView(viewer, config.iterations)
                 t, t_viewer, losses[mode] = _run(data, config, args.adapter, live)
                 seconds[mode].append(t)
