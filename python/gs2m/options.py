@@ -21,24 +21,31 @@ _FORMATS = ("auto", "images", "colmap", "nerf", "dtu")
 #: Fewest photos structure from motion is tried on (and the default of ``min_registered``).
 MIN_IMAGES = 3
 
+#: The schedule of every run shorter than ``_SHORT_RUN`` iterations (any preset), set after the
+#: schedule is scaled: short runs densify and trim less often and never reset opacities (a reset
+#: every few iterations undoes them).
+_SHORT_SCHEDULE: dict[str, Any] = {"densify_every": 25, "trim_every": 100, "opacity_reset_every": 0, "sh_up_every": 50}
+_SHORT_RUN = 3000
+
 #: Named presets: iterations, working resolution (long side), Gaussian cap, initial points,
 #: materials (``fast`` leaves the material stage out: a quick look at the geometry);
-#: ``train`` holds TrainConfig fields set after the schedule is scaled to ``iterations``: short runs
-#: densify and trim less often and never reset opacities (a reset every few iterations undoes them).
+#: ``train`` holds TrainConfig fields set after the schedule is scaled to ``iterations``.
 #: ``fast`` is sized for about 6 minutes on 2 CPU cores (benchmarks/presets.py on the sample: 128 px
 #: gave a better mesh per second than 256 px (24.7 against 21.4 dB after 500 and 400 iterations);
 #: a 40k-Gaussian cap takes 0.42 s per iteration against 0.74 s at 93k, for an objects' Chamfer of
-#: 2.33 % after 600 iterations against 2.15 % after 500).
+#: 2.33 % after 600 iterations against 2.15 % after 500). It raises the opacities every 27
+#: iterations while densifying (3DGS-DR's normal propagation, scaled from every 1000 of 30000): on
+#: the sample's mirror sphere the opaque first surface it builds hides what was fitted behind it,
+#: objects' Chamfer 2.08 → 1.86 % (sphere 3.37 → 2.67 %, cube 0.98 → 0.95 %, Suzanne 1.30 → 1.40 %)
+#: for 25.9 → 24.5 dB train-view PSNR.
 PRESETS: dict[str, dict[str, Any]] = {
     "fast": {"iterations": 800, "resolution": 128, "max_gaussians": 40_000, "init_points": 20_000, "materials": False,
-             "train": {"densify_every": 25, "trim_every": 100, "opacity_reset_every": 0, "sh_up_every": 50}},
+             "train": {**_SHORT_SCHEDULE, "opacity_raise_every": 27}},
     "default": {"iterations": 7_000, "resolution": 1600, "max_gaussians": 1_000_000, "init_points": 100_000,
                 "materials": True, "train": {}},
     "quality": {"iterations": 30_000, "resolution": 1600, "max_gaussians": 2_000_000, "init_points": 100_000,
                 "materials": True, "train": {}},
 }
-#: Runs shorter than this (any preset) get the short-run schedule of ``fast``.
-_SHORT_RUN = 3000
 #: Options that belong to one invocation, not to the reconstruction: not read from a config file.
 _PER_RUN = ("quiet", "verbose", "log_json", "resume", "viewer")
 
@@ -125,7 +132,7 @@ def train_config(opts: ReconstructOptions, cap: int) -> TrainConfig:
     preset = PRESETS[opts.preset]
     iterations = opts.iterations or preset["iterations"]
     base = TrainConfig(init_points=preset["init_points"]).scaled(iterations)
-    short = PRESETS["fast"]["train"] if iterations < _SHORT_RUN else {}
+    short = _SHORT_SCHEDULE if iterations < _SHORT_RUN else {}
     materials = {"materials": bool(preset_value(opts, "materials"))}
     if opts.lambda_ref is not None:
         materials["lambda_ref"] = opts.lambda_ref
