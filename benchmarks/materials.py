@@ -16,8 +16,8 @@ separate commands can be tabled together.
 
 The objects are from the connected components of ``gt_mesh.ply`` (the sphere is the roundest closed
 one, the cube the most box-like, Suzanne the rest: her head and eyes); an object's Chamfer distance
-is over the mesh's faces nearest to it; a Gaussian belongs to the object whose surface is nearest, within 2 % of the
-scene's size, and an object's roughness (metallic) is the opacity-weighted median over its
+is over the mesh's faces nearest to it; a Gaussian belongs to the object whose surface is nearest,
+within 2 % of the scene's size, and an object's roughness (metallic) is the opacity-weighted median over its
 Gaussians. Depth errors are over the test views' pixels whose true point is on the object
 (signed > 0: the learned surface lies behind the true one, as where a mirror's reflections are
 fitted by Gaussians inside it). The training PSNR is the PBR image's with materials, else the SH
@@ -83,7 +83,8 @@ def objects(gt: trimesh.Trimesh, floor: float | None = None) -> Objects:
     """The scene's three objects: the roundest closed component is the sphere, the most box-like
     closed one the cube, and every other component is Suzanne (her head and two eyes are three).
     With ``floor``, each object is cut to z > floor (what stands on the ground: its hidden base)."""
-    closed = [m for m in gt.split(only_watertight=False) if m.is_watertight]
+    parts = gt.split(only_watertight=False)
+    closed = [m for m in parts if m.is_watertight]
     if len(closed) < 2:
         raise ValueError(f"gt_mesh.ply: expected a closed sphere and a closed cube, found {len(closed)} closed parts")
 
@@ -92,8 +93,7 @@ def objects(gt: trimesh.Trimesh, floor: float | None = None) -> Objects:
 
     sphere = max(closed, key=sphericity)
     cube = max((m for m in closed if m is not sphere), key=lambda m: m.volume / m.bounding_box_oriented.volume)
-    rest = [m for m in gt.split(only_watertight=False) if not (np.array_equal(m.vertices, sphere.vertices)
-                                                               or np.array_equal(m.vertices, cube.vertices))]
+    rest = [m for m in parts if m is not sphere and m is not cube]
     meshes = {"sphere": sphere, "cube": cube, "suzanne": trimesh.util.concatenate(rest)}
     if floor is not None:
         meshes = {n: trimesh.Trimesh(*trimesh.intersections.slice_faces_plane(

@@ -7,8 +7,9 @@ viewer's updates (read-back, conversion, sending); losses checked bit-identical.
     python benchmarks/viewer.py WORKDIR [--iterations 200] [--repeats 2] [--adapter cpu] [--browser-cpus 1]
 
 ``--browser-cpus`` stands in for a browser on another machine: chromium (and Playwright's driver)
-run on those CPUs only (every thread, SwiftShader's self-pinned workers included), and every mode's training on the others (lavapipe's threads capped to
-them), so the ratio holds what the viewer costs the training process, not the cores it shares.
+run on those CPUs only (every thread, SwiftShader's self-pinned workers included), and every mode's
+training on the others (lavapipe's threads capped to them), so the ratio holds what the viewer
+costs the training process, not the cores it shares.
 
 WORKDIR is a work directory of ``gs2m reconstruct examples/sample --preset fast`` (its SfM is reused,
 the training is the fast preset's schedule at 128 px). The modes alternate, ``--repeats`` times,
