@@ -27,6 +27,7 @@ colour's. Not a test.
 from __future__ import annotations
 
 import dataclasses
+import json
 import tempfile
 from pathlib import Path
 
@@ -104,7 +105,8 @@ def objects(gt: trimesh.Trimesh, floor: float | None = None) -> Objects:
 
 
 def per_object_materials(trainer: gs2m.Trainer, objs: Objects) -> dict[str, dict[str, float]]:
-    """Per object, the opacity-weighted median of each material channel the splats carry."""
+    """Per object, the opacity-weighted median of the roughness and of the metallic the shading
+    uses: the learned one with ``learn_metallic``, else GS-2M's 1 − roughness."""
     with tempfile.TemporaryDirectory() as tmp:
         trainer.export_splats(Path(tmp) / "s.ply")
         s = read_splats(Path(tmp) / "s.ply")
@@ -112,10 +114,9 @@ def per_object_materials(trainer: gs2m.Trainer, objs: Objects) -> dict[str, dict
     opacity = 1 / (1 + np.exp(-s["opacity"]))
     owner = objs.owners(xyz)
     out: dict[str, dict[str, float]] = {name: {} for name in objs.meshes}
-    for channel in ("roughness", "metallic"):
-        if channel not in s:
-            continue
-        value = 1 / (1 + np.exp(-s[channel]))
+    rough = 1 / (1 + np.exp(-s["roughness"]))
+    metal = 1 / (1 + np.exp(-s["metallic"])) if trainer.config.learn_metallic else 1 - rough
+    for channel, value in (("roughness", rough), ("metallic", metal)):
         for k, name in enumerate(objs.meshes):
             sel = (owner == k) & (opacity > 0.2)
             if sel.any():
@@ -175,16 +176,17 @@ class Row:
         return lines
 
 
-def targets(name: str, row: Row, rows: dict[str, Row]) -> list[str]:
-    """Issue 19's targets for a materials variant, against the method's rows where they ran."""
+def targets(name: str, row: Row, rows: dict[str, Row], truth: dict[str, dict[str, float]]) -> list[str]:
+    """Issue 19's targets for a materials variant, against the method's rows where they ran; the
+    roughness order is the scene's (``truth``)."""
     d, c = row.depth, row.chamfer
     out = [f"{name}: sphere |e| {d['sphere'][0]:.4f} ≤ 2× cube's {d['cube'][0]:.4f}: {d['sphere'][0] <= 2 * d['cube'][0]}",
            f"{name}: sphere Chamfer {c['sphere']:.4f} ≤ 1.5× cube's {c['cube']:.4f}: {c['sphere'] <= 1.5 * c['cube']}"]
     rough = {k: v.get("roughness", float("nan")) for k, v in row.materials.items()}
-    if len(rough) == 3:
-        order = rough["sphere"] < rough["suzanne"] < rough["cube"]
-        out.append(f"{name}: roughness sphere {rough['sphere']:.3f} < Suzanne {rough['suzanne']:.3f} "
-                   f"< cube {rough['cube']:.3f}: {order}")
+    if len(rough) == 3 and len(truth) == 3:
+        order = sorted(truth, key=lambda k: truth[k]["roughness"])
+        ok = all(rough[a] < rough[b] for a, b in zip(order, order[1:]))
+        out.append(f"{name}: roughness " + " < ".join(f"{k} {rough[k]:.3f}" for k in order) + f" (the truth's order): {ok}")
     if "w/o BRDF" in rows:
         base = rows["w/o BRDF"]
         out.append(f"{name}: sphere Chamfer {c['sphere']:.4f} ≥ 30 % below w/o BRDF's {base.chamfer['sphere']:.4f}: "
@@ -198,6 +200,27 @@ def targets(name: str, row: Row, rows: dict[str, Row]) -> list[str]:
                  if new > 1.1 * old]
         out.append(f"{name}: matte objects within 10 % of the full model's: {not worse}"
                    + (f" (worse: {', '.join(worse)})" if worse else ""))
+    return out
+
+
+def true_materials(scene: Path) -> dict[str, dict[str, float]]:
+    """The rendered scene's roughness and metallic per object (``scene.json``), by object kind."""
+    path = scene / "scene.json"
+    found = json.loads(path.read_text()).get("objects", {}) if path.exists() else {}
+    return {kind: {k: v for k, v in mat.items() if k in ("roughness", "metallic")}
+            for name, mat in found.items() for kind in ("sphere", "cube", "suzanne") if kind in name}
+
+
+def metallic_targets(name: str, row: Row, truth: dict[str, dict[str, float]]) -> list[str]:
+    """Issue 19's learned-metallic targets where the truth has a metal and a dielectric: metallic
+    > 0.7 on each metal, < 0.3 on each dielectric."""
+    out = []
+    for obj, mat in truth.items():
+        got = row.materials.get(obj, {}).get("metallic", float("nan"))
+        metal = mat.get("metallic", 0.0) >= 0.5
+        ok = got > 0.7 if metal else got < 0.3
+        out.append(f"{name}: {obj} metallic {got:.3f} {'> 0.7' if metal else '< 0.3'} "
+                   f"(truth {mat.get('metallic', 0.0):.1f}, roughness {mat.get('roughness', float('nan')):.2f}): {ok}")
     return out
 
 
@@ -239,9 +262,10 @@ def main() -> None:
     if "full" in rows and "w/o BRDF" in rows:
         print(f"iteration time full / w/o BRDF: {rows['full'].ms / rows['w/o BRDF'].ms:.2f}× (target ≤ 1.6×)")
     print("targets (issue 19):")
+    truth = true_materials(a.scene)
     for name, row in rows.items():
         if name in ("full",) or name not in VARIANTS:
-            print("\n".join("  " + line for line in targets(name, row, rows)))
+            print("\n".join("  " + line for line in targets(name, row, rows, truth) + metallic_targets(name, row, truth)))
 
 
 if __name__ == "__main__":

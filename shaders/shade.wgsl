@@ -1,17 +1,21 @@
 // shade.wgsl — deferred split-sum Cook–Torrance shading of the G-buffer (method §4.1–4.2), its
 // backward, and the ordered reduction of the texel gradients (composed after common.wgsl and
 // cube.wgsl by gpu/shaders.rs; NUM_FEATURES ≥ 4 from the composer: albedo = features 0..3,
-// roughness = feature 3). Mirrored by shading::shade (Rust) and reference::shading (f64).
+// roughness = feature 3, a learned metallic = feature 4 where `metallic` says so). Mirrored by
+// shading::shade (Rust) and reference::shading (f64).
 //
 // Per pixel (G-buffer view: colour 0..3, camera normal 3..6, distance 6, features 7.., alpha 7+F):
 //   n = Rᵀ·normalize(N_cam), v = −normalize(Rᵀ·((x + 0.5 − cx)/fx, (y + 0.5 − cy)/fy, 1)),
 //   NoV = clamp(n·v, 1e-4, 1), refl = 2·max(n·v, 0)·n − v, a = clamp(A, 0, 1),
-//   r = 0.04 + 0.96·clamp(R, 0, 1), m = clamp(1 − R, 0, 1)·alpha, F0 = 0.04(1 − m) + a·m,
-//   diffuse = Irr(n)·a, specular = Pref(refl, mip(r))·(F0·LUT_A + LUT_B), pbr = clamp(Σ, 0, 1).
+//   r = 0.04 + 0.96·clamp(R, 0, 1), F0 = 0.04(1 − m) + a·m, specular = Pref(refl, mip(r))·(F0·LUT_A + LUT_B),
+//   GS-2M's rule: m = clamp(1 − R, 0, 1)·alpha, diffuse = Irr(n)·a (no (1 − m) factor, as the reference);
+//   a learned metallic M (blended like the albedo): m = clamp(M, 0, 1), diffuse = (1 − m)·Irr(n)·a, the
+//   metallic-roughness model glTF's textures mean; pbr = clamp(diffuse + specular, 0, 1).
 // Background (alpha ≤ 1e-4 or |N|² ≤ 1e-12): pbr = background, diffuse = specular = 0.
 // Backward: gradients reach the albedo and the maps; the normal and the roughness (through the mip
-// level, the LUT row and the metallic) only where `grads` asks — the method detaches both (§4.1);
-// alpha is always detached. Each pixel emits 12 (texel key, contribution) entries — 4 bilinear
+// level, the LUT row and the rule's metallic) only where `grads` asks — the method detaches both
+// (§4.1); a learned metallic always gets its gradient (L_pbr is what teaches it); alpha is always
+// detached. Each pixel emits 12 (texel key, contribution) entries — 4 bilinear
 // taps of the irradiance map, 2 × 4 trilinear taps of the specular levels — which are sorted by key
 // (stable radix sort, pixel order kept) and summed run by run in `shade_gather`: deterministic.
 
@@ -31,7 +35,8 @@ struct ShadeParams {
     background: vec4<f32>,
     num_entries: u32,
     grads: u32,                       // bit 0: the normal's gradient, bit 1: the roughness's
-    _p1: u32, _p2: u32,
+    metallic: u32,                    // 1: feature 4 is a learned metallic; 0: the rule 1 − R
+    _p1: u32,
 }
 
 const GRAD_NORMAL: u32 = 1u;
@@ -60,6 +65,7 @@ struct Shaded {
     m: f32,
     alpha: f32,
     raw_r: f32,        // roughness feature before the clamp
+    raw_m: f32,        // learned metallic feature before the clamp (0 under the rule)
     r: f32,            // perceptual roughness 0.04 + 0.96·clamp(R, 0, 1)
     n: vec3<f32>,
     n_len: f32,        // |Rᵀ·N_cam| before the normalisation
@@ -141,6 +147,11 @@ fn mip_level_grad(r: f32, num_levels: u32) -> f32 {
     return select(0.0, 2.0, r <= 1.0);
 }
 
+// The diffuse weight: 1 under GS-2M's rule, 1 − m with a learned metallic.
+fn kd(s: Shaded) -> f32 {
+    return select(1.0, 1.0 - s.m, sp.metallic != 0u);
+}
+
 fn shade_pixel(p: u32) -> Shaded {
     var s: Shaded;
     let b = p * sp.gb.stride + sp.gb.offset;
@@ -160,7 +171,12 @@ fn shade_pixel(p: u32) -> Shaded {
     s.a = clamp(s.raw_a, vec3<f32>(0.0), vec3<f32>(1.0));
     s.raw_r = gb(b, 10u);
     s.r = 0.04 + 0.96 * clamp(s.raw_r, 0.0, 1.0);
-    s.m = clamp(1.0 - s.raw_r, 0.0, 1.0) * s.alpha;
+    if sp.metallic != 0u {
+        s.raw_m = gb(b, 11u);
+        s.m = clamp(s.raw_m, 0.0, 1.0);
+    } else {
+        s.m = clamp(1.0 - s.raw_r, 0.0, 1.0) * s.alpha;
+    }
     s.irr = sample_level(ep.diffuse_offset, ep.lv[ep.num_levels - 1u].x, s.n);
     let mip = mip_level(s.r, ep.num_levels);
     let top = max(ep.num_levels, 2u) - 2u;
@@ -174,7 +190,7 @@ fn shade_pixel(p: u32) -> Shaded {
     }
     s.lut = lut_sample(clamp(s.nv, 1e-4, 1.0), s.r);
     let f0 = 0.04 * (1.0 - s.m) + s.a * s.m;
-    s.diff = s.irr * s.a;
+    s.diff = s.irr * s.a * kd(s);
     s.spec = s.pref * (f0 * s.lut.ab.x + s.lut.ab.y);
     return s;
 }
@@ -224,15 +240,15 @@ fn shade_backward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_wo
     let rgb = s.diff + s.spec;
     let inside = (rgb >= vec3<f32>(0.0)) & (rgb <= vec3<f32>(1.0));
     let g = select(vec3<f32>(0.0), vec3<f32>(v_pbr[vb], v_pbr[vb + 1u], v_pbr[vb + 2u]), inside);
-    // Albedo: through diffuse = Irr·a and F0 = 0.04(1 − m) + a·m; the clamp passes [0, 1].
+    // Albedo: through diffuse = kd·Irr·a and F0 = 0.04(1 − m) + a·m; the clamp passes [0, 1].
     let a_in = (s.raw_a >= vec3<f32>(0.0)) & (s.raw_a <= vec3<f32>(1.0));
-    let da = select(vec3<f32>(0.0), g * (s.irr + s.pref * (s.lut.ab.x * s.m)), a_in);
+    let da = select(vec3<f32>(0.0), g * (s.irr * kd(s) + s.pref * (s.lut.ab.x * s.m)), a_in);
     let gbo = p * sp.vg.stride + sp.vg.offset + GEOM_CHANNELS;
     v_gbuffer[gbo] += da.x;
     v_gbuffer[gbo + 1u] += da.y;
     v_gbuffer[gbo + 2u] += da.z;
     // The maps: dL/dIrr = g·a, dL/dPref = g·(F0·A + B), spread over the lookup taps.
-    let d_irr = g * s.a;
+    let d_irr = g * s.a * kd(s);
     let f0 = 0.04 * (1.0 - s.m) + s.a * s.m;
     let d_pref = g * (f0 * s.lut.ab.x + s.lut.ab.y);
     let d_ab = vec2<f32>(dot(g, s.pref * f0), dot(g, s.pref));
@@ -256,16 +272,21 @@ fn shade_backward(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_wo
             emit(e0 + 8u + j, KEY_NONE, vec3<f32>(0.0));
         }
     }
+    // dL/dm: m mixes F0 = 0.04(1 − m) + a·m (and a learned one weighs the diffuse by 1 − m).
+    let d_m = dot(g, s.pref * (s.a - 0.04)) * s.lut.ab.x;
+    if sp.metallic != 0u && s.raw_m >= 0.0 && s.raw_m <= 1.0 {
+        v_gbuffer[gbo + 4u] += d_m - dot(g, s.irr * s.a);
+    }
     if (sp.grads & GRAD_ROUGHNESS) != 0u && s.raw_r >= 0.0 && s.raw_r <= 1.0 {
-        // r = 0.04 + 0.96·R picks the mip blend and the LUT row; m = (1 − R)·alpha mixes F0.
+        // r = 0.04 + 0.96·R picks the mip blend and the LUT row; under the rule m = (1 − R)·alpha.
         var d_r = dot(d_ab, s.lut.d_r);
         if ep.num_levels >= 2u {
             let hi = ep.lv[s.l0 + 1u];
             let d_fl = dot(d_pref, sample_level(hi.y, hi.x, s.refl) - sample_level(lo.y, lo.x, s.refl));
             d_r += d_fl * mip_level_grad(s.r, ep.num_levels);
         }
-        let d_m = dot(g, s.pref * (s.a - 0.04)) * s.lut.ab.x;
-        v_gbuffer[gbo + 3u] += 0.96 * d_r - s.alpha * d_m;
+        let d_rule = select(s.alpha * d_m, 0.0, sp.metallic != 0u);
+        v_gbuffer[gbo + 3u] += 0.96 * d_r - d_rule;
     }
     if (sp.grads & GRAD_NORMAL) != 0u {
         // n reaches the irradiance lookup, refl = 2·max(n·v, 0)·n − v and the LUT column n·v.

@@ -10,6 +10,7 @@
 //      w = 0.5·tanh(8·((1 − R) − 0.5)) + 0.5 from the detached roughness R → terms[0].
 //  brdf_tv (§2.7): (R(q) − R(p))²·ε on the roughness → terms[0] and Σ_c |A(q) − A(p)|·ε on the
 //      albedo → terms[1]; gradients weighted by w_a (λ_sm) and w_b (the albedo weight, 0.01).
+//      With a learned metallic (feature 4, `metallic` = 1): (M(q) − M(p))²·ε → terms[2], weight w_c.
 
 const SM_WG: u32 = REDUCE_WG;
 
@@ -19,19 +20,22 @@ struct SmParams {
     gb: MapView,
     img: MapView,
     vg: MapView,
-    num_partials: u32, _p0: u32,
+    num_partials: u32,
+    metallic: u32,              // 1: feature 4 is a learned metallic (brdf_tv smooths it too)
     inv_y: f32,                 // 1 / ((H − 1)·W), 0 when H = 1
     inv_x: f32,                 // 1 / (H·(W − 1)), 0 when W = 1
     w_a: f32,
     w_b: f32,
+    w_c: f32,
+    _p0: u32, _p1: u32, _p2: u32,
 }
 
 @group(0) @binding(0) var<storage, read> smp: SmParams;
 @group(0) @binding(1) var<storage, read> sm_gbuffer: array<f32>;
 @group(0) @binding(2) var<storage, read> sm_image: array<f32>;
 @group(0) @binding(3) var<storage, read_write> v_gbuffer: array<f32>;
-@group(0) @binding(4) var<storage, read_write> sm_partials: array<vec2<f32>>;
-@group(0) @binding(5) var<storage, read> sm_partials_in: array<vec2<f32>>;
+@group(0) @binding(4) var<storage, read_write> sm_partials: array<vec4<f32>>;
+@group(0) @binding(5) var<storage, read> sm_partials_in: array<vec4<f32>>;
 @group(0) @binding(6) var<storage, read_write> sm_terms: array<f32>;
 
 fn chan(p: u32, c: u32) -> f32 { return sm_gbuffer[p * smp.gb.stride + smp.gb.offset + c]; }
@@ -59,6 +63,11 @@ fn albedo(p: u32) -> vec3<f32> {
     return vec3<f32>(chan(p, GEOM_CHANNELS), chan(p, GEOM_CHANNELS + 1u), chan(p, GEOM_CHANNELS + 2u));
 }
 
+// The learned metallic (0 without one: its TV is then 0).
+fn metallic(p: u32) -> f32 {
+    return select(0.0, chan(p, GEOM_CHANNELS + 4u), smp.metallic != 0u);
+}
+
 // The up to four neighbours of p: (q, scale, p is the pair's first pixel).
 struct Pair { q: u32, scale: f32, first: bool, ok: bool }
 
@@ -81,7 +90,7 @@ fn normal_tv(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invoc
     let group = linear_index(wid, nwg, 1u);
     if group >= smp.num_partials { return; }
     let p = linear_index(gid, nwg, SM_WG);
-    var sums = vec2<f32>(0.0);
+    var sums = vec4<f32>(0.0);
     if p < smp.cam.width * smp.cam.height {
         let np = world_normal(p);
         let wp = rough_weight(p);
@@ -106,7 +115,7 @@ fn normal_tv(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invoc
         v_gbuffer[o + 1u] += gc.y;
         v_gbuffer[o + 2u] += gc.z;
     }
-    let total = workgroup_sum2(lid, sums);
+    let total = workgroup_sum(lid, sums);
     if lid == 0u {
         sm_partials[group] = total;
     }
@@ -118,10 +127,12 @@ fn brdf_tv(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invocat
     let group = linear_index(wid, nwg, 1u);
     if group >= smp.num_partials { return; }
     let p = linear_index(gid, nwg, SM_WG);
-    var sums = vec2<f32>(0.0);
+    var sums = vec4<f32>(0.0);
     if p < smp.cam.width * smp.cam.height {
         let rp = chan(p, GEOM_CHANNELS + 3u);
         let ap = albedo(p);
+        let mp = metallic(p);
+        var gm = 0.0;
         var gr = 0.0;
         var ga = vec3<f32>(0.0);
         for (var k = 0u; k < 4u; k++) {
@@ -130,15 +141,19 @@ fn brdf_tv(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invocat
             let e = edge(p, pr.q) * pr.scale;
             let rq = chan(pr.q, GEOM_CHANNELS + 3u);
             let aq = albedo(pr.q);
+            let mq = metallic(pr.q);
             if pr.first {
                 let d = rq - rp;
                 let da = aq - ap;
-                sums += vec2<f32>(e * d * d, e * (abs(da.x) + abs(da.y) + abs(da.z)) / 3.0);
+                let dm = mq - mp;
+                sums += vec4<f32>(e * d * d, e * (abs(da.x) + abs(da.y) + abs(da.z)) / 3.0, e * dm * dm, 0.0);
                 gr -= 2.0 * e * d;
                 ga -= e / 3.0 * sign(da);
+                gm -= 2.0 * e * dm;
             } else {
                 gr += 2.0 * e * (rp - rq);
                 ga += e / 3.0 * sign(ap - aq);
+                gm += 2.0 * e * (mp - mq);
             }
         }
         let o = p * smp.vg.stride + smp.vg.offset + GEOM_CHANNELS;
@@ -146,8 +161,11 @@ fn brdf_tv(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invocat
         v_gbuffer[o + 1u] += smp.w_b * ga.y;
         v_gbuffer[o + 2u] += smp.w_b * ga.z;
         v_gbuffer[o + 3u] += smp.w_a * gr;
+        if smp.metallic != 0u {
+            v_gbuffer[o + 4u] += smp.w_c * gm;
+        }
     }
-    let total = workgroup_sum2(lid, sums);
+    let total = workgroup_sum(lid, sums);
     if lid == 0u {
         sm_partials[group] = total;
     }
@@ -155,13 +173,14 @@ fn brdf_tv(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invocat
 
 @compute @workgroup_size(256)
 fn sm_reduce(@builtin(local_invocation_index) lid: u32) {
-    var s = vec2<f32>(0.0);
+    var s = vec4<f32>(0.0);
     for (var i = lid; i < smp.num_partials; i += SM_WG) {
         s += sm_partials_in[i];
     }
-    let total = workgroup_sum2(lid, s);
+    let total = workgroup_sum(lid, s);
     if lid == 0u {
         sm_terms[0] = total.x;
         sm_terms[1] = total.y;
+        sm_terms[2] = total.z;
     }
 }

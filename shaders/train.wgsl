@@ -2,9 +2,9 @@
 // densification statistics, and target compositing. One invocation per Gaussian (or pixel).
 //
 // Raw parameters (what Adam updates): means, quats, log_scales, logits (opacity), sh_dc [N, 3],
-// sh_rest [N, REST, 3], albedo [N, 3], roughness [N]. The renderer reads linear scales, opacities
-// in [0, 1], colors [N, K, 3] with K = REST + 1 (DC first) and features [N, 4] = sigmoid(albedo),
-// sigmoid(roughness).
+// sh_rest [N, REST, 3], albedo [N, 3], roughness [N], metallic [N]. The renderer reads linear
+// scales, opacities in [0, 1], colors [N, K, 3] with K = REST + 1 (DC first) and features [N, F] =
+// sigmoid(albedo), sigmoid(roughness) and, with F = 5 (a learned metallic), sigmoid(metallic).
 
 struct TrainParams {
     num_gaussians: u32,
@@ -13,6 +13,8 @@ struct TrainParams {
     height: u32,
     background: vec3<f32>,
     num_pixels: u32,
+    num_features: u32,    // F of the material features: 4, or 5 with a learned metallic
+    _p0: u32, _p1: u32, _p2: u32,
 }
 
 @group(0) @binding(0) var<storage, read> tp: TrainParams;
@@ -46,11 +48,13 @@ struct TrainParams {
 
 @group(0) @binding(24) var<storage, read> albedo: array<f32>;          // [N, 3] logits
 @group(0) @binding(25) var<storage, read> roughness: array<f32>;       // [N] logits
-@group(0) @binding(26) var<storage, read_write> features: array<f32>;  // [N, 4]
-@group(0) @binding(27) var<storage, read> v_features: array<f32>;      // [N, 4] from the rasterizer
+@group(0) @binding(26) var<storage, read_write> features: array<f32>;  // [N, F]
+@group(0) @binding(27) var<storage, read> v_features: array<f32>;      // [N, F] from the rasterizer
 @group(0) @binding(28) var<storage, read> features_in: array<f32>;     // = features
 @group(0) @binding(29) var<storage, read_write> g_albedo: array<f32>;
 @group(0) @binding(30) var<storage, read_write> g_roughness: array<f32>;
+@group(0) @binding(31) var<storage, read> metallic: array<f32>;        // [N] logits
+@group(0) @binding(32) var<storage, read_write> g_metallic: array<f32>;
 
 fn sigmoid(x: f32) -> f32 {
     return 1.0 / (1.0 + exp(-x));
@@ -81,10 +85,14 @@ fn activate_materials(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(nu
     if i >= tp.num_gaussians {
         return;
     }
+    let f = tp.num_features;
     for (var c = 0u; c < 3u; c++) {
-        features[4u * i + c] = sigmoid(albedo[3u * i + c]);
+        features[f * i + c] = sigmoid(albedo[3u * i + c]);
     }
-    features[4u * i + 3u] = sigmoid(roughness[i]);
+    features[f * i + 3u] = sigmoid(roughness[i]);
+    if f > 4u {
+        features[f * i + 4u] = sigmoid(metallic[i]);
+    }
 }
 
 // Chains the renderer's gradients through the activations: d/dlog s = s·d/ds, d/dlogit = o(1−o)·d/do.
@@ -123,20 +131,23 @@ fn split_color_grads(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num
     }
 }
 
-// d/dlogit = f(1 − f)·d/df for the four material features.
+// d/dlogit = f(1 − f)·d/df for the F material features.
 @compute @workgroup_size(128)
 fn split_material_grads(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let i = linear_index(gid, nwg, 128u);
     if i >= tp.num_gaussians {
         return;
     }
-    for (var c = 0u; c < 4u; c++) {
-        let f = features_in[4u * i + c];
-        let g = v_features[4u * i + c] * f * (1.0 - f);
+    let nf = tp.num_features;
+    for (var c = 0u; c < nf; c++) {
+        let f = features_in[nf * i + c];
+        let g = v_features[nf * i + c] * f * (1.0 - f);
         if c < 3u {
             g_albedo[3u * i + c] += g;
-        } else {
+        } else if c == 3u {
             g_roughness[i] += g;
+        } else {
+            g_metallic[i] += g;
         }
     }
 }

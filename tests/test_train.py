@@ -100,7 +100,7 @@ def test_exported_splats_use_the_inria_layout(dataset, tmp_path):
     assert names[:9] == ["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2"]
     assert names[9:54] == [f"f_rest_{i}" for i in range(45)]
     assert names[54:62] == ["opacity", "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3"]
-    assert names[62:] == ["albedo_0", "albedo_1", "albedo_2", "roughness"]
+    assert names[62:] == ["albedo_0", "albedo_1", "albedo_2", "roughness", "metallic"]
     assert f"element vertex {trainer.num_gaussians}" in header
     assert not list(tmp_path.glob(".*tmp*"))
 
@@ -122,6 +122,12 @@ def test_unknown_config_field_is_rejected(dataset):
 
     with pytest.raises(ValueError, match="not_a_field"):
         _core.Trainer(_views(dataset), None, None, {"not_a_field": 1}, ncc_scale=dataset.ncc_scale)
+
+
+def test_a_learned_metallic_needs_the_material_stage(dataset):
+    cfg = dataclasses.replace(_config(10), learn_metallic=True, materials=False)
+    with pytest.raises(gs2m.InputError, match="learn_metallic.*material stage"):
+        gs2m.Trainer(dataset, cfg)
 
 
 def test_ncc_images_of_the_wrong_size_are_an_input_error(dataset):

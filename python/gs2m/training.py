@@ -95,8 +95,13 @@ class TrainConfig:
     lambda_normal_tv: float = _DEFAULTS["lambda_normal_tv"]
     lambda_smooth: float = _DEFAULTS["lambda_smooth"]
     lambda_albedo_tv: float = _DEFAULTS["lambda_albedo_tv"]
+    # A learned per-Gaussian metallic (the paper's future work) instead of GS-2M's 1 − roughness,
+    # taught by L_pbr and smoothed by its own TV²; needs ``materials``.
+    learn_metallic: bool = _DEFAULTS["learn_metallic"]
+    lambda_metallic_tv: float = _DEFAULTS["lambda_metallic_tv"]
     lr_albedo: float = _DEFAULTS["lr_albedo"]
     lr_roughness: float = _DEFAULTS["lr_roughness"]
+    lr_metallic: float = _DEFAULTS["lr_metallic"]
     lr_envmap: float = _DEFAULTS["lr_envmap"]
     envmap_resolution: int = _DEFAULTS["envmap_resolution"]  # face size 16·2^k; the paper: 512 (GPU)
 

@@ -294,62 +294,78 @@ fn roughness_loss_matches_reference_and_is_deterministic() {
 
 #[test]
 fn smoothness_matches_reference_and_finite_differences() {
+    smoothness_case(F, false);
+    smoothness_case(F + 1, true);
+}
+
+/// The TVs of a G-buffer with `f` features, the last one a learned metallic where `metallic`.
+fn smoothness_case(f: usize, metallic: bool) {
     let ctx = common::gpu();
     let (w, h) = (29usize, 19usize);
     let n = w * h;
     let (rc, rg) = cameras([1.0, -0.5, 2.0], [0.0, 0.0, 0.0], w, h);
     let mut rng = SplitMix64::new(4);
-    let stride = STRIDE + 2;
+    let stride = 7 + f + 5;
     let gbv: Vec<f32> = (0..n * stride).map(|_| rng.uniform(-1.0, 1.0) as f32).collect();
     let img: Vec<f32> = (0..3 * n).map(|_| rng.next_f64() as f32).collect();
-    let vs = 7 + F + 2;
+    let vs = 7 + f + 2;
     let v_init: Vec<f32> = (0..vs * n).map(|_| rng.uniform(-1.0, 1.0) as f32).collect();
     let gb = ctx.buffer_from("gb", &gbv).unwrap();
     let im = ctx.buffer_from("img", &img).unwrap();
     let vg = ctx.buffer_from("vg", &v_init).unwrap();
-    let t1 = ctx.buffer_zeroed::<f32>("t1", 2).unwrap();
-    let t2 = ctx.buffer_zeroed::<f32>("t2", 2).unwrap();
+    let terms = smoothness::SM_TERMS as usize;
+    let t1 = ctx.buffer_zeroed::<f32>("t1", terms).unwrap();
+    let t2 = ctx.buffer_zeroed::<f32>("t2", terms).unwrap();
+    let lambda_m = metallic.then_some(0.3);
     let view = ImageView { buffer: &gb, stride: stride as u32, offset: 1 };
     let iv = ImageView { buffer: &im, stride: 3, offset: 0 };
     let vv = ImageView { buffer: &vg, stride: vs as u32, offset: 0 };
     let mut enc = ctx.device.create_command_encoder(&Default::default());
-    smoothness::normal_tv(&ctx, &mut enc, view, iv, &rg, F as u32, 0.1, vv, &t1).unwrap();
-    smoothness::brdf_smoothness(&ctx, &mut enc, view, iv, &rg, F as u32, 0.5, 0.01, vv, &t2).unwrap();
+    smoothness::normal_tv(&ctx, &mut enc, view, iv, &rg, f as u32, 0.1, vv, &t1).unwrap();
+    smoothness::brdf_smoothness(&ctx, &mut enc, view, iv, &rg, f as u32, 0.5, 0.01, lambda_m, vv, &t2).unwrap();
     ctx.queue.submit([enc.finish()]);
-    let t1: Vec<f32> = ctx.read(&t1, 2).unwrap();
-    let t2: Vec<f32> = ctx.read(&t2, 2).unwrap();
+    let t1: Vec<f32> = ctx.read(&t1, terms).unwrap();
+    let t2: Vec<f32> = ctx.read(&t2, terms).unwrap();
     let got: Vec<f64> =
         ctx.read::<f32>(&vg, vs * n).unwrap().iter().zip(&v_init).map(|(a, b)| f64::from(*a) - f64::from(*b)).collect();
     let (gbd, imd) = (f64s(&gbv), f64s(&img));
-    let (tv, gn) = rl::normal_tv(&gbd, (stride, 1), &imd, &rc, F);
-    let (tb, gr, ga) = rl::brdf_tv(&gbd, (stride, 1), &imd, &rc, F);
-    eprintln!("TV: normal {} vs {tv}, rough {} vs {}, albedo {} vs {}", t1[0], t2[0], tb[0], t2[1], tb[1]);
+    let (tv, gn) = rl::normal_tv(&gbd, (stride, 1), &imd, &rc, f);
+    let (tb, gr, ga, gm) = rl::brdf_tv(&gbd, (stride, 1), &imd, &rc, f, metallic);
+    eprintln!(
+        "TV F={f}: normal {} vs {tv}, rough {} vs {}, albedo {} vs {}, metallic {} vs {}",
+        t1[0], t2[0], tb[0], t2[1], tb[1], t2[2], tb[2]
+    );
     // f32 sums of ~1k O(0.1) terms.
     assert!((f64::from(t1[0]) - tv).abs() < 1e-5 * tv.max(1.0));
-    assert!((f64::from(t2[0]) - tb[0]).abs() < 1e-5 * tb[0].max(1.0));
-    assert!((f64::from(t2[1]) - tb[1]).abs() < 1e-5 * tb[1].max(1.0));
-    let want: Vec<f64> = (0..vs * n).map(|i| 0.1 * gn[i] + 0.5 * gr[i] + 0.01 * ga[i]).collect();
+    assert_eq!([t1[1], t1[2]], [0.0, 0.0]);
+    for k in 0..3 {
+        assert!((f64::from(t2[k]) - tb[k]).abs() < 1e-5 * tb[k].max(1.0), "term {k}");
+    }
+    assert_eq!(tb[2] > 0.0, metallic);
+    let wm = lambda_m.map_or(0.0, f64::from);
+    let want: Vec<f64> = (0..vs * n).map(|i| 0.1 * gn[i] + 0.5 * gr[i] + 0.01 * ga[i] + wm * gm[i]).collect();
     let err = got.iter().zip(&want).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
     eprintln!("TV gradients: max abs err {err:.2e}");
     assert!(err < 1e-6, "TV gradients vs reference: {err}");
     // The reference's analytic gradients vs central differences (TV¹ is piecewise linear: away
     // from kinks the difference is exact up to rounding).
     let h_fd = 1e-6;
-    for &(p, c) in &[(40usize, 3usize), (200, 4), (301, 5), (77, 10), (150, 7), (222, 9)] {
+    let metallic_pixels: &[(usize, usize)] = if metallic { &[(90, 11), (260, 11)] } else { &[] };
+    for &(p, c) in [(40usize, 3usize), (200, 4), (301, 5), (77, 10), (150, 7), (222, 9)].iter().chain(metallic_pixels) {
         let i = p * stride + 1 + c;
         let (mut up, mut dn) = (gbd.clone(), gbd.clone());
         up[i] += h_fd;
         dn[i] -= h_fd;
         let value = |g: &[f64]| {
-            let (a, _) = rl::normal_tv(g, (stride, 1), &imd, &rc, F);
-            let (b, _, _) = rl::brdf_tv(g, (stride, 1), &imd, &rc, F);
-            0.1 * a + 0.5 * b[0] + 0.01 * b[1]
+            let (a, _) = rl::normal_tv(g, (stride, 1), &imd, &rc, f);
+            let (b, ..) = rl::brdf_tv(g, (stride, 1), &imd, &rc, f, metallic);
+            0.1 * a + 0.5 * b[0] + 0.01 * b[1] + wm * b[2]
         };
         let fd = (value(&up) - value(&dn)) / (2.0 * h_fd);
         // The roughness weight of the normal TV is detached: exclude its FD contribution.
         let detached = if c == 10 {
-            let (a_up, _) = rl::normal_tv(&up, (stride, 1), &imd, &rc, F);
-            let (a_dn, _) = rl::normal_tv(&dn, (stride, 1), &imd, &rc, F);
+            let (a_up, _) = rl::normal_tv(&up, (stride, 1), &imd, &rc, f);
+            let (a_dn, _) = rl::normal_tv(&dn, (stride, 1), &imd, &rc, f);
             0.1 * (a_up - a_dn) / (2.0 * h_fd)
         } else {
             0.0

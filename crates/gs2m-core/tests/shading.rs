@@ -15,7 +15,7 @@ use gs2m_core::reference as r;
 use gs2m_core::reference::shading as rs;
 use gs2m_core::render::Camera;
 use gs2m_core::rng::SplitMix64;
-use gs2m_core::shading::{self, envmap, EnvMap, EnvMips, ShadeGrads};
+use gs2m_core::shading::{self, envmap, EnvMap, EnvMips, Metallic, ShadeGrads};
 
 fn f64s(v: &[f32]) -> Vec<f64> {
     v.iter().map(|&x| f64::from(x)).collect()
@@ -233,8 +233,15 @@ struct Scene {
     stride: usize,
     offset: usize,
     f: usize,
+    metallic: Metallic,
     texels: Vec<f32>,
     v_pbr: Vec<f32>,
+}
+
+impl Scene {
+    fn features(&self) -> rs::Features {
+        rs::Features { count: self.f, metallic: self.metallic }
+    }
 }
 
 fn scene(seed: u64, w: usize, h: usize, f: usize, offset: usize, env_hi: f64) -> Scene {
@@ -244,7 +251,7 @@ fn scene(seed: u64, w: usize, h: usize, f: usize, offset: usize, env_hi: f64) ->
     let gb = random_gbuffer(&mut rng, w * h, f, stride, offset);
     let texels = random_env(&mut rng, 32, 0.05, env_hi);
     let v_pbr = (0..3 * w * h).map(|_| rng.uniform(-1.0, 1.0) as f32).collect();
-    Scene { cam, gcam, gb, stride, offset, f, texels, v_pbr }
+    Scene { cam, gcam, gb, stride, offset, f, metallic: Metallic::Rule, texels, v_pbr }
 }
 
 struct GpuRun {
@@ -266,10 +273,10 @@ fn gpu_shade(ctx: &GpuContext, s: &Scene, lut: &wgpu::Buffer, v_init: &[f32], gr
     run(ctx, |enc| {
         mips.zero_grads(enc);
         env.zero_grad(enc);
-        shading::shade(ctx, enc, view, s.f as u32, &s.gcam, &mips, lut, [0.1, 0.2, 0.3], &out).unwrap();
+        shading::shade(ctx, enc, view, s.f as u32, s.metallic, &s.gcam, &mips, lut, [0.1, 0.2, 0.3], &out).unwrap();
         let vpv = ImageView { buffer: &vp, stride: 3, offset: 0 };
         let vgv = ImageView { buffer: &vg, stride: vs, offset: 0 };
-        shading::shade_backward(ctx, enc, view, s.f as u32, &s.gcam, &mips, lut, vpv, vgv, grads).unwrap();
+        shading::shade_backward(ctx, enc, view, s.f as u32, s.metallic, &s.gcam, &mips, lut, vpv, vgv, grads).unwrap();
         envmap::build_mips_backward(ctx, enc, &env, &mips, &env.grad).unwrap();
     });
     GpuRun {
@@ -282,7 +289,7 @@ fn gpu_shade(ctx: &GpuContext, s: &Scene, lut: &wgpu::Buffer, v_init: &[f32], gr
 
 fn loss(s: &Scene, gb: &[f64], texels: &[f64], lut: &[f64]) -> f64 {
     let mips = rs::build_mips(32, texels);
-    let out = rs::shade(gb, s.stride, s.offset, s.f, &s.cam, &mips, lut, [0.1, 0.2, 0.3]);
+    let out = rs::shade(gb, s.stride, s.offset, s.features(), &s.cam, &mips, lut, [0.1, 0.2, 0.3]);
     (0..s.cam.width * s.cam.height)
         .map(|p| (0..3).map(|c| out[9 * p + c] * f64::from(s.v_pbr[3 * p + c])).sum::<f64>())
         .sum()
@@ -293,8 +300,12 @@ fn shade_matches_reference_and_finite_differences() {
     let ctx = common::gpu();
     let lut_buf = shading::brdf_lut(&ctx).unwrap();
     let lut = f64s(&ctx.read::<f32>(&lut_buf, 2 * 256 * 256).unwrap());
-    for (seed, w, h, f, offset) in [(1u64, 37usize, 23usize, 4usize, 0usize), (2, 19, 41, 6, 2)] {
-        let s = scene(seed, w, h, f, offset, 1.2);
+    for (seed, w, h, f, offset, metallic) in [
+        (1u64, 37usize, 23usize, 4usize, 0usize, Metallic::Rule),
+        (2, 19, 41, 6, 2, Metallic::Rule),
+        (5, 23, 17, 5, 1, Metallic::Learned),
+    ] {
+        let s = Scene { metallic, ..scene(seed, w, h, f, offset, 1.2) };
         let n = w * h;
         let vs = 7 + f + 2;
         let mut rng = SplitMix64::new(seed + 100);
@@ -302,19 +313,30 @@ fn shade_matches_reference_and_finite_differences() {
         let g = gpu_shade(&ctx, &s, &lut_buf, &v_init, ShadeGrads::default());
         let mips = rs::build_mips(32, &f64s(&s.texels));
         let gb = f64s(&s.gb);
-        let want = rs::shade(&gb, s.stride, s.offset, f, &s.cam, &mips, &lut, [0.1, 0.2, 0.3]);
+        let want = rs::shade(&gb, s.stride, s.offset, s.features(), &s.cam, &mips, &lut, [0.1, 0.2, 0.3]);
         let err = max_abs_diff(&f64s(&g.out), &want);
         // f32 shading of O(1) values through normalisations and 3 bilinear lookups.
-        eprintln!("shade {w}×{h} F={f}: max abs err {err:.2e}");
+        eprintln!("shade {w}×{h} F={f} {metallic:?}: max abs err {err:.2e}");
         assert!(err < 2e-5, "shade vs reference: {err}");
 
-        let (vg, gm) =
-            rs::shade_backward(&gb, s.stride, s.offset, f, &s.cam, &mips, &lut, &f64s(&s.v_pbr), ShadeGrads::default());
+        let v_pbr = f64s(&s.v_pbr);
+        let (vg, gm) = rs::shade_backward(
+            &gb,
+            s.stride,
+            s.offset,
+            s.features(),
+            &s.cam,
+            &mips,
+            &lut,
+            &v_pbr,
+            ShadeGrads::default(),
+        );
         let got_vg: Vec<f64> = g.v_gbuffer.iter().zip(&v_init).map(|(a, b)| f64::from(*a) - f64::from(*b)).collect();
         // The detached slots (colour, normal, distance, roughness, other features, alpha, depth)
-        // are untouched bit for bit; only the albedo slots 7..10 move.
+        // are untouched bit for bit; only the albedo slots 7..10 (and a learned metallic's 11) move.
+        let moves = |c: usize| (7..10).contains(&c) || (c == 11 && metallic == Metallic::Learned);
         for p in 0..n {
-            for c in (0..vs).filter(|c| !(7..10).contains(c)) {
+            for c in (0..vs).filter(|c| !moves(*c)) {
                 assert_eq!(
                     g.v_gbuffer[vs * p + c].to_bits(),
                     v_init[vs * p + c].to_bits(),
@@ -324,8 +346,13 @@ fn shade_matches_reference_and_finite_differences() {
         }
         let err_a = max_abs_diff(&got_vg, &vg);
         let err_m = max_abs_diff(&f64s(&g.grad_maps), &gm) / max_abs(&gm);
-        eprintln!("shade_backward: albedo max abs err {err_a:.2e}, maps max err {err_m:.2e} (relative to max)");
-        assert!(err_a < 1e-5, "albedo gradient vs reference: {err_a}");
+        eprintln!(
+            "shade_backward: albedo (metallic) max abs err {err_a:.2e}, maps max err {err_m:.2e} (relative to max)"
+        );
+        assert!(err_a < 1e-5, "albedo (metallic) gradient vs reference: {err_a}");
+        if metallic == Metallic::Learned {
+            assert!((0..n).any(|p| got_vg[vs * p + 11].abs() > 1e-3), "no metallic gradient to check");
+        }
         assert!(err_m < 1e-5, "map gradients vs reference: {err_m}");
 
         if seed != 1 {
@@ -381,22 +408,28 @@ fn shade_normal_and_roughness_gradients_match_reference_and_finite_differences()
     let lut_buf = shading::brdf_lut(&ctx).unwrap();
     let lut = f64s(&ctx.read::<f32>(&lut_buf, 2 * 256 * 256).unwrap());
     let all = ShadeGrads { normal: true, roughness: true };
-    for (seed, w, h, f, offset) in [(3u64, 29usize, 17usize, 4usize, 1usize), (4, 13, 31, 5, 0)] {
-        let s = scene(seed, w, h, f, offset, 1.5);
+    for (seed, w, h, f, offset, metallic) in [
+        (3u64, 29usize, 17usize, 4usize, 1usize, Metallic::Rule),
+        (4, 13, 31, 5, 0, Metallic::Rule),
+        (6, 17, 13, 5, 2, Metallic::Learned),
+    ] {
+        let s = Scene { metallic, ..scene(seed, w, h, f, offset, 1.5) };
         let (n, vs) = (w * h, 7 + f + 2);
         let v_init = vec![0.0f32; vs * n];
         let g = gpu_shade(&ctx, &s, &lut_buf, &v_init, all);
         let mips = rs::build_mips(32, &f64s(&s.texels));
         let gb = f64s(&s.gb);
-        let (vg, _) = rs::shade_backward(&gb, s.stride, s.offset, f, &s.cam, &mips, &lut, &f64s(&s.v_pbr), all);
+        let (vg, _) =
+            rs::shade_backward(&gb, s.stride, s.offset, s.features(), &s.cam, &mips, &lut, &f64s(&s.v_pbr), all);
         let got = f64s(&g.v_gbuffer);
-        let slots = [3usize, 4, 5, 7, 8, 9, 10];
+        let learned = metallic == Metallic::Learned;
+        let slots: Vec<usize> = [3usize, 4, 5, 7, 8, 9, 10].into_iter().chain(learned.then_some(11)).collect();
         for p in 0..n {
             for c in (0..vs).filter(|c| !slots.contains(c)) {
                 assert_eq!(g.v_gbuffer[vs * p + c], 0.0, "slot {c} of pixel {p}: detached");
             }
         }
-        for c in slots {
+        for &c in &slots {
             let want: Vec<f64> = (0..n).map(|p| vg[vs * p + c]).collect();
             let have: Vec<f64> = (0..n).map(|p| got[vs * p + c]).collect();
             let err = max_abs_diff(&have, &want) / max_abs(&want).max(1e-9);
@@ -408,7 +441,7 @@ fn shade_normal_and_roughness_gradients_match_reference_and_finite_differences()
         let (mut checked, mut kinks) = (0, 0);
         for p in 0..n {
             let b = p * s.stride + s.offset;
-            for c in [3usize, 4, 5, 10] {
+            for &c in [3usize, 4, 5, 10, 11].iter().filter(|&&c| c != 11 || learned) {
                 let at = |dx: f64| {
                     let mut x = gb[b..b + 7 + f + 2].to_vec();
                     x[c] += dx;
@@ -428,13 +461,14 @@ fn shade_normal_and_roughness_gradients_match_reference_and_finite_differences()
             }
         }
         eprintln!("{w}×{h}: {checked} finite differences checked, {kinks} at kinks skipped");
-        assert!(checked > 3 * n, "too few smooth points: {checked} of {}", 4 * n);
+        let per_pixel = if learned { 5 } else { 4 };
+        assert!(checked > (per_pixel - 1) * n, "too few smooth points: {checked} of {}", per_pixel * n);
     }
 }
 
 /// Σ_c v_pbr·pbr of pixel p alone (`gb` = that pixel's channels from channel 0 of the layout).
 fn pixel_loss(s: &Scene, gb: &[f64], mips: &rs::Mips, lut: &[f64], p: usize) -> f64 {
-    let sh = rs::shade_pixel(gb, s.f, &s.cam, &mips.chain, &mips.maps, lut, p);
+    let sh = rs::shade_pixel(gb, s.features(), &s.cam, &mips.chain, &mips.maps, lut, p);
     let bg = [0.1, 0.2, 0.3];
     (0..3)
         .map(|c| f64::from(s.v_pbr[3 * p + c]) * if sh.fg { (sh.diff[c] + sh.spec[c]).clamp(0.0, 1.0) } else { bg[c] })
@@ -442,7 +476,7 @@ fn pixel_loss(s: &Scene, gb: &[f64], mips: &rs::Mips, lut: &[f64], p: usize) -> 
 }
 
 fn loss_px(s: &Scene, gb: &[f64], mips: &rs::Mips, lut: &[f64]) -> f64 {
-    let out = rs::shade(gb, s.stride, s.offset, s.f, &s.cam, mips, lut, [0.1, 0.2, 0.3]);
+    let out = rs::shade(gb, s.stride, s.offset, s.features(), &s.cam, mips, lut, [0.1, 0.2, 0.3]);
     (0..s.cam.width * s.cam.height)
         .map(|p| (0..3).map(|c| out[9 * p + c] * f64::from(s.v_pbr[3 * p + c])).sum::<f64>())
         .sum()
@@ -478,10 +512,14 @@ fn bad_inputs_are_errors() {
     let out = ctx.buffer_zeroed::<f32>("out", 8 * 8 * 9).unwrap();
     let view = ImageView { buffer: &gb, stride: 13, offset: 0 };
     let mips = EnvMips::new(&ctx, 32).unwrap();
-    assert!(shading::shade(&ctx, &mut enc, view, 3, &cam, &mips, &lut, [0.0; 3], &out).is_err(), "F < 4");
-    assert!(shading::shade(&ctx, &mut enc, view, 5, &cam, &mips, &lut, [0.0; 3], &out).is_err(), "view too small");
-    assert!(shading::shade(&ctx, &mut enc, view, 4, &cam, &mips, &lut, [0.0; 3], &gb).is_err(), "aliasing");
-    assert!(shading::shade(&ctx, &mut enc, view, 4, &cam, &mips, &lut, [0.0; 3], &out).is_ok());
+    let mut shade = |f: u32, metallic: Metallic, out: &wgpu::Buffer| {
+        shading::shade(&ctx, &mut enc, view, f, metallic, &cam, &mips, &lut, [0.0; 3], out).is_ok()
+    };
+    assert!(!shade(3, Metallic::Rule, &out), "F < 4");
+    assert!(!shade(4, Metallic::Learned, &out), "a learned metallic needs F ≥ 5");
+    assert!(!shade(5, Metallic::Rule, &out), "view too small");
+    assert!(!shade(4, Metallic::Rule, &gb), "aliasing");
+    assert!(shade(4, Metallic::Rule, &out));
 }
 
 #[test]

@@ -152,7 +152,7 @@ fn checkpoint_and_splat_ply_round_trip() {
     assert_eq!(read_splats(&dir.join("s.ply")).unwrap(), c.params);
     write_splats(&dir.join("s2.ply"), &c.params).unwrap();
     assert_eq!(std::fs::read(dir.join("s.ply")).unwrap(), std::fs::read(dir.join("s2.ply")).unwrap());
-    std::fs::write(dir.join("bad.ckpt"), b"GS2MCKPT\x02\0\0\0trunc").unwrap();
+    std::fs::write(dir.join("bad.ckpt"), b"GS2MCKPT\x03\0\0\0trunc").unwrap();
     let err = Checkpoint::load(&dir.join("bad.ckpt")).unwrap_err().to_string();
     assert!(err.contains("truncated or corrupt"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
@@ -181,7 +181,17 @@ fn opacity_raises_follow_the_schedule_and_bound_from_below() {
     }
     let mut host = HostParams::default();
     for logit in [-4.0f32, 1.0, 3.0] {
-        host.push([&[0.0; 3], &[1.0, 0.0, 0.0, 0.0], &[0.0; 3], &[logit], &[0.0; 3], &[0.0; 45], &[1.0; 3], &[1.0]]);
+        host.push([
+            &[0.0; 3],
+            &[1.0, 0.0, 0.0, 0.0],
+            &[0.0; 3],
+            &[logit],
+            &[0.0; 3],
+            &[0.0; 45],
+            &[1.0; 3],
+            &[1.0],
+            &[0.0],
+        ]);
     }
     let (mut m, mut v) = (host.clone(), host.clone());
     let mut only_smooth = host.clone();
@@ -201,7 +211,17 @@ fn opacity_raises_follow_the_schedule_and_bound_from_below() {
     // on their two larger axes; the smallest (the normal) is kept.
     let mut host = HostParams::default();
     for (scales, rough) in [([-3.0f32, -5.0, -4.0], -3.0f32), ([-3.0, -5.0, -4.0], 2.0), ([-4.0, -4.0, -4.0], -3.0)] {
-        host.push([&[0.0; 3], &[1.0, 0.0, 0.0, 0.0], &scales, &[0.0], &[0.0; 3], &[0.0; 45], &[1.0; 3], &[rough]]);
+        host.push([
+            &[0.0; 3],
+            &[1.0, 0.0, 0.0, 0.0],
+            &scales,
+            &[0.0],
+            &[0.0; 3],
+            &[0.0; 45],
+            &[1.0; 3],
+            &[rough],
+            &[0.0],
+        ]);
     }
     let (mut m, mut v) = (host.clone(), host.clone());
     assert_eq!(densify::propagate_scales(&mut host, &mut m, &mut v, 1.5, 0.3), 2);
@@ -259,6 +279,7 @@ fn densify_decisions_follow_the_criteria_and_the_budget() {
             &[0.0; 45],
             &[1.0; 3],
             &[1.0],
+            &[0.0],
         ]);
         let views = rng.below(5) as f32;
         stats.extend([
@@ -398,6 +419,52 @@ fn pbr_gradients_reach_the_normals_and_roughness_only_when_asked() {
     assert_ne!(off.groups[1], normal.groups[1], "pbr_normal_grad: L_pbr must move the rotations");
     assert!(rough.groups[7].iter().any(|&r| r != 1.0), "pbr_roughness_grad: L_pbr must move the roughness");
     assert!(normal_reports.iter().all(|r| r.loss.is_finite()));
+}
+
+#[test]
+fn a_learned_metallic_trains_shades_and_resumes_bit_identically() {
+    // The metallic is a fifth feature taught by L_pbr; GS-2M's rule (1 − R) leaves it untouched.
+    let data = dataset(16);
+    let rule = TrainConfig { geometry_from_iter: 20, material_from_iter: 20, envmap_resolution: 16, ..config(50) };
+    let learned = TrainConfig { learn_metallic: true, ..rule.clone() };
+    let run = |cfg: &TrainConfig, steps: usize| {
+        let mut t = Trainer::new(common::gpu(), data.clone(), cfg.clone()).unwrap();
+        let reports: Vec<_> = (0..steps).map(|_| t.step().unwrap()).collect();
+        (t, reports)
+    };
+    let (r, rule_reports) = run(&rule, 40);
+    let (mut a, reports) = run(&learned, 40);
+    assert_eq!(rule_reports[..20], reports[..20], "nothing changes before the material stage");
+    assert_ne!(rule_reports[20..], reports[20..], "the learned metallic shades differently");
+    assert!(r.host_params().unwrap().groups[8].iter().all(|&m| m == 0.0), "the rule leaves the metallic");
+    let hp = a.host_params().unwrap();
+    assert!(hp.groups[8].iter().any(|&m| m != 0.0), "L_pbr must move a learned metallic");
+    assert!(reports.iter().all(|r| r.loss.is_finite()));
+
+    let (g, maps) = a.render(&data.views[0].camera, None).unwrap();
+    let m = maps.expect("material maps");
+    assert_eq!(g.features.len(), 5 * g.width * g.height, "albedo, roughness, metallic");
+    for (px, (mt, f)) in m.metallic.iter().zip(g.features.chunks_exact(5)).enumerate() {
+        assert_eq!(*mt, f[4].clamp(0.0, 1.0), "pixel {px}: the maps show the learned metallic");
+    }
+
+    let dir = std::env::temp_dir().join(format!("gs2m-metallic-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("run.ckpt");
+    a.save_checkpoint(&path).unwrap();
+    let mut b = Trainer::resume(common::gpu(), data.clone(), learned, &path).unwrap();
+    for _ in 0..10 {
+        assert_eq!(a.step().unwrap(), b.step().unwrap(), "a resumed run continues bit-identically");
+    }
+    assert_eq!(a.checkpoint().unwrap(), b.checkpoint().unwrap());
+    let splats = dir.join("splats.ply");
+    a.export_splats(&splats).unwrap();
+    assert_eq!(read_splats(&splats).unwrap().groups[8], a.host_params().unwrap().groups[8]);
+    std::fs::remove_dir_all(&dir).unwrap();
+
+    let no_materials = TrainConfig { learn_metallic: true, materials: false, ..config(10) };
+    let err = Trainer::new(common::gpu(), data, no_materials).err().expect("learn_metallic needs materials");
+    assert!(err.to_string().contains("material stage"), "{err}");
 }
 
 #[test]

@@ -1,6 +1,7 @@
 //! Edge-aware smoothness of the G-buffer maps: L_tv on the normals weighted by the (detached)
 //! roughness (method §2.6) and L_sm on the BRDF maps (§2.7): TV² of the roughness and TV¹ of the
-//! albedo, all with the GT-image edge weight exp(−mean_c |ΔI|).
+//! albedo, plus TV² of a learned metallic where there is one, all with the GT-image edge weight
+//! exp(−mean_c |ΔI|).
 //!
 //! Kernels (shaders/smoothness.wgsl): `normal_tv` / `brdf_tv` (one invocation per pixel: the
 //! pairs it starts for the loss, the gradient of every pair it belongs to — a gather, no atomics)
@@ -19,6 +20,9 @@ use crate::shading::{check_distinct, check_floats, check_view};
 
 const SM_WG: u32 = 256;
 
+/// Floats of a smoothness `terms` buffer.
+pub const SM_TERMS: u32 = 3;
+
 gpu_struct! {
     /// `SmParams` of smoothness.wgsl, byte for byte.
     struct SmParams {
@@ -27,11 +31,13 @@ gpu_struct! {
         img: MapView,
         vg: MapView,
         num_partials: u32,
-        pad: u32,
+        metallic: u32,
         inv_y: f32,
         inv_x: f32,
         w_a: f32,
         w_b: f32,
+        w_c: f32,
+        pad: [u32; 3],
     }
 }
 
@@ -58,15 +64,17 @@ fn run(
     image: ImageView,
     camera: &Camera,
     num_features: u32,
-    weights: [f32; 2],
+    weights: [f32; 3],
+    metallic: bool,
     v_gbuffer: ImageView,
     terms: &wgpu::Buffer,
 ) -> Result<()> {
     camera.validate()?;
-    if !(4..=MAX_FEATURES as u32).contains(&num_features) {
+    let min = if metallic { 5 } else { 4 };
+    if !(min..=MAX_FEATURES as u32).contains(&num_features) {
         return Err(Error::bad_input(
             format!("{entry} num_features"),
-            format!("is {num_features}; albedo and roughness need F in 4..={MAX_FEATURES}"),
+            format!("is {num_features}; albedo, roughness (and a learned metallic) need F in {min}..={MAX_FEATURES}"),
         ));
     }
     if !weights.iter().all(|w| w.is_finite()) {
@@ -78,7 +86,7 @@ fn run(
     check_view(&format!("{entry} gbuffer"), &gbuffer, channels, pixels)?;
     check_view(&format!("{entry} image"), &image, 3, pixels)?;
     check_view(&format!("{entry} v_gbuffer"), &v_gbuffer, channels, pixels)?;
-    check_floats(&format!("{entry} terms"), terms, 2)?;
+    check_floats(&format!("{entry} terms"), terms, u64::from(SM_TERMS))?;
     check_distinct(&format!("{entry} v_gbuffer"), v_gbuffer.buffer, &[gbuffer.buffer, image.buffer, terms])?;
     check_distinct(&format!("{entry} terms"), terms, &[gbuffer.buffer, image.buffer])?;
     let inv = |n: u32| if n == 0 { 0.0 } else { (1.0 / f64::from(n)) as f32 };
@@ -89,14 +97,16 @@ fn run(
         img: image.into(),
         vg: v_gbuffer.into(),
         num_partials,
-        pad: 0,
+        metallic: u32::from(metallic),
         inv_y: inv((h - 1) * w),
         inv_x: inv(h * (w - 1)),
         w_a: weights[0],
         w_b: weights[1],
+        w_c: weights[2],
+        pad: [0; 3],
     };
     let smp = ctx.params("smoothness params", &p);
-    let partials = ctx.buffer_zeroed::<[f32; 2]>("smoothness partials", num_partials as usize)?;
+    let partials = ctx.buffer_zeroed::<[f32; 4]>("smoothness partials", num_partials as usize)?;
     let b = [
         ("smp", &smp),
         ("sm_gbuffer", gbuffer.buffer),
@@ -113,7 +123,8 @@ fn run(
 /// whose `offset` is channel 0 of the G-buffer layout) with the GT `image` (3 channels) as the
 /// edge guide and the detached roughness weight w = 0.5·tanh(8·((1 − R) − 0.5)) + 0.5. ADDS the
 /// gradient into the camera-normal slots 3..6 of `v_gbuffer` (gradient layout) and writes the
-/// unweighted TV into `terms[0]` (`terms[1]` = 0). The method's weight is λ_n (0.1 by default).
+/// unweighted TV into `terms[0]` (`terms[1..3]` = 0; [`SM_TERMS`] floats). The method's weight is
+/// λ_n (0.1 by default).
 #[allow(clippy::too_many_arguments)]
 pub fn normal_tv(
     ctx: &GpuContext,
@@ -126,13 +137,15 @@ pub fn normal_tv(
     v_gbuffer: ImageView,
     terms: &wgpu::Buffer,
 ) -> Result<()> {
-    run(ctx, enc, "normal_tv", gbuffer, image, camera, num_features, [weight, 0.0], v_gbuffer, terms)
+    run(ctx, enc, "normal_tv", gbuffer, image, camera, num_features, [weight, 0.0, 0.0], false, v_gbuffer, terms)
 }
 
 /// Records L_sm = λ_sm · TV²(R) + λ_a · TV¹(A) (method §2.7) on the roughness (feature 3) and
-/// albedo (features 0..3) of `gbuffer`, edge-aware with the GT `image`, no roughness weight. ADDS
-/// the gradients into the roughness and albedo slots of `v_gbuffer` and writes the unweighted
-/// [TV²(R), TV¹(A)] into `terms`. The method's weights: λ_sm per scene (0 by default), λ_a = 0.01.
+/// albedo (features 0..3) of `gbuffer`, edge-aware with the GT `image`, no roughness weight, plus
+/// λ_m · TV²(M) on a learned metallic (feature 4) where `lambda_metallic` is `Some(λ_m)`. ADDS
+/// the gradients into the roughness, albedo (and metallic) slots of `v_gbuffer` and writes the
+/// unweighted [TV²(R), TV¹(A), TV²(M) or 0] into `terms`. The method's weights: λ_sm per scene (0
+/// by default), λ_a = 0.01.
 #[allow(clippy::too_many_arguments)]
 pub fn brdf_smoothness(
     ctx: &GpuContext,
@@ -143,8 +156,10 @@ pub fn brdf_smoothness(
     num_features: u32,
     lambda_rough: f32,
     lambda_albedo: f32,
+    lambda_metallic: Option<f32>,
     v_gbuffer: ImageView,
     terms: &wgpu::Buffer,
 ) -> Result<()> {
-    run(ctx, enc, "brdf_tv", gbuffer, image, camera, num_features, [lambda_rough, lambda_albedo], v_gbuffer, terms)
+    let weights = [lambda_rough, lambda_albedo, lambda_metallic.unwrap_or(0.0)];
+    run(ctx, enc, "brdf_tv", gbuffer, image, camera, num_features, weights, lambda_metallic.is_some(), v_gbuffer, terms)
 }

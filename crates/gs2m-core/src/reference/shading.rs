@@ -16,7 +16,7 @@ use super::Camera;
 use crate::shading::envmap::{
     CUTOFF_SAMPLES, LIGHT_MIN_RES, LOBE_CUTOFF, MAX_LEVELS, MAX_ROUGHNESS, MIN_CAP_TEXELS, MIN_ROUGHNESS,
 };
-use crate::shading::ShadeGrads;
+use crate::shading::{Metallic, ShadeGrads};
 
 /// Cut-off of the irradiance cosine (as nvdiffrec).
 pub const DIFFUSE_COS_MAX: f64 = 0.999;
@@ -496,10 +496,14 @@ pub struct Shaded {
     pub a: [f64; 3],
     /// Metallic.
     pub m: f64,
+    /// The diffuse weight: 1 under GS-2M's rule, 1 − m with a learned metallic.
+    pub kd: f64,
     /// Alpha (the shading detaches it).
     pub alpha: f64,
     /// The roughness feature before the clamp.
     pub raw_r: f64,
+    /// The learned metallic feature before the clamp (0 under the rule).
+    pub raw_m: f64,
     /// r = 0.04 + 0.96·clamp(R, 0, 1).
     pub r: f64,
     /// World normal.
@@ -545,8 +549,26 @@ fn sample_grad(maps: &[f64], offset: usize, res: usize, d: DVec3, gc: [f64; 3]) 
     ((1.0 - fy) * (c[1] - c[0]) + fy * (c[3] - c[2])) * tu + ((1.0 - fx) * (c[2] - c[0]) + fx * (c[3] - c[1])) * tv
 }
 
+/// The G-buffer's material layout: F features, and where the metallic comes from.
+#[derive(Clone, Copy, Debug)]
+pub struct Features {
+    /// F.
+    pub count: usize,
+    /// The metallic's source.
+    pub metallic: Metallic,
+}
+
 /// Shades pixel p of a G-buffer (`gb` = that pixel's channels from channel 0 of the layout).
-pub fn shade_pixel(gb: &[f64], f: usize, cam: &Camera, chain: &Chain, maps: &[f64], lut: &[f64], p: usize) -> Shaded {
+pub fn shade_pixel(
+    gb: &[f64],
+    f: Features,
+    cam: &Camera,
+    chain: &Chain,
+    maps: &[f64],
+    lut: &[f64],
+    p: usize,
+) -> Shaded {
+    let (metallic, f) = (f.metallic, f.count);
     let mut s = Shaded::default();
     let nc = DVec3::new(gb[3], gb[4], gb[5]);
     s.alpha = gb[7 + f];
@@ -567,7 +589,13 @@ pub fn shade_pixel(gb: &[f64], f: usize, cam: &Camera, chain: &Chain, maps: &[f6
     s.a = s.raw_a.map(|v| v.clamp(0.0, 1.0));
     s.raw_r = gb[10];
     s.r = 0.04 + 0.96 * s.raw_r.clamp(0.0, 1.0);
-    s.m = (1.0 - s.raw_r).clamp(0.0, 1.0) * s.alpha;
+    s.m = match metallic {
+        Metallic::Rule => (1.0 - s.raw_r).clamp(0.0, 1.0) * s.alpha,
+        Metallic::Learned => {
+            s.raw_m = gb[11];
+            s.raw_m.clamp(0.0, 1.0)
+        }
+    };
     let l = chain.levels.len();
     s.irr = sample(maps, chain.diffuse_offset, LIGHT_MIN_RES as usize, s.n);
     let mip = mip_level(s.r, l);
@@ -577,9 +605,10 @@ pub fn shade_pixel(gb: &[f64], f: usize, cam: &Camera, chain: &Chain, maps: &[f6
     let hi = if l >= 2 { sample(maps, chain.offsets[s.l0 + 1], chain.levels[s.l0 + 1], s.refl) } else { [0.0; 3] };
     s.pref = std::array::from_fn(|c| (1.0 - s.fl) * lo[c] + s.fl * hi[c]);
     s.ab = lut_sample(lut, nov, s.r);
+    s.kd = if metallic == Metallic::Learned { 1.0 - s.m } else { 1.0 };
     for c in 0..3 {
         let f0 = 0.04 * (1.0 - s.m) + s.a[c] * s.m;
-        s.diff[c] = s.irr[c] * s.a[c];
+        s.diff[c] = s.kd * s.irr[c] * s.a[c];
         s.spec[c] = s.pref[c] * (f0 * s.ab.0 + s.ab.1);
     }
     s
@@ -592,7 +621,7 @@ pub fn shade(
     gbuffer: &[f64],
     stride: usize,
     offset: usize,
-    f: usize,
+    f: Features,
     cam: &Camera,
     mips: &Mips,
     lut: &[f64],
@@ -616,14 +645,15 @@ pub fn shade(
 }
 
 /// The reference `shade_backward` for dL/dpbr `v_pbr` `[P, 3]`: (dL/dgbuffer `[P, 7 + F + 2]`
-/// — the albedo slots, and the normal and roughness slots where `grads` asks —, dL/dmaps
+/// — the albedo slots, the normal and roughness slots where `grads` asks, a learned metallic's
+/// slot —, dL/dmaps
 /// `[total_texels, 3]`).
 #[allow(clippy::too_many_arguments)]
 pub fn shade_backward(
     gbuffer: &[f64],
     stride: usize,
     offset: usize,
-    f: usize,
+    f: Features,
     cam: &Camera,
     mips: &Mips,
     lut: &[f64],
@@ -631,7 +661,8 @@ pub fn shade_backward(
     grads: ShadeGrads,
 ) -> (Vec<f64>, Vec<f64>) {
     let n = cam.width * cam.height;
-    let vs = 7 + f + 2;
+    let vs = 7 + f.count + 2;
+    let learned = f.metallic == Metallic::Learned;
     let ch = &mips.chain;
     let mut vg = vec![0.0; vs * n];
     let mut gm = vec![0.0; 3 * ch.total_texels];
@@ -647,19 +678,25 @@ pub fn shade_backward(
             let rgb = s.diff[c] + s.spec[c];
             let g = if (0.0..=1.0).contains(&rgb) { v_pbr[3 * p + c] } else { 0.0 };
             if (0.0..=1.0).contains(&s.raw_a[c]) {
-                vg[vs * p + 7 + c] += g * (s.irr[c] + s.pref[c] * s.ab.0 * s.m);
+                vg[vs * p + 7 + c] += g * (s.kd * s.irr[c] + s.pref[c] * s.ab.0 * s.m);
             }
             let f0 = 0.04 * (1.0 - s.m) + s.a[c] * s.m;
-            d_irr[c] = g * s.a[c];
+            d_irr[c] = g * s.kd * s.a[c];
             d_pref[c] = g * (f0 * s.ab.0 + s.ab.1);
             d_ab.0 += g * s.pref[c] * f0;
             d_ab.1 += g * s.pref[c];
             d_m += g * s.pref[c] * (s.a[c] - 0.04) * s.ab.0;
+            if learned {
+                d_m -= g * s.irr[c] * s.a[c];
+            }
         }
         let nov = s.nv.clamp(1e-4, 1.0);
         let (lut_nov, lut_r) = lut_grad(lut, nov, s.r);
         let levels = ch.levels.len();
         let (lo, hi) = (s.l0, (s.l0 + 1).min(levels - 1));
+        if learned && (0.0..=1.0).contains(&s.raw_m) {
+            vg[vs * p + 11] += d_m;
+        }
         if grads.roughness && (0.0..=1.0).contains(&s.raw_r) {
             let mut d_r = d_ab.0 * lut_r.0 + d_ab.1 * lut_r.1;
             if levels >= 2 {
@@ -669,7 +706,8 @@ pub fn shade_backward(
                 );
                 d_r += (0..3).map(|c| d_pref[c] * (b[c] - a[c])).sum::<f64>() * mip_level_grad(s.r, levels);
             }
-            vg[vs * p + 10] += 0.96 * d_r - s.alpha * d_m;
+            let d_rule = if learned { 0.0 } else { s.alpha * d_m };
+            vg[vs * p + 10] += 0.96 * d_r - d_rule;
         }
         if grads.normal {
             let mut d_n = sample_grad(&mips.maps, ch.diffuse_offset, LIGHT_MIN_RES as usize, s.n, d_irr);

@@ -13,6 +13,6 @@ pub mod shade;
 
 pub use brdf_lut::{brdf_lut, LUT_RES, LUT_SAMPLES};
 pub use envmap::{build_mips, build_mips_backward, equirect, EnvMap, EnvMips};
-pub use shade::{shade, shade_backward, ShadeGrads};
+pub use shade::{shade, shade_backward, Metallic, ShadeGrads};
 
 pub(crate) use crate::loss::{check_distinct, check_floats, check_view};

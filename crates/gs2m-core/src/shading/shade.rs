@@ -15,7 +15,10 @@
 //! the colour was clamped (PyTorch's clamp passes on the closed interval). [`ShadeGrads`] turns
 //! on the two others: the normal's (through the irradiance lookup, the reflection direction and
 //! the LUT's n·v column) and the roughness's (through the mip blend, the LUT's roughness row and
-//! the metallic 1 − R). The alpha inside the metallic is always detached.
+//! the metallic 1 − R). The alpha inside the metallic is always detached. [`Metallic::Learned`]
+//! reads the metallic from feature 4 instead (the paper's future work), weighs the diffuse by
+//! 1 − m (the metallic-roughness model that glTF's textures mean; the method's rule keeps the full
+//! diffuse) and always returns its gradient: L_pbr is what teaches it.
 
 use super::envmap::EnvMips;
 use super::{check_distinct, check_floats, check_view, LUT_RES};
@@ -46,7 +49,8 @@ gpu_struct! {
         background: [f32; 4],
         num_entries: u32,
         grads: u32,
-        pad: [u32; 2],
+        metallic: u32,
+        pad: u32,
     }
 }
 
@@ -63,6 +67,17 @@ pub struct ShadeGrads {
     pub normal: bool,
     /// dL/droughness into the roughness slot.
     pub roughness: bool,
+}
+
+/// Where the shading's metallic m comes from.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Metallic {
+    /// GS-2M's rule: m = clamp(1 − R, 0, 1)·alpha from the roughness R (feature 3), diffuse Irr·a.
+    #[default]
+    Rule,
+    /// A learned channel at feature 4 (so F ≥ 5), blended like the albedo: m = clamp(M, 0, 1),
+    /// diffuse (1 − m)·Irr·a.
+    Learned,
 }
 
 impl ShadeGrads {
@@ -91,14 +106,19 @@ fn setup(
     what: &str,
     gbuffer: &ImageView,
     num_features: u32,
+    metallic: Metallic,
     camera: &Camera,
     lut: &wgpu::Buffer,
 ) -> Result<(ShadeParams, u32)> {
     camera.validate()?;
-    if !(4..=MAX_FEATURES as u32).contains(&num_features) {
+    let (min, reads) = match metallic {
+        Metallic::Rule => (4, "albedo (features 0..3) and roughness (feature 3)"),
+        Metallic::Learned => (5, "albedo (features 0..3), roughness (feature 3) and metallic (feature 4)"),
+    };
+    if !(min..=MAX_FEATURES as u32).contains(&num_features) {
         return Err(Error::bad_input(
             format!("{what} num_features"),
-            format!("is {num_features}; shading reads albedo (features 0..3) and roughness (feature 3), so F must be 4..={MAX_FEATURES}"),
+            format!("is {num_features}; shading reads {reads}, so F must be {min}..={MAX_FEATURES}"),
         ));
     }
     let pixels = u64::from(camera.width) * u64::from(camera.height);
@@ -120,14 +140,16 @@ fn setup(
         background: [0.0; 4],
         num_entries: pixels * ENTRIES_PER_PIXEL,
         grads: 0,
-        pad: [0; 2],
+        metallic: u32::from(metallic == Metallic::Learned),
+        pad: 0,
     };
     Ok((p, pixels))
 }
 
 /// Records the shading of `gbuffer` (a view whose `offset` is channel 0 of the G-buffer layout:
 /// colour 0..3, camera normal 3..6, distance 6, features 7..7+F, alpha 7+F; albedo = features 0..3,
-/// roughness = feature 3, so F ≥ 4) seen by `camera`, under the environment `mips` (as left by
+/// roughness = feature 3, so F ≥ 4, and the metallic as `metallic` says) seen by `camera`, under
+/// the environment `mips` (as left by
 /// `build_mips`) with the split-sum `lut`, into `out` (`[H, W, 9]`: pbr, diffuse, specular).
 /// Background pixels (alpha ≤ 1e-4 or a zero normal) get pbr = `background`, diffuse = specular = 0.
 #[allow(clippy::too_many_arguments)]
@@ -136,13 +158,14 @@ pub fn shade(
     enc: &mut wgpu::CommandEncoder,
     gbuffer: ImageView,
     num_features: u32,
+    metallic: Metallic,
     camera: &Camera,
     mips: &EnvMips,
     lut: &wgpu::Buffer,
     background: [f32; 3],
     out: &wgpu::Buffer,
 ) -> Result<()> {
-    let (mut p, pixels) = setup("shade", &gbuffer, num_features, camera, lut)?;
+    let (mut p, pixels) = setup("shade", &gbuffer, num_features, metallic, camera, lut)?;
     check_floats("shade out", out, u64::from(SHADE_STRIDE) * u64::from(pixels))?;
     check_distinct("shade out", out, &[gbuffer.buffer, lut, &mips.maps])?;
     if !background.iter().all(|v| v.is_finite()) {
@@ -164,7 +187,8 @@ pub fn shade(
 /// Records the backward of [`shade`] for dL/dpbr `v_pbr` (3 channels at `v_pbr.offset`): ADDS
 /// dL/dalbedo into `v_gbuffer` (a view whose `offset` is channel 0 of the gradient layout
 /// `[7 + F channels, alpha, depth]`: the albedo slots 7..10, plus the normal slots 3..6 and the
-/// roughness slot 10 where `grads` asks) and dL/dmaps into `mips.grad_maps` (see the module doc
+/// roughness slot 10 where `grads` asks, the metallic slot 11 for [`Metallic::Learned`]) and
+/// dL/dmaps into `mips.grad_maps` (see the module doc
 /// for the deterministic scheme). `build_mips_backward` then carries `grad_maps` to the texels.
 #[allow(clippy::too_many_arguments)]
 pub fn shade_backward(
@@ -172,6 +196,7 @@ pub fn shade_backward(
     enc: &mut wgpu::CommandEncoder,
     gbuffer: ImageView,
     num_features: u32,
+    metallic: Metallic,
     camera: &Camera,
     mips: &EnvMips,
     lut: &wgpu::Buffer,
@@ -179,7 +204,7 @@ pub fn shade_backward(
     v_gbuffer: ImageView,
     grads: ShadeGrads,
 ) -> Result<()> {
-    let (mut p, pixels) = setup("shade_backward", &gbuffer, num_features, camera, lut)?;
+    let (mut p, pixels) = setup("shade_backward", &gbuffer, num_features, metallic, camera, lut)?;
     p.grads = grads.bits();
     check_view("shade_backward v_pbr", &v_pbr, 3, pixels)?;
     check_view("shade_backward v_gbuffer", &v_gbuffer, GEOM_CHANNELS as u32 + num_features + 2, pixels)?;

@@ -8,7 +8,7 @@ use super::params::{HostParams, GROUPS};
 use crate::error::{Error, Result};
 
 const MAGIC: &[u8; 8] = b"GS2MCKPT";
-const VERSION: u32 = 2;
+const VERSION: u32 = 3; // 3: the metallic group
 
 /// The environment of a material run: face resolution, texels and Adam moments (`[6, R, R, 3]` each).
 #[derive(Clone, Debug, Default, PartialEq)]

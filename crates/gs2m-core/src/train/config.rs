@@ -232,10 +232,20 @@ train_config! {
         lambda_smooth: f32 = 0.0,
         /// Weight of the albedo TV.
         lambda_albedo_tv: f32 = 0.01,
+        /// Learn a per-Gaussian metallic (the paper's future work) instead of GS-2M's rule
+        /// m = 1 − R: a fifth material feature, shaded in the metallic-roughness model (diffuse
+        /// (1 − m)·Irr·a) and taught by L_pbr, with its own edge-aware TV² (`lambda_metallic_tv`).
+        /// The reference's `--metallic` detaches it from L_pbr, so only L_sm would move it.
+        /// Needs `materials`.
+        learn_metallic: bool = false,
+        /// Weight of the learned metallic's TV² (as the roughness's L_sm, with its own weight).
+        lambda_metallic_tv: f32 = 0.01,
         /// Albedo (logit) learning rate.
         lr_albedo: f32 = 0.05,
         /// Roughness (logit) learning rate.
         lr_roughness: f32 = 0.05,
+        /// Metallic (logit) learning rate (with `learn_metallic`).
+        lr_metallic: f32 = 0.05,
         /// Learning rate of the environment cubemap texels (its own Adam, ε = 1e-8).
         lr_envmap: f32 = 0.05,
         /// Face resolution of the environment cubemap (16·2ᵏ). The paper uses 512; 32 keeps the
@@ -264,6 +274,7 @@ impl TrainConfig {
             self.lr_sh_rest,
             self.lr_albedo,
             self.lr_roughness,
+            self.lr_metallic,
         ]
     }
 

@@ -4,7 +4,7 @@
 use std::collections::HashMap;
 
 use super::dataset::{camera_centre, Dataset};
-use super::params::{HostParams, MATERIAL_INIT_LOGIT, NUM_REST};
+use super::params::{HostParams, MATERIAL_INIT_LOGIT, METALLIC_INIT_LOGIT, NUM_REST};
 use crate::error::{Error, Result};
 use crate::rng::SplitMix64;
 
@@ -83,6 +83,7 @@ pub fn from_points(points: &[[f32; 3]], colors: &[[f32; 3]]) -> HostParams {
             &[0.0; 3 * NUM_REST],
             &[MATERIAL_INIT_LOGIT; 3],
             &[MATERIAL_INIT_LOGIT],
+            &[METALLIC_INIT_LOGIT],
         ]);
     }
     h

@@ -10,10 +10,11 @@ use crate::render::GaussianBuffers;
 pub const NUM_REST: usize = 15;
 
 /// Parameter groups.
-pub const NUM_GROUPS: usize = 8;
+pub const NUM_GROUPS: usize = 9;
 
 /// A parameter group: its name, floats per Gaussian. Albedo and roughness are sigmoid logits
-/// (GS-2M §3.2), blended by the renderer as its features 0..3 and 3.
+/// (GS-2M §3.2), blended by the renderer as its features 0..3 and 3; so is the metallic, feature 4
+/// where it is learned (`TrainConfig::learn_metallic`; otherwise it stays at its initial value).
 pub const GROUPS: [(&str, usize); NUM_GROUPS] = [
     ("means", 3),
     ("quats", 4),
@@ -23,16 +24,18 @@ pub const GROUPS: [(&str, usize); NUM_GROUPS] = [
     ("sh_rest", 3 * NUM_REST),
     ("albedo", 3),
     ("roughness", 1),
+    ("metallic", 1),
 ];
 
 /// Whether Adam steps group `g` (of [`GROUPS`]) in a step of the material stage
 /// (`material_stage`) or of the stages before it. L_pbr replaces L_rgb in the material stage, so
 /// the SH colour is frozen there (the reference lets Adam's momentum drift it); albedo and
-/// roughness have gradients only there.
-pub fn group_trains(g: usize, material_stage: bool) -> bool {
+/// roughness have gradients only there, the metallic only where it is learned.
+pub fn group_trains(g: usize, material_stage: bool, learn_metallic: bool) -> bool {
     match GROUPS[g].0 {
         "sh_dc" | "sh_rest" => !material_stage,
         "albedo" | "roughness" => material_stage,
+        "metallic" => material_stage && learn_metallic,
         _ => true,
     }
 }
@@ -46,11 +49,24 @@ pub struct Gather {
     pub stats: bool,
 }
 
-/// Renderer features of the material stage: albedo (3), roughness (1).
-pub const MATERIAL_FEATURES: u32 = 4;
+/// Renderer features of the material stage: albedo (3), roughness (1) and, where it is learned,
+/// metallic (1).
+pub const fn material_features(learn_metallic: bool) -> u32 {
+    if learn_metallic {
+        5
+    } else {
+        4
+    }
+}
+
+/// The most material features a render blends.
+pub const MAX_MATERIAL_FEATURES: u32 = material_features(true);
 
 /// The raw albedo and roughness a new Gaussian starts with (sigmoid(1) ≈ 0.73, as the reference).
 pub const MATERIAL_INIT_LOGIT: f32 = 1.0;
+
+/// The raw metallic a new Gaussian starts with: 0.5, no lean to metal or dielectric.
+pub const METALLIC_INIT_LOGIT: f32 = 0.0;
 
 /// Host copy of every group, row-major `[N, width]` each, in [`GROUPS`] order.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -108,6 +124,10 @@ gpu_struct! {
         pub background: [f32; 3],
         /// Pixels of the target.
         pub num_pixels: u32,
+        /// Material features F (4, or 5 with a learned metallic).
+        pub num_features: u32,
+        /// Padding.
+        pub pad: [u32; 3],
     }
 }
 
@@ -130,6 +150,8 @@ pub struct ParamBuffers {
     pub grads: Vec<wgpu::Buffer>,
     /// Densification statistics `[N, 4]`: Σ‖∇2D‖, Σ‖∇2D abs‖, views, max radius.
     pub stats: wgpu::Buffer,
+    /// Material features F the activation writes and the material stage renders.
+    pub material_features: u32,
     /// What the renderer reads (means and quats are the raw buffers themselves).
     pub render: GaussianBuffers,
 }
@@ -155,12 +177,13 @@ pub fn kernel_specs() -> Vec<KernelSpec> {
 }
 
 impl ParamBuffers {
-    /// Uploads parameters and moments (`moments = None`: zeros).
+    /// Uploads parameters and moments (`moments = None`: zeros), for `material_features` F.
     pub fn upload(
         ctx: &GpuContext,
         host: &HostParams,
         moments: Option<(&HostParams, &HostParams)>,
         stats: Option<&[f32]>,
+        material_features: u32,
     ) -> Result<Self> {
         let n = host.len();
         let mut params = Vec::new();
@@ -195,9 +218,9 @@ impl ParamBuffers {
             scales: ctx.buffer_zeroed::<f32>("scales", 3 * n)?,
             opacities: ctx.buffer_zeroed::<f32>("opacities", n)?,
             colors: ctx.buffer_zeroed::<f32>("colors", 3 * (1 + NUM_REST) * n)?,
-            features: ctx.buffer_zeroed::<f32>("features", MATERIAL_FEATURES as usize * n)?,
+            features: ctx.buffer_zeroed::<f32>("features", material_features as usize * n)?,
         };
-        Ok(Self { count: n as u32, params, m: ms, v: vs, grads, stats, render })
+        Ok(Self { count: n as u32, params, m: ms, v: vs, grads, stats, material_features, render })
     }
 
     /// Reads one set of group buffers back.
@@ -218,12 +241,14 @@ impl ParamBuffers {
             height,
             background: [0.0; 3],
             num_pixels: 0,
+            num_features: self.material_features,
+            pad: [0; 3],
         };
         ctx.params("train params", &tp)
     }
 
     /// Records the activations for the renderer: linear scales, opacities, packed SH colours and the
-    /// material features (sigmoid albedo and roughness, `[N, 4]`).
+    /// material features (sigmoid albedo, roughness and a learned metallic, `[N, F]`).
     pub fn activate(&self, ctx: &GpuContext, enc: &mut wgpu::CommandEncoder) -> Result<()> {
         let u = self.uniform(ctx, 0, 0);
         let p = &self.params;
@@ -247,7 +272,13 @@ impl ParamBuffers {
             ctx,
             enc,
             &train_spec("activate_materials"),
-            &[("tp", &u), ("albedo", &p[6]), ("roughness", &p[7]), ("features", &self.render.features)],
+            &[
+                ("tp", &u),
+                ("albedo", &p[6]),
+                ("roughness", &p[7]),
+                ("metallic", &p[8]),
+                ("features", &self.render.features),
+            ],
             Work::Threads(self.count),
         )
     }
@@ -298,7 +329,7 @@ impl ParamBuffers {
                 Work::Threads(self.count),
             )?;
         }
-        if grads.num_features == MATERIAL_FEATURES {
+        if grads.num_features == self.material_features {
             record(
                 ctx,
                 enc,
@@ -309,6 +340,7 @@ impl ParamBuffers {
                     ("features_in", &self.render.features),
                     ("g_albedo", &g[6]),
                     ("g_roughness", &g[7]),
+                    ("g_metallic", &g[8]),
                 ],
                 Work::Threads(self.count),
             )?;
@@ -336,7 +368,16 @@ pub fn composite_target(
     pixels: u32,
     background: [f32; 3],
 ) -> Result<()> {
-    let tp = TrainParams { num_gaussians: 0, num_rest: 0, width: 0, height: 0, background, num_pixels: pixels };
+    let tp = TrainParams {
+        num_gaussians: 0,
+        num_rest: 0,
+        width: 0,
+        height: 0,
+        background,
+        num_pixels: pixels,
+        num_features: 0,
+        pad: [0; 3],
+    };
     let u = ctx.params("train params", &tp);
     record(
         ctx,

@@ -1,11 +1,11 @@
 //! The INRIA 3DGS `.ply` layout (x y z, nx ny nz, f_dc_*, f_rest_* channel-major, opacity as a
 //! logit, scale_* as logs, rot_* as w x y z), which SuperSplat and other viewers open, followed by
-//! gs2m's material logits (albedo_0..2, roughness) that viewers ignore.
+//! gs2m's material logits (albedo_0..2, roughness, metallic) that viewers ignore.
 
 use std::path::Path;
 
 use super::checkpoint::write_atomic;
-use super::params::{HostParams, MATERIAL_INIT_LOGIT, NUM_REST};
+use super::params::{HostParams, MATERIAL_INIT_LOGIT, METALLIC_INIT_LOGIT, NUM_REST};
 use crate::error::{Error, Result};
 
 fn property_names() -> Vec<String> {
@@ -17,6 +17,7 @@ fn property_names() -> Vec<String> {
     names.extend((0..4).map(|i| format!("rot_{i}")));
     names.extend((0..3).map(|i| format!("albedo_{i}")));
     names.push("roughness".into());
+    names.push("metallic".into());
     names
 }
 
@@ -39,13 +40,14 @@ pub fn write_splats(path: &Path, p: &HostParams) -> Result<()> {
         row.extend_from_slice(p.row(1, i));
         row.extend_from_slice(p.row(6, i));
         row.extend_from_slice(p.row(7, i));
+        row.extend_from_slice(p.row(8, i));
         out.extend(row.iter().flat_map(|x| x.to_le_bytes()));
     }
     write_atomic(path, &out)
 }
 
 /// Reads an INRIA splat PLY (binary little-endian floats; missing f_rest_* are zero, missing
-/// material logits [`MATERIAL_INIT_LOGIT`]).
+/// material logits their initial values).
 pub fn read_splats(path: &Path) -> Result<HostParams> {
     let bad = |why: &str| Error::bad_input(path.display().to_string(), why.to_string());
     let bytes = std::fs::read(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
@@ -83,7 +85,9 @@ pub fn read_splats(path: &Path) -> Result<HostParams> {
     .collect::<Result<_>>()?;
     let rest: Vec<Option<usize>> = (0..3 * NUM_REST).map(|i| col(&format!("f_rest_{i}"))).collect();
     let material: Vec<Option<usize>> =
-        ["albedo_0", "albedo_1", "albedo_2", "roughness"].iter().map(|n| col(n)).collect();
+        ["albedo_0", "albedo_1", "albedo_2", "roughness", "metallic"].iter().map(|n| col(n)).collect();
+    let initial =
+        [MATERIAL_INIT_LOGIT, MATERIAL_INIT_LOGIT, MATERIAL_INIT_LOGIT, MATERIAL_INIT_LOGIT, METALLIC_INIT_LOGIT];
     let mut h = HostParams::default();
     for i in 0..count {
         let at = |c: usize| {
@@ -95,8 +99,8 @@ pub fn read_splats(path: &Path) -> Result<HostParams> {
             .flat_map(|k| (0..3).map(move |c| (k, c)))
             .map(|(k, c)| rest[c * NUM_REST + k].map(at).unwrap_or(0.0))
             .collect();
-        let m: Vec<f32> = material.iter().map(|c| c.map(at).unwrap_or(MATERIAL_INIT_LOGIT)).collect();
-        h.push([&v[0..3], &v[10..14], &v[7..10], &v[6..7], &v[3..6], &r, &m[0..3], &m[3..4]]);
+        let m: Vec<f32> = material.iter().zip(initial).map(|(c, init)| c.map(at).unwrap_or(init)).collect();
+        h.push([&v[0..3], &v[10..14], &v[7..10], &v[6..7], &v[3..6], &r, &m[0..3], &m[3..4], &m[4..5]]);
     }
     Ok(h)
 }

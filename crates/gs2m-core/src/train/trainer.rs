@@ -18,7 +18,9 @@ use super::dataset::{self, Dataset, GpuView};
 use super::densify;
 use super::init;
 use super::materials::{MaterialInputs, MaterialMaps, MaterialTerms, Materials, MATERIAL_TERMS};
-use super::params::{composite_target, group_trains, Gather, HostParams, ParamBuffers, GROUPS, MATERIAL_FEATURES};
+use super::params::{
+    composite_target, group_trains, material_features, Gather, HostParams, ParamBuffers, GROUPS, MAX_MATERIAL_FEATURES,
+};
 use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
 use crate::loss::geometry::{depth_normal_loss, plane_loss};
@@ -60,7 +62,7 @@ pub struct StepReport {
 pub const REFINE: &str = "refine";
 
 /// Floats per pixel of an upstream G-buffer gradient, room for the material features.
-const GRAD_CHANNELS: usize = GEOM_CHANNELS + MATERIAL_FEATURES as usize + 2;
+const GRAD_CHANNELS: usize = GEOM_CHANNELS + MAX_MATERIAL_FEATURES as usize + 2;
 
 /// Per-image-size scratch: the upstream-gradient buffer, the composited target, the loss terms.
 #[derive(Clone)]
@@ -187,6 +189,12 @@ impl Trainer {
         queue: Vec<u32>,
         env: Option<&EnvState>,
     ) -> Result<Self> {
+        if config.learn_metallic && !config.materials {
+            return Err(Error::bad_input(
+                "learn_metallic",
+                "a learned metallic needs the material stage; set materials=True or learn_metallic=False",
+            ));
+        }
         let views = dataset::upload(&ctx, &data)?;
         let materials = match (config.materials, env) {
             (false, _) => None,
@@ -195,10 +203,10 @@ impl Trainer {
                 let map = EnvMap::from_texels(&ctx, e.resolution, &e.texels)?;
                 ctx.queue.write_buffer(&map.adam_m, 0, bytemuck::cast_slice(&e.m));
                 ctx.queue.write_buffer(&map.adam_v, 0, bytemuck::cast_slice(&e.v));
-                Some(Materials::with_env(&ctx, map)?)
+                Some(Materials::with_env(&ctx, map, &config)?)
             }
         };
-        let params = ParamBuffers::upload(&ctx, host, moments, stats)?;
+        let params = ParamBuffers::upload(&ctx, host, moments, stats, material_features(config.learn_metallic))?;
         let extent = data.extent();
         let cameras: Vec<Camera> = data.views.iter().map(|v| v.camera.clone()).collect();
         let neighbours = multiview::neighbours(&cameras, extent);
@@ -332,7 +340,7 @@ impl Trainer {
         self.params.activate(ctx, &mut enc)?;
         ctx.queue.submit([enc.finish()]);
         let mut scene = self.params.render.clone();
-        scene.num_features = if self.materials.is_some() { MATERIAL_FEATURES } else { 0 };
+        scene.num_features = if self.materials.is_some() { self.params.material_features } else { 0 };
         let state = render::render(ctx, &scene, camera, &RenderOptions { background, ..Default::default() })?;
         let g = GBuffer::read(ctx, &state)?;
         let maps = match &self.materials {

@@ -213,25 +213,33 @@ pub fn normal_tv(gb: &[f64], (stride, offset): (usize, usize), img: &[f64], cam:
     (tv, grad)
 }
 
-/// The reference L_sm: ([TV²(R), TV¹(A)], dTV²(R)/dgbuffer, dTV¹(A)/dgbuffer).
+/// The reference L_sm: ([TV²(R), TV¹(A), TV²(M)], dTV²(R)/dgbuffer, dTV¹(A)/dgbuffer,
+/// dTV²(M)/dgbuffer); the metallic's (feature 4) only where `metallic`, else 0.
 pub fn brdf_tv(
     gb: &[f64],
     (stride, offset): (usize, usize),
     img: &[f64],
     cam: &Camera,
     f: usize,
-) -> ([f64; 2], Vec<f64>, Vec<f64>) {
+    metallic: bool,
+) -> ([f64; 3], Vec<f64>, Vec<f64>, Vec<f64>) {
     let (w, h) = (cam.width, cam.height);
     let vs = 7 + f + 2;
     let ch = |p: usize, c: usize| gb[p * stride + offset + c];
-    let (mut gr, mut ga) = (vec![0.0; vs * w * h], vec![0.0; vs * w * h]);
-    let mut terms = [0.0; 2];
+    let (mut gr, mut ga, mut gm) = (vec![0.0; vs * w * h], vec![0.0; vs * w * h], vec![0.0; vs * w * h]);
+    let mut terms = [0.0; 3];
     pairs(w, h, |p, q, s| {
         let e = edge(img, p, q) * s;
         let d = ch(q, 10) - ch(p, 10);
         terms[0] += e * d * d;
         gr[vs * q + 10] += 2.0 * e * d;
         gr[vs * p + 10] -= 2.0 * e * d;
+        if metallic {
+            let dm = ch(q, 11) - ch(p, 11);
+            terms[2] += e * dm * dm;
+            gm[vs * q + 11] += 2.0 * e * dm;
+            gm[vs * p + 11] -= 2.0 * e * dm;
+        }
         for c in 0..3 {
             let da = ch(q, 7 + c) - ch(p, 7 + c);
             terms[1] += e * da.abs() / 3.0;
@@ -239,5 +247,5 @@ pub fn brdf_tv(
             ga[vs * p + 7 + c] -= e / 3.0 * sgn(da);
         }
     });
-    (terms, gr, ga)
+    (terms, gr, ga, gm)
 }

@@ -43,7 +43,8 @@ impl Trainer {
             ));
         }
         let sh = self.params.render.sh_degree;
-        self.params = ParamBuffers::upload(&ctx, &host, Some((&m, &v)), Some(&stats))?;
+        let features = self.params.material_features;
+        self.params = ParamBuffers::upload(&ctx, &host, Some((&m, &v)), Some(&stats), features)?;
         self.params.render.sh_degree = sh;
         Ok(())
     }
@@ -51,7 +52,7 @@ impl Trainer {
     /// For each Gaussian of `host`, the number of training views in which it is blended (T > 0.5).
     pub(super) fn views_observing(&self, host: &HostParams) -> Result<Vec<u32>> {
         let ctx = &self.ctx;
-        let p = ParamBuffers::upload(ctx, host, None, None)?;
+        let p = ParamBuffers::upload(ctx, host, None, None, self.params.material_features)?;
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         p.activate(ctx, &mut enc)?;
         ctx.queue.submit([enc.finish()]);

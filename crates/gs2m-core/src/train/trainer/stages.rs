@@ -23,7 +23,7 @@ impl Trainer {
         };
         let neighbour = draw(geometry, &self.neighbours[view], &mut self.rng);
         let nearby = draw(materials, &self.nearby[view], &mut self.rng);
-        let features = if materials { MATERIAL_FEATURES } else { 0 };
+        let features = if materials { self.params.material_features } else { 0 };
         StepPlan { it, view, background, geometry, plane, materials, neighbour, nearby, features }
     }
 
@@ -187,7 +187,8 @@ impl Trainer {
         let ctx = &self.ctx;
         let cfg = &self.config;
         let lrs = cfg.learning_rates(plan.it, self.extent);
-        for (g, (_, width)) in GROUPS.iter().enumerate().filter(|(g, _)| group_trains(*g, plan.materials)) {
+        let trains = |g: usize| group_trains(g, plan.materials, cfg.learn_metallic);
+        for (g, (_, width)) in GROUPS.iter().enumerate().filter(|(g, _)| trains(*g)) {
             let p = AdamParams { lr: lrs[g], beta1: BETA1, beta2: BETA2, eps: cfg.adam_eps, step: plan.it };
             let n = self.params.count * *width as u32;
             let q = &self.params;
@@ -252,8 +253,10 @@ impl Trainer {
         let cfg = &self.config;
         let mt = &t.material;
         let (l1, ssim) = (mt.l1, mt.ssim);
-        let smoothness =
-            cfg.lambda_normal_tv * mt.normal_tv + cfg.lambda_smooth * mt.rough_tv + cfg.lambda_albedo_tv * mt.albedo_tv;
+        let smoothness = cfg.lambda_normal_tv * mt.normal_tv
+            + cfg.lambda_smooth * mt.rough_tv
+            + cfg.lambda_albedo_tv * mt.albedo_tv
+            + cfg.lambda_metallic_tv * mt.metallic_tv;
         let loss = (1.0 - cfg.lambda_dssim) * l1
             + cfg.lambda_dssim * (1.0 - ssim)
             + cfg.lambda_alpha * t.alpha_bce
