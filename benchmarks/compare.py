@@ -9,7 +9,9 @@ of its own under --work); NEW defaults to the working tree. Each wheel is instal
 of its own and run by this interpreter with that folder first on PYTHONPATH. A run trains each
 variant (RGB only, w/o BRDF, full, every step in its last stage) from the same seed for --steps
 steps and reports the median per-stage milliseconds of the second half. Prints, per round, the
-per-stage table of both builds and new / old. Not a test.
+per-stage table of both builds and new / old, and whether the two builds' losses were the same
+bits at every step. `--portable` runs the new build on the core-WGSL path (GS2M_PORTABLE=1), where
+its losses must equal those of an old build without optional features. Not a test.
 """
 
 from __future__ import annotations
@@ -70,13 +72,14 @@ def measure(args: argparse.Namespace) -> dict:
                                plane_from_iter=0, material_from_iter=0, densify_until=0, trim_every=0,
                                opacity_reset_every=0, **changes)
         trainer = gs2m.Trainer(data, cfg, adapter=args.adapter, profile=True)
-        rows = []
+        rows, losses = [], []
         for _ in range(args.steps):
             t0 = time.perf_counter()
-            trainer.step()
+            losses.append(trainer.step()["loss"].hex())
             rows.append(stages(trainer.last_profile(), 1e3 * (time.perf_counter() - t0)))
         late = rows[len(rows) // 2:]
         out[name] = {k: float(np.median([r[k] for r in late])) for k in late[0]}
+        out[name]["losses"] = losses
     return out
 
 
@@ -85,12 +88,14 @@ def table(old: dict, new: dict) -> str:
     for variant in VARIANTS:
         lines.append(f"{variant}:")
         lines.append(f"  {'stage':22s} {'old ms':>9s} {'new ms':>9s} {'new/old':>8s}")
-        o, n = old[variant], new[variant]
+        o, n = dict(old[variant]), dict(new[variant])
+        same = o.pop("losses") == n.pop("losses")
         for stage in o:
             ratio = n.get(stage, float("nan")) / o[stage] if o[stage] > 0 else float("nan")
             lines.append(f"  {stage:22s} {o[stage]:9.1f} {n.get(stage, float('nan')):9.1f} {ratio:8.2f}")
         total_o, total_n = sum(o.values()), sum(n.values())
         lines.append(f"  {'step':22s} {total_o:9.1f} {total_n:9.1f} {total_n / total_o:8.2f}")
+        lines.append(f"  losses bit-identical at every step: {'yes' if same else 'no'}")
     return "\n".join(lines)
 
 
@@ -104,6 +109,7 @@ def main() -> None:
     p.add_argument("--init-points", type=int, default=30_000)
     p.add_argument("--scene", type=Path, default=REPO.parent / "shared" / "scenes" / "shiny_courtyard_256")
     p.add_argument("--adapter", default=None)
+    p.add_argument("--portable", action="store_true", help="the new build without optional features")
     p.add_argument("--work", type=Path, default=Path("/tmp/gs2m-compare"))
     p.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     a = p.parse_args()
@@ -120,6 +126,8 @@ def main() -> None:
         results = {}
         for side in ("old", "new") if r % 2 == 0 else ("new", "old"):
             env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(sites[side]), str(HERE)]))
+            if a.portable and side == "new":
+                env["GS2M_PORTABLE"] = "1"
             done = subprocess.run(child, env=env, capture_output=True, text=True, check=True, cwd=HERE)
             results[side] = json.loads(done.stdout.strip().splitlines()[-1])
         print(f"round {r + 1} of {a.rounds} ({a.old} → {a.new}, {a.steps} steps, downscale {a.downscale}):")

@@ -14,6 +14,9 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -77,6 +80,16 @@ def bench_render(n: int, size: tuple[int, int], adapter: str | None) -> dict:
             "backward_ms": median_ms(lambda: gs2m.render_backward(**splats, **args, grad_outputs=grads), 10)}
 
 
+def bench_render_portable(n: int, size: tuple[int, int], adapter: str | None) -> dict:
+    """``bench_render`` on the core-WGSL path (``GS2M_PORTABLE=1``: no subgroups), in a child
+    process, since a process opens one device per adapter."""
+    args = [sys.executable, __file__, "--render-only", str(n), str(size[0]), str(size[1])]
+    args += ["--adapter", adapter] if adapter else []
+    env = {**os.environ, "GS2M_PORTABLE": "1"}
+    out = subprocess.run(args, env=env, capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
 def bench_training(data: gs2m.Dataset, steps: int, adapter: str | None, init_points: int) -> dict:
     """Milliseconds per step of each variant, every step in the variant's last stage (the geometry
     and material stages start at iteration 1), and the full model's per-stage split."""
@@ -120,17 +133,27 @@ def bench_dtu_size(views: int, size: tuple[int, int], splats: int, adapter: str 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--scene", type=Path, required=True, help="a NeRF-format scene (the kit's shiny_courtyard_256)")
-    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--scene", type=Path, help="a NeRF-format scene (the kit's shiny_courtyard_256)")
+    p.add_argument("--out", type=Path)
     p.add_argument("--adapter", default=None)
     p.add_argument("--quick", action="store_true")
+    p.add_argument("--render-only", nargs=3, type=int, metavar=("N", "W", "H"),
+                   help="print only the render bench's JSON (for the portable path's child process)")
     a = p.parse_args()
+    if a.render_only:
+        n, w, h = a.render_only
+        print(json.dumps(bench_render(n, (w, h), a.adapter)))
+        return
+    if a.scene is None or a.out is None:
+        p.error("--scene and --out are required")
     q = a.quick
     started = time.perf_counter()
     result = {"adapter": gs2m.adapter_info(a.adapter), "quick": q}
     print(f"adapter: {result['adapter']['name']} ({result['adapter']['backend']})", flush=True)
     result["render"] = bench_render(10_000 if q else 100_000, (256, 256) if q else (800, 600), a.adapter)
     print(f"render: {result['render']}", flush=True)
+    result["render_portable"] = bench_render_portable(result["render"]["splats"], result["render"]["size"], a.adapter)
+    print(f"render, portable path: {result['render_portable']}", flush=True)
     data = gs2m.load_dataset(a.scene, split="train", downscale=4 if q else 1)
     result["train"] = bench_training(data, 10 if q else 100, a.adapter, 5_000 if q else 30_000)
     print(f"train: {json.dumps(result['train'])}", flush=True)

@@ -49,11 +49,11 @@ fn main() {
         .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
         .unwrap_or_default();
     println!(
-        "gs2m render benchmark — adapter: {} ({}, {}), commit {commit}",
-        ctx.report.name, ctx.report.backend, ctx.report.device_type
+        "gs2m render benchmark — adapter: {} ({}, {}), features {:?}, commit {commit}",
+        ctx.report.name, ctx.report.backend, ctx.report.device_type, ctx.report.features_enabled
     );
     println!(
-        "{:>7} {:>9} {:>9} | {:>8} {:>8} {:>8} {:>8} | {:>8} {:>8} {:>8} | {:>9} {:>6}",
+        "{:>7} {:>9} {:>9} | {:>8} {:>8} {:>8} {:>8} | {:>8} {:>8} {:>8} | {:>9} {:>6} {:>6}",
         "N",
         "image",
         "isects",
@@ -65,7 +65,8 @@ fn main() {
         "bwd rest",
         "bwd ms",
         "Mspl·px/s",
-        "b/f"
+        "b/f",
+        "B/R"
     );
     for n in [10_000, 100_000] {
         let s = scene(n, 7);
@@ -130,11 +131,12 @@ fn main() {
             let raster = t("rasterize");
             let fwd = project + sort_bin + raster;
             let bwd_raster = t("rasterize_backward");
-            let bwd_rest = t("rasterize_backward_prep") + t("rasterize_backward_gather") + t("project_backward");
+            let bwd_splat = bwd_raster + t("rasterize_backward_prep") + t("rasterize_backward_gather");
+            let bwd_rest = bwd_splat - bwd_raster + t("project_backward");
             let bwd = bwd_raster + bwd_rest;
             let evals = isects as f64 * 256.0;
-            println!("{n:>7} {:>9} {isects:>9} | {project:>8.2} {sort_bin:>8.2} {raster:>8.2} {fwd:>8.2} | {bwd_raster:>8.2} {bwd_rest:>8.2} {bwd:>8.2} | {:>9.1} {:>6.2}",
-                format!("{size}x{size}"), evals / (raster * 1e-3) / 1e6, bwd / fwd);
+            println!("{n:>7} {:>9} {isects:>9} | {project:>8.2} {sort_bin:>8.2} {raster:>8.2} {fwd:>8.2} | {bwd_raster:>8.2} {bwd_rest:>8.2} {bwd:>8.2} | {:>9.1} {:>6.2} {:>6.2}",
+                format!("{size}x{size}"), evals / (raster * 1e-3) / 1e6, bwd / fwd, bwd_splat / raster);
             // The visibility counts (trim renders, `GBuffer::visible`): the same render with the
             // rasterizer's atomics on, interleaved with it off so that load drift cancels.
             let (mut on, mut off) = (vec![], vec![]);
@@ -157,6 +159,7 @@ fn main() {
         }
     }
     println!(
-        "Mspl·px/s = intersections × 256 pixels / rasterize time (every tile pixel tests every splat of its list)."
+        "Mspl·px/s = intersections × 256 pixels / rasterize time (every tile pixel tests every splat of its list).\n\
+         b/f = backward ms / forward ms; B/R = the rasterizer's backward (prep + tile kernel + gather) / `rasterize`."
     );
 }

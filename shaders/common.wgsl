@@ -78,7 +78,11 @@ const TILE_HIT_SLACK: f32 = 0.01;
 // and emission call it on the same stored inputs, so they agree by construction.
 fn tile_hit(mean2d: vec2<f32>, conic: vec3<f32>, opacity: f32, tile: vec2<u32>) -> bool {
     let lo = vec2<f32>(tile * TILE_SIZE) + 0.5 - mean2d;
-    let hi = lo + f32(TILE_SIZE - 1u);
+    return rect_hit(lo, lo + f32(TILE_SIZE - 1u), conic, opacity);
+}
+
+// The same test over the pixel centres in [lo, hi] (offsets from the splat's mean).
+fn rect_hit(lo: vec2<f32>, hi: vec2<f32>, conic: vec3<f32>, opacity: f32) -> bool {
     let thr = 2.0 * log(opacity / ALPHA_MIN) + TILE_HIT_SLACK;
     if all(lo <= vec2<f32>(0.0)) && all(hi >= vec2<f32>(0.0)) {
         return thr >= 0.0;

@@ -2,16 +2,13 @@
 //
 // 1. `rasterize_backward_prep` (per pixel) folds the depth gradient into the normal and distance
 //    channels and precomputes G_total = Σ_ch g_ch·out_ch + g_alpha·alpha.
-// 2. `rasterize_backward` (per tile) replays the forward front to back: thread t owns splat t of a
-//    batch and visits the tile's pixels on a diagonal wavefront, SPAN pixels a step (block
-//    step − t), so each pixel's state reaches splat t right after splat t−1 has updated it. In a
-//    block, a cheap pass (power against `power_floor`, the replay count) marks the pixels the
-//    splat may reach and only those run the update, in pixel order: the same sums as visiting
-//    every pixel. Blocks cut the barriers from 256 + 31 to 256/SPAN + 31 a batch (on CPU drivers
-//    each switches between the invocations' coroutines). The state is two scalars per pixel,
-//    transmittance T and G_front = Σ_{j<i} α_j T_j (g·f_j + g_alpha), which is all dL/dα_i needs:
+// 2. `rasterize_backward` (per tile) replays the forward front to back and writes ONE partial per
+//    (tile, splat) to the intersection's own slot. Two variants, composed after this file:
+//    rasterize_backward_tile.wgsl (core WGSL, a splat per invocation) and
+//    rasterize_backward_subgroup.wgsl (pixels per invocation, subgroup sums). Both keep two
+//    scalars of state per pixel, transmittance T and G_front = Σ_{j<i} α_j T_j (g·f_j + g_alpha),
+//    which is all dL/dα_i needs:
 //      dL/dα_i = T_i w_i − (G_total − G_front − α_i T_i w_i)/(1 − α_i),  w_i = g·f_i + g_alpha.
-//    Each thread writes ONE partial per (tile, splat) to the intersection's own slot.
 // 3. `rasterize_backward_gather` (per Gaussian) sums its slots in order: no float atomics, same bits
 //    every run.
 
@@ -20,8 +17,6 @@ const GB_STRIDE: u32 = NUM_CH + 3u;
 const VG_STRIDE: u32 = NUM_CH + 2u;          // upstream: channels, alpha, depth
 const VP_STRIDE: u32 = NUM_CH + 3u;          // folded: channels, alpha, G_total, replay count
 const PARTIAL_STRIDE: u32 = V_SPLAT_STRIDE + NUM_FEATURES;
-const BATCH: u32 = 32u;
-const SPAN: u32 = 32u;                       // pixels per wavefront step (≤ 32: a hit mask; 2 rows)
 
 @group(0) @binding(0) var<storage, read> params: RenderParams;
 @group(0) @binding(1) var<storage, read> gbuffer: array<f32>;        // [H, W, GB_STRIDE]
@@ -79,11 +74,20 @@ fn rasterize_backward_prep(@builtin(global_invocation_id) gid: vec3<u32>, @built
     v_pixels[po + NUM_CH + 2u] = gbuffer[o + NUM_CH + 2u];
 }
 
-var<workgroup> pix_t: array<f32, TILE_PIXELS>;
-var<workgroup> pix_front: array<f32, TILE_PIXELS>;
-var<workgroup> pix_last: array<u32, TILE_PIXELS>;
 var<workgroup> range_start: u32;
 var<workgroup> range_end: u32;
+var<workgroup> tile_replay: atomic<u32>; // the longest replay count of the tile's pixels
+
+// The end of the tile's list the backward visits, once every invocation has put its pixels'
+// replay counts into `tile_replay`: splats past all of them reach no pixel, so their partials
+// stay zero (the buffer is created zeroed) and the dense, saturated tiles stop early.
+fn replay_end(lid: u32) -> u32 {
+    workgroupBarrier();
+    if lid == 0u {
+        range_end = min(range_end, range_start + atomicLoad(&tile_replay));
+    }
+    return workgroupUniformLoad(&range_end);
+}
 
 fn channel(g: u32, c: u32) -> f32 {
     if c < GEOM_CHANNELS {
@@ -92,117 +96,54 @@ fn channel(g: u32, c: u32) -> f32 {
     return features[NUM_FEATURES * g + c - GEOM_CHANNELS];
 }
 
-@compute @workgroup_size(32)
-fn rasterize_backward(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
-    let tile = wid.x + wid.y * params.tile_count.x;
-    let origin = wid.xy * TILE_SIZE;
-    if lid == 0u {
-        range_start = tile_ranges[2u * tile];
-        range_end = tile_ranges[2u * tile + 1u];
+// A splat's gradient sums in the partials' layout: mean2d (2), conic (3), opacity, |mean2d| (2),
+// then the channels.
+alias Partial = array<f32, PARTIAL_STRIDE>;
+
+// The backward of one splat blended into one pixel, in the forward's order (both tile kernels).
+// The pixel centre sits at offset d from the splat's mean; the splat has `conic`, `opacity` and channels
+// `ch`; the pixel has state (T, G_front) = `state` and upstream `g` (channels), `g_alpha`,
+// `g_total`. Adds the splat's gradient to `partial` and returns the pixel's next state, which is
+// `state` where alpha < ALPHA_MIN (the forward did not blend it).
+fn blend_backward(
+    d: vec2<f32>,
+    conic: vec3<f32>,
+    opacity: f32,
+    ch: ptr<function, array<f32, NUM_CH>>,
+    g: ptr<function, array<f32, NUM_CH>>,
+    g_alpha: f32,
+    g_total: f32,
+    state: vec2<f32>,
+    partial: ptr<function, Partial>,
+) -> vec2<f32> {
+    let gauss = exp(splat_power(conic, d));
+    let raw = opacity * gauss;
+    let alpha = min(ALPHA_MAX, raw);
+    if alpha < ALPHA_MIN {
+        return state;
     }
-    for (var p = lid; p < TILE_PIXELS; p += BATCH) {
-        pix_t[p] = 1.0;
-        pix_front[p] = 0.0;
-        // The replay count; 0 outside the image, so nothing there is visited.
-        let pixel = origin + vec2<u32>(p % TILE_SIZE, p / TILE_SIZE);
-        let inside = pixel.x < params.image_size.x && pixel.y < params.image_size.y;
-        let vo = VP_STRIDE * (pixel.y * params.image_size.x + pixel.x);
-        pix_last[p] = select(0u, bitcast<u32>(v_pixels_in[vo + NUM_CH + 2u]), inside);
+    let t = state.x;
+    var w = g_alpha;
+    let contrib = alpha * t;
+    for (var c = 0u; c < NUM_CH; c++) {
+        w += (*g)[c] * (*ch)[c];
+        (*partial)[8u + c] += (*g)[c] * contrib;
     }
-    let start = workgroupUniformLoad(&range_start);
-    let end = workgroupUniformLoad(&range_end);
-    for (var batch = start; batch < end; batch += BATCH) {
-        let idx = batch + lid;
-        let valid = idx < end;
-        let rank = idx - start;
-        var slot = 0u;
-        var xy = vec2<f32>(0.0);
-        var conic = vec4<f32>(0.0);
-        var ch: array<f32, NUM_CH>;
-        var v_ch: array<f32, NUM_CH>;
-        for (var c = 0u; c < NUM_CH; c++) {
-            ch[c] = 0.0;
-            v_ch[c] = 0.0;
-        }
-        if valid {
-            slot = sorted_slots[idx];
-            let g = gid_from_slot[slot];
-            let o = SPLAT_STRIDE * g;
-            xy = vec2<f32>(splats[o], splats[o + 1u]);
-            conic = vec4<f32>(splats[o + 2u], splats[o + 3u], splats[o + 4u], splats[o + 5u]);
-            for (var c = 0u; c < NUM_CH; c++) {
-                ch[c] = channel(g, c);
-            }
-        }
-        var v_xy = vec2<f32>(0.0);
-        var v_abs = vec2<f32>(0.0);
-        var v_conic = vec3<f32>(0.0);
-        var v_opacity = 0.0;
-        let floor_ = power_floor(conic.w);
-        for (var step = 0u; step < TILE_PIXELS / SPAN + BATCH - 1u; step++) {
-            // Splat lid visits block `step − lid` after splat lid − 1 did (one barrier between):
-            // a cheap pass marks the block's pixels it may hit, and only those run the update
-            // (on SIMD CPU drivers only a loop's trip count skips work, not a branch).
-            let first = (step - lid) * SPAN;
-            var hits = 0u;
-            if valid && step >= lid && first < TILE_PIXELS {
-                for (var k = 0u; k < SPAN; k++) {
-                    let p = first + k;
-                    let d = vec2<f32>(origin + vec2<u32>(p % TILE_SIZE, p / TILE_SIZE)) + 0.5 - xy;
-                    let power = splat_power(conic.xyz, d);
-                    hits |= select(0u, 1u << k, rank < pix_last[p] && power <= 0.0 && power >= floor_);
-                }
-            }
-            while hits != 0u {
-                let p = first + firstTrailingBit(hits);
-                hits &= hits - 1u;
-                let pixel = origin + vec2<u32>(p % TILE_SIZE, p / TILE_SIZE);
-                let vo = VP_STRIDE * (pixel.y * params.image_size.x + pixel.x);
-                let d = vec2<f32>(pixel) + 0.5 - xy;
-                let gauss = exp(splat_power(conic.xyz, d));
-                let raw = conic.w * gauss;
-                let alpha = min(ALPHA_MAX, raw);
-                if alpha >= ALPHA_MIN {
-                    let t = pix_t[p];
-                    let front = pix_front[p];
-                    var w = v_pixels_in[vo + NUM_CH];
-                    let contrib = alpha * t;
-                    for (var c = 0u; c < NUM_CH; c++) {
-                        let g = v_pixels_in[vo + c];
-                        w += g * ch[c];
-                        v_ch[c] += g * contrib;
-                    }
-                    let rest = v_pixels_in[vo + NUM_CH + 1u] - front - contrib * w;
-                    let v_alpha = t * w - rest / (1.0 - alpha);
-                    pix_t[p] = t * (1.0 - alpha);
-                    pix_front[p] = front + contrib * w;
-                    if raw < ALPHA_MAX {
-                        v_opacity += v_alpha * gauss;
-                        let v_power = v_alpha * alpha;
-                        let g_xy = v_power * vec2<f32>(conic.x * d.x + conic.y * d.y, conic.y * d.x + conic.z * d.y);
-                        v_xy += g_xy;
-                        v_abs += abs(g_xy);
-                        v_conic += v_power * vec3<f32>(-0.5 * d.x * d.x, -d.x * d.y, -0.5 * d.y * d.y);
-                    }
-                }
-            }
-            workgroupBarrier();
-        }
-        if valid {
-            let o = PARTIAL_STRIDE * slot;
-            partials[o] = v_xy.x;
-            partials[o + 1u] = v_xy.y;
-            partials[o + 2u] = v_conic.x;
-            partials[o + 3u] = v_conic.y;
-            partials[o + 4u] = v_conic.z;
-            partials[o + 5u] = v_opacity;
-            partials[o + 6u] = v_abs.x;
-            partials[o + 7u] = v_abs.y;
-            for (var c = 0u; c < NUM_CH; c++) {
-                partials[o + 8u + c] = v_ch[c];
-            }
-        }
+    let rest = g_total - state.y - contrib * w;
+    let v_alpha = t * w - rest / (1.0 - alpha);
+    if raw < ALPHA_MAX {
+        let v_power = v_alpha * alpha;
+        let g_xy = v_power * vec2<f32>(conic.x * d.x + conic.y * d.y, conic.y * d.x + conic.z * d.y);
+        (*partial)[0] += g_xy.x;
+        (*partial)[1] += g_xy.y;
+        (*partial)[2] += v_power * (-0.5 * d.x * d.x);
+        (*partial)[3] += v_power * (-d.x * d.y);
+        (*partial)[4] += v_power * (-0.5 * d.y * d.y);
+        (*partial)[5] += v_alpha * gauss;
+        (*partial)[6] += abs(g_xy.x);
+        (*partial)[7] += abs(g_xy.y);
     }
+    return vec2<f32>(t * (1.0 - alpha), state.y + contrib * w);
 }
 
 @compute @workgroup_size(128)

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import doctest
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -150,8 +153,16 @@ def test_adapter_info_reports_the_cpu_adapter():
     info = gs2m.adapter_info("cpu")
     assert info["device_type"] == "Cpu" and info["backend"] == "Vulkan"
     assert "llvmpipe" in info["name"].lower()
-    assert info["features_enabled"] == []
+    # lavapipe has subgroups of 8, which the rasterizer backward uses; GS2M_PORTABLE=1 turns them off.
+    assert info["features_enabled"] == ([] if os.environ.get("GS2M_PORTABLE") else ["subgroup"])
     assert info["limits"]["max_storage_buffers_per_shader_stage"] == 10  # requested: 8 + parameters + 1
+
+
+def test_gs2m_portable_opens_the_core_wgsl_path():
+    code = "import gs2m; print(gs2m.adapter_info('cpu')['features_enabled'])"
+    env = {**os.environ, "GS2M_PORTABLE": "1"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
 
 
 def test_unknown_adapter_raises_adapter_error_listing_the_available_ones():

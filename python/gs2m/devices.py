@@ -21,8 +21,10 @@ def adapter_info(adapter: Optional[str] = None) -> dict:
     Returns:
         dict with **name**, **backend** ("Vulkan", "Metal", "Dx12"), **device_type** ("DiscreteGpu",
         "IntegratedGpu", "Cpu", ...), **driver**, **features_available** and **features_enabled**
-        (optional wgpu features: subgroup, shader-float32-atomic, timestamp-query, shader-f16; the
-        portable path enables none) and **limits** (dict of the device's key limits).
+        (optional wgpu features: subgroup, shader-float32-atomic, timestamp-query, shader-f16;
+        gs2m enables ``subgroup`` where the adapter has subgroups of 8 or more, for the rasterizer
+        backward, and none with ``GS2M_PORTABLE=1``, the core-WGSL path) and **limits** (dict of
+        the device's key limits).
 
     Raises:
         AdapterError: no adapter found or none matches; the message lists what was tried.

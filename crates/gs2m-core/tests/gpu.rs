@@ -22,7 +22,14 @@ fn adapters_are_listed_and_the_cpu_one_is_found() {
     assert!(all.iter().all(|a| a.backend != "Gl"), "a GL adapter was listed: {all:?}");
     let cpu = GpuContext::new(&AdapterChoice::Cpu).expect("the CPU adapter (lavapipe) must be installed for the tests");
     assert_eq!(cpu.report.device_type, "Cpu");
-    assert!(cpu.report.features_enabled.is_empty(), "the portable path enables no optional feature");
+    // lavapipe has subgroups of 8: the default device uses them, the portable one nothing.
+    if std::env::var(gs2m_core::gpu::PORTABLE_ENV).is_err() {
+        assert_eq!(cpu.report.features_enabled, ["subgroup"], "{:?}", cpu.report);
+        assert_eq!(cpu.subgroup_min_size, Some(8));
+    }
+    let portable = GpuContext::portable(&AdapterChoice::Cpu).unwrap();
+    assert!(portable.report.features_enabled.is_empty(), "the portable path enables no optional feature");
+    assert_eq!(portable.subgroup_min_size, None);
 }
 
 #[test]
@@ -36,7 +43,7 @@ fn unknown_adapter_name_lists_the_available_ones() {
 #[test]
 fn a_kernel_binds_by_name_and_runs_past_65535_workgroups() {
     let ctx = common::gpu();
-    let spec = KernelSpec { source: ADD_ONE, entry: "add_one", consts: vec![("BIAS", 7)] };
+    let spec = KernelSpec::new(ADD_ONE, "add_one").with("BIAS", 7);
     let kernel = Kernel::get(&ctx, &spec).unwrap();
     assert_eq!(kernel.bindings.iter().map(|b| b.name.as_str()).collect::<Vec<_>>(), ["src", "dst"]);
     let n = 65535 * 64 + 1000; // needs a second row of workgroups
@@ -56,8 +63,7 @@ fn a_kernel_binds_by_name_and_runs_past_65535_workgroups() {
 #[test]
 fn a_missing_or_extra_binding_is_an_error_naming_it() {
     let ctx = common::gpu();
-    let kernel =
-        Kernel::get(&ctx, &KernelSpec { source: ADD_ONE, entry: "add_one", consts: vec![("BIAS", 1)] }).unwrap();
+    let kernel = Kernel::get(&ctx, &KernelSpec::new(ADD_ONE, "add_one").with("BIAS", 1)).unwrap();
     let a = ctx.buffer_zeroed::<u32>("a", 4).unwrap();
     let mut enc = ctx.device.create_command_encoder(&Default::default());
     let mut pass = enc.begin_compute_pass(&Default::default());
@@ -74,7 +80,7 @@ fn a_uniform_binding_is_rejected_and_the_device_binds_the_kernels_storage() {
     let src = ADD_ONE
         .replace("var<storage, read> src: array<u32>;", "var<uniform> src: vec4<u32>;")
         .replace("if i < arrayLength(&src) { dst[i] = src[i] + BIAS; }", "dst[i] = src.x + BIAS;");
-    let spec = KernelSpec { source: Box::leak(src.into_boxed_str()), entry: "add_one", consts: vec![("BIAS", 2)] };
+    let spec = KernelSpec::new(Box::leak(src.into_boxed_str()), "add_one").with("BIAS", 2);
     let why = Kernel::get(&ctx, &spec).err().expect("a uniform binding must be refused").to_string();
     assert!(why.contains("'src'") && why.contains("var<storage, read>"), "{why}");
     assert_eq!(ctx.limits.max_storage_buffers_per_shader_stage, gs2m_core::gpu::STORAGE_BUFFERS_PER_STAGE);

@@ -25,7 +25,7 @@ struct Checked {
 fn check(spec: &KernelSpec) -> Result<Checked, String> {
     let key = spec.key();
     let src = spec.compose();
-    let (module, info) = kernel::validate(spec.entry, &src).map_err(|e| format!("{key}: {e}"))?;
+    let (module, info) = kernel::validate(spec.entry, &src, spec.subgroups).map_err(|e| format!("{key}: {e}"))?;
     let (bindings, workgroup) = kernel::reflect(spec.entry, &module, &info, spec.entry).map_err(|e| e.to_string())?;
     let entry = module.entry_points.iter().position(|e| e.name == spec.entry).ok_or(format!("{key}: no entry"))?;
     let mut layouter = naga::proc::Layouter::default();
@@ -97,7 +97,8 @@ fn every_entry_point_of_every_shader_is_registered() {
             continue;
         }
         seen.push(spec.source);
-        let (module, _) = kernel::validate(spec.entry, &spec.compose()).unwrap_or_else(|e| panic!("{e}"));
+        let (module, _) =
+            kernel::validate(spec.entry, &spec.compose(), spec.subgroups).unwrap_or_else(|e| panic!("{e}"));
         for entry in &module.entry_points {
             assert!(specs.iter().any(|s| s.entry == entry.name), "entry point {} is not in the registry", entry.name);
         }
@@ -111,7 +112,8 @@ fn every_struct_shared_with_wgsl_has_its_twins_layout() {
     let mut failures = Vec::new();
     for layout in &layouts {
         let src = layout.kernel.compose();
-        let (module, _) = kernel::validate(layout.name, &src).unwrap_or_else(|e| panic!("{e}"));
+        let (module, _) =
+            kernel::validate(layout.name, &src, layout.kernel.subgroups).unwrap_or_else(|e| panic!("{e}"));
         let mut layouter = naga::proc::Layouter::default();
         layouter.update(module.to_ctx()).unwrap_or_else(|e| panic!("{e}"));
         let Some((handle, ty)) = module.types.iter().find(|(_, t)| t.name.as_deref() == Some(layout.name)) else {

@@ -332,17 +332,18 @@ fn cotangents(case: &Case, seed: u64) -> r::GBufferGrads {
     v
 }
 
+/// Both tile kernels of the backward (the default device's, per pixel with subgroup sums where
+/// the adapter has them, as lavapipe does; and the core-WGSL one) against the reference.
 #[test]
 fn rasterize_backward_matches_reference() {
-    let ctx = common::gpu();
-    for (k, size) in SIZES.into_iter().enumerate() {
+    for ((k, size), (path, ctx)) in SIZES.into_iter().enumerate().flat_map(|s| common::both_paths().map(|p| (s, p))) {
         for features in [0, 4] {
             let case = Case::new(40 + k as u64, size, 120, features, None, Some([0.3, 0.1, 0.7]));
             let v = cotangents(&case, 7);
             let (_, state, host, v_splats) = grads_of(&ctx, &case, &v);
             let projected = case.gpu_projected(&ctx, &state);
             let expected = r::rasterize_backward(&projected, &case.cam, &case.opts, &v);
-            let what = format!("{size:?} F={features}");
+            let what = format!("{path} {size:?} F={features}");
             let col = |stride: usize, range: std::ops::Range<usize>| -> Vec<f64> {
                 v_splats.chunks_exact(stride).flat_map(|c| c[range.clone()].iter().map(|&x| x as f64)).collect()
             };
@@ -415,17 +416,39 @@ fn opaque_scene_stops_blending_like_the_reference() {
     assert!(stopped * 3 > w * h, "only {stopped} pixels stop early");
     compare_gbuffer("opaque", &GBuffer::read(&ctx, &state).unwrap(), &reference);
     let v = cotangents(&case, 9);
-    let (_, state, host, v_splats) = grads_of(&ctx, &case, &v);
-    let expected = r::rasterize_backward(&case.gpu_projected(&ctx, &state), &case.cam, &case.opts, &v);
-    let col = |range: std::ops::Range<usize>| -> Vec<f64> {
-        v_splats.chunks_exact(V_SPLAT_STRIDE).flat_map(|c| c[range.clone()].iter().map(|&x| x as f64)).collect()
-    };
-    let opacity: Vec<f64> = expected.iter().map(|g| g.opacity).collect();
-    assert_norm_close("opaque v_opacity", &col(5..6), &opacity, 2e-3);
-    let conic: Vec<f64> = expected.iter().flat_map(|g| g.conic).collect();
-    assert_norm_close("opaque v_conic", &col(2..5), &conic, 2e-3);
-    let features: Vec<f64> = expected.iter().flat_map(|g| g.channels[7..].to_vec()).collect();
-    assert_norm_close("opaque v_features", &d(&host.features), &features, 2e-3);
+    // Both tile kernels stop where every pixel of a tile has (the tile's longest replay count).
+    for (path, ctx) in common::both_paths() {
+        let (_, state, host, v_splats) = grads_of(&ctx, &case, &v);
+        let expected = r::rasterize_backward(&case.gpu_projected(&ctx, &state), &case.cam, &case.opts, &v);
+        let col = |range: std::ops::Range<usize>| -> Vec<f64> {
+            v_splats.chunks_exact(V_SPLAT_STRIDE).flat_map(|c| c[range.clone()].iter().map(|&x| x as f64)).collect()
+        };
+        let opacity: Vec<f64> = expected.iter().map(|g| g.opacity).collect();
+        assert_norm_close(&format!("{path} opaque v_opacity"), &col(5..6), &opacity, 2e-3);
+        let conic: Vec<f64> = expected.iter().flat_map(|g| g.conic).collect();
+        assert_norm_close(&format!("{path} opaque v_conic"), &col(2..5), &conic, 2e-3);
+        let features: Vec<f64> = expected.iter().flat_map(|g| g.channels[7..].to_vec()).collect();
+        assert_norm_close(&format!("{path} opaque v_features"), &d(&host.features), &features, 2e-3);
+    }
+}
+
+/// The subgroup backward sums a splat's pixels in another order than the core kernel: the two
+/// agree to f32 rounding, and each gives the same bits run to run (for one subgroup size).
+#[test]
+fn the_subgroup_backward_agrees_with_the_core_one_and_repeats_its_bits() {
+    let case = Case::new(61, SIZES[1], 300, 4, None, Some([0.2, 0.5, 0.1]));
+    let v = cotangents(&case, 13);
+    let [(_, default), (_, portable)] = common::both_paths();
+    let run = |ctx: &GpuContext| grads_of(ctx, &case, &v).3;
+    let (first, core) = (run(&default), run(&portable));
+    assert_eq!(first, run(&default), "the default backward changed bits between two runs");
+    assert_eq!(core, run(&portable), "the core backward changed bits between two runs");
+    let err = first.iter().zip(&core).map(|(a, b)| f64::from(a - b).powi(2)).sum::<f64>().sqrt();
+    let norm = core.iter().map(|b| f64::from(*b).powi(2)).sum::<f64>().sqrt();
+    assert!(err <= 1e-5 * norm, "subgroup vs core: |Δ| {err:e} against |core| {norm:e}");
+    if default.subgroup_min_size.is_some() {
+        assert_ne!(first, core, "the default device ran the core kernel, not the subgroup one");
+    }
 }
 
 #[test]

@@ -21,7 +21,17 @@ pub const ADAPTER_ENV: &str = "GS2M_ADAPTER";
 /// The native backends gs2m uses: Vulkan (Linux, Windows, Android), Metal (Apple), DX12 (Windows).
 const BACKENDS: wgpu::Backends = wgpu::Backends::VULKAN.union(wgpu::Backends::METAL).union(wgpu::Backends::DX12);
 
-/// Optional features gs2m can detect; the default code path uses none of them.
+/// Environment variable that keeps every device on the portable path (`GS2M_PORTABLE=1`): no
+/// optional feature, core WGSL only, as on an adapter without them.
+pub const PORTABLE_ENV: &str = "GS2M_PORTABLE";
+
+/// The smallest subgroup the subgroup kernels serve (their workgroup memory holds one sum per
+/// subgroup of a 64-invocation workgroup); adapters with smaller ones (WARP: 4) stay portable.
+pub const MIN_SUBGROUP_SIZE: u32 = 8;
+
+/// Optional features gs2m can detect. It uses `subgroup` where the adapter has it (the
+/// rasterizer backward's per-Gaussian sums) and `timestamp-query` when profiling; the portable
+/// path ([`GpuContext::portable`], `GS2M_PORTABLE=1`) uses none.
 const OPTIONAL_FEATURES: [(wgpu::Features, &str); 4] = [
     (wgpu::Features::SUBGROUP, "subgroup"),
     (wgpu::Features::SHADER_FLOAT32_ATOMIC, "shader-float32-atomic"),
@@ -139,6 +149,10 @@ pub fn list_adapters() -> Vec<AdapterReport> {
     adapters.iter().map(|a| report(a, wgpu::Features::empty(), &a.limits())).collect()
 }
 
+pub(crate) fn portable_env() -> bool {
+    std::env::var(PORTABLE_ENV).is_ok_and(|v| !matches!(v.trim(), "" | "0"))
+}
+
 fn is_software(info: &wgpu::AdapterInfo) -> bool {
     let name = info.name.to_ascii_lowercase();
     info.device_type == wgpu::DeviceType::Cpu
@@ -216,6 +230,9 @@ pub struct GpuContext {
     pub report: AdapterReport,
     /// The limits the device was opened with.
     pub limits: wgpu::Limits,
+    /// The adapter's smallest subgroup when the device was opened with the `subgroup` feature
+    /// (kernels then use subgroup sums, compiled for it); `None` on the portable path.
+    pub subgroup_min_size: Option<u32>,
     errors: Arc<Mutex<Vec<String>>>,
     lost: Arc<Mutex<Option<String>>>,
     pub(crate) kernels: super::kernel::KernelCache,
@@ -225,12 +242,19 @@ pub struct GpuContext {
 }
 
 impl GpuContext {
-    /// Opens a device on the chosen adapter with the portable feature set (no optional features).
+    /// Opens a device on the chosen adapter with the optional features gs2m uses that it has
+    /// (`subgroup`), unless `GS2M_PORTABLE=1`.
     pub fn new(choice: &AdapterChoice) -> Result<Self> {
-        Self::open(choice, false)
+        Self::open(choice, false, !portable_env())
     }
 
-    pub(crate) fn open(choice: &AdapterChoice, profiled: bool) -> Result<Self> {
+    /// Opens a device on the chosen adapter with no optional feature: the core-WGSL path every
+    /// adapter runs.
+    pub fn portable(choice: &AdapterChoice) -> Result<Self> {
+        Self::open(choice, false, false)
+    }
+
+    pub(crate) fn open(choice: &AdapterChoice, profiled: bool, optional: bool) -> Result<Self> {
         let adapters = pollster::block_on(instance().enumerate_adapters(BACKENDS));
         let adapter = pick(adapters, choice)?;
         let supported = adapter.limits();
@@ -252,7 +276,14 @@ impl GpuContext {
             max_storage_buffers_per_shader_stage: STORAGE_BUFFERS_PER_STAGE,
             ..wgpu::Limits::default()
         };
-        let features = if profiled { wgpu::Features::TIMESTAMP_QUERY } else { wgpu::Features::empty() };
+        let info = adapter.get_info();
+        let subgroups = optional
+            && adapter.features().contains(wgpu::Features::SUBGROUP)
+            && info.subgroup_min_size >= MIN_SUBGROUP_SIZE;
+        let mut features = if profiled { wgpu::Features::TIMESTAMP_QUERY } else { wgpu::Features::empty() };
+        if subgroups {
+            features |= wgpu::Features::SUBGROUP;
+        }
         if !adapter.features().contains(features) {
             return Err(Error::RequestDevice {
                 adapter: adapter.get_info().name,
@@ -288,6 +319,7 @@ impl GpuContext {
             queue,
             report,
             limits,
+            subgroup_min_size: subgroups.then_some(info.subgroup_min_size),
             errors,
             lost,
             kernels: Default::default(),

@@ -52,11 +52,16 @@ pub struct Kernel {
 /// Pipelines are built once per (entry point, constants) and shared.
 pub(crate) type KernelCache = Mutex<HashMap<String, Arc<Kernel>>>;
 
-/// Parses and validates composed WGSL with core capabilities only (the portable path).
-pub fn validate(name: &str, source: &str) -> Result<(naga::Module, naga::valid::ModuleInfo)> {
+/// Parses and validates composed WGSL with core capabilities only (the portable path), plus the
+/// subgroup operations where the variant asks for them ([`KernelSpec::subgroups`]).
+pub fn validate(name: &str, source: &str, subgroups: bool) -> Result<(naga::Module, naga::valid::ModuleInfo)> {
     let module = naga::front::wgsl::parse_str(source)
         .map_err(|e| Error::Shader { kernel: name.into(), why: e.emit_to_string(source) })?;
-    let info = naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::empty())
+    let capabilities = match subgroups {
+        true => naga::valid::Capabilities::SUBGROUP,
+        false => naga::valid::Capabilities::empty(),
+    };
+    let info = naga::valid::Validator::new(naga::valid::ValidationFlags::all(), capabilities)
         .validate(&module)
         .map_err(|e| Error::Shader { kernel: name.into(), why: e.emit_to_string(source) })?;
     Ok((module, info))
@@ -108,7 +113,13 @@ impl Kernel {
     fn build(ctx: &GpuContext, spec: &KernelSpec) -> Result<Self> {
         let source = spec.compose();
         let name = spec.entry;
-        let (module, info) = validate(name, &source)?;
+        if spec.subgroups && ctx.subgroup_min_size.is_none() {
+            return Err(Error::Shader {
+                kernel: name.into(),
+                why: "uses subgroup operations, and the device was opened without the subgroup feature".into(),
+            });
+        }
+        let (module, info) = validate(name, &source, spec.subgroups)?;
         let (bindings, workgroup_size) = reflect(name, &module, &info, name)?;
         let storage = bindings.len() as u32;
         if storage > ctx.limits.max_storage_buffers_per_shader_stage {

@@ -11,6 +11,8 @@ pub mod scan;
 pub mod shaders;
 pub mod sort;
 
-pub use context::{list_adapters, AdapterChoice, AdapterReport, GpuContext, STORAGE_BUFFERS_PER_STAGE};
+pub use context::{
+    list_adapters, AdapterChoice, AdapterReport, GpuContext, MIN_SUBGROUP_SIZE, PORTABLE_ENV, STORAGE_BUFFERS_PER_STAGE,
+};
 pub use kernel::{record, Kernel, Work};
 pub use shaders::KernelSpec;

@@ -33,7 +33,7 @@ impl Profiler {
 impl GpuContext {
     /// Opens a device like [`GpuContext::new`] but with timestamp queries on every pass.
     pub fn new_profiled(choice: &super::AdapterChoice) -> Result<Self> {
-        Self::open(choice, true)
+        Self::open(choice, true, !super::context::portable_env())
     }
 
     /// Whether this context times its passes (opened with [`GpuContext::new_profiled`]).

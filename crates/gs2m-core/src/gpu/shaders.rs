@@ -18,8 +18,18 @@ pub const PROJECT: &str = include_str!("../../../../shaders/project.wgsl");
 pub const BIN: &str = include_str!("../../../../shaders/bin.wgsl");
 /// Tile rasterizer of the G-buffer.
 pub const RASTERIZE: &str = include_str!("../../../../shaders/rasterize.wgsl");
-/// Rasterizer backward and the per-Gaussian gather of its partials.
-pub const RASTERIZE_BACKWARD: &str = include_str!("../../../../shaders/rasterize_backward.wgsl");
+/// Rasterizer backward: its per-pixel prep, the core tile kernel and the per-Gaussian gather of
+/// its partials (rasterize_backward.wgsl + rasterize_backward_tile.wgsl).
+pub const RASTERIZE_BACKWARD: &str = concat!(
+    include_str!("../../../../shaders/rasterize_backward.wgsl"),
+    include_str!("../../../../shaders/rasterize_backward_tile.wgsl")
+);
+/// The same with the tile kernel per pixel and subgroup sums (rasterize_backward.wgsl +
+/// rasterize_backward_subgroup.wgsl; needs the `subgroup` feature, see [`KernelSpec::with_subgroups`]).
+pub const RASTERIZE_BACKWARD_SUBGROUP: &str = concat!(
+    include_str!("../../../../shaders/rasterize_backward.wgsl"),
+    include_str!("../../../../shaders/rasterize_backward_subgroup.wgsl")
+);
 /// TSDF integration of a batch of volume chunks from a group of depth views.
 pub const TSDF: &str = include_str!("../../../../shaders/tsdf.wgsl");
 
@@ -76,18 +86,28 @@ pub struct KernelSpec {
     pub entry: &'static str,
     /// Compile-time constants, emitted as `const NAME: u32 = value;`.
     pub consts: Vec<(&'static str, u32)>,
+    /// Whether the variant uses subgroup operations: only a device opened with the `subgroup`
+    /// feature builds it. (naga 30 takes them without WGSL's `enable subgroups;`, which it rejects.)
+    pub subgroups: bool,
 }
 
 impl KernelSpec {
     /// A variant without constants.
     pub fn new(source: &'static str, entry: &'static str) -> Self {
-        Self { source, entry, consts: Vec::new() }
+        Self { source, entry, consts: Vec::new(), subgroups: false }
     }
 
     /// Adds a compile-time constant.
     pub fn with(mut self, name: &'static str, value: u32) -> Self {
         self.consts.push((name, value));
         self
+    }
+
+    /// Marks a variant that uses subgroup operations, compiled for subgroups of at least
+    /// `min_size` invocations (the constant `MIN_SUBGROUP`, which sizes its workgroup memory).
+    pub fn with_subgroups(mut self, min_size: u32) -> Self {
+        self.subgroups = true;
+        self.with("MIN_SUBGROUP", min_size)
     }
 
     /// The full WGSL text of this variant.

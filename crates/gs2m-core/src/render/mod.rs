@@ -2,8 +2,9 @@
 //!
 //! Kernels (shaders/): `project`, `project_backward` (project.wgsl); `bin_keys`, `bin_count`,
 //! `bin_emit`, `bin_ranges` (bin.wgsl); `rasterize` (rasterize.wgsl); `rasterize_backward_prep`,
-//! `rasterize_backward`, `rasterize_backward_gather` (rasterize_backward.wgsl). The exact function
-//! is specified by the f64 twin in `crate::reference`.
+//! `rasterize_backward`, `rasterize_backward_gather` (rasterize_backward.wgsl, with the tile kernel
+//! from rasterize_backward_tile.wgsl, or rasterize_backward_subgroup.wgsl on a device with
+//! subgroups). The exact function is specified by the f64 twin in `crate::reference`.
 
 pub mod gaussians;
 pub mod output;
@@ -29,6 +30,17 @@ fn rasterize_spec(features: u32, observe: bool) -> KernelSpec {
     featured(shaders::RASTERIZE, "rasterize", features).with("OBSERVE", u32::from(observe))
 }
 
+/// The backward's tile kernel: per pixel with subgroup sums on a device opened with subgroups
+/// of at least `subgroup_min_size`, else the portable splat-per-invocation wavefront.
+fn backward_tile_spec(features: u32, subgroup_min_size: Option<u32>) -> KernelSpec {
+    match subgroup_min_size {
+        Some(size) => {
+            featured(shaders::RASTERIZE_BACKWARD_SUBGROUP, "rasterize_backward", features).with_subgroups(size)
+        }
+        None => featured(shaders::RASTERIZE_BACKWARD, "rasterize_backward", features),
+    }
+}
+
 /// Every render kernel variant (for validation tests).
 pub fn kernel_specs() -> Vec<KernelSpec> {
     let mut all = vec![
@@ -46,6 +58,7 @@ pub fn kernel_specs() -> Vec<KernelSpec> {
         for entry in ["rasterize_backward_prep", "rasterize_backward", "rasterize_backward_gather"] {
             all.push(featured(shaders::RASTERIZE_BACKWARD, entry, f));
         }
+        all.push(backward_tile_spec(f, Some(crate::gpu::MIN_SUBGROUP_SIZE)));
     }
     all
 }
@@ -247,7 +260,7 @@ pub fn render_backward(
     record(
         ctx,
         &mut enc,
-        &back("rasterize_backward"),
+        &backward_tile_spec(f, ctx.subgroup_min_size),
         &[
             ("params", &block),
             ("tile_ranges", &state.tile_ranges),

@@ -14,6 +14,21 @@ pub fn gpu() -> Arc<GpuContext> {
     ctx
 }
 
+/// The test adapter opened on the portable path (core WGSL, no optional feature), for the kernels
+/// that have a variant with optional features: both paths run against the same oracle.
+pub fn portable_gpu() -> Arc<GpuContext> {
+    static CTX: std::sync::OnceLock<Arc<GpuContext>> = std::sync::OnceLock::new();
+    CTX.get_or_init(|| {
+        Arc::new(GpuContext::portable(&AdapterChoice::resolve(None)).expect("no GPU adapter for the tests"))
+    })
+    .clone()
+}
+
+/// The shared test device and the portable one, each with a name for messages.
+pub fn both_paths() -> [(&'static str, Arc<GpuContext>); 2] {
+    [("default", gpu()), ("portable", portable_gpu())]
+}
+
 /// The f32 camera of a reference camera.
 pub fn f32_camera(c: &gs2m_core::reference::Camera) -> gs2m_core::render::Camera {
     gs2m_core::render::Camera {

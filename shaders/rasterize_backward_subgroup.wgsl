@@ -1,0 +1,180 @@
+// rasterize_backward_subgroup.wgsl — the backward's tile kernel per pixel, with subgroup sums
+// (composed after rasterize_backward.wgsl on devices opened with the `subgroup` feature; the
+// composer sets MIN_SUBGROUP, the adapter's smallest subgroup, which sizes the workgroup memory).
+//
+// Where rasterize_backward_tile.wgsl gives each invocation a splat and walks the tile's pixels
+// past it on a diagonal wavefront, here each invocation owns PIX pixels of one column (a subgroup
+// of 8 covers an 8×4 block) and replays the forward front to back with the pixels' state in
+// registers: the upstream gradients are loaded once per pixel instead of once per hit, and there
+// are no wavefront barriers. A splat's partial is the sum over the tile's pixels: over an
+// invocation's PIX pixels in row order, `subgroupAdd` across the subgroup, then over the subgroups
+// in index order through workgroup memory. The per-pixel arithmetic is the core kernel's; the
+// order of the sums differs, so the partials match it to rounding, and are the same bits run to run
+// for one subgroup size. Subgroups are taken to be runs of consecutive `local_invocation_index`
+// (what Vulkan, Metal and D3D12 drivers do for a one-dimensional workgroup).
+
+const SG_THREADS: u32 = 64u;
+const SG_PIX: u32 = 4u;
+const SG_CHUNK: u32 = 16u;                          // splats per pass: bits of a hit mask
+const MAX_SUBGROUPS: u32 = SG_THREADS / MIN_SUBGROUP;
+
+var<workgroup> chunk_rec: array<vec4<f32>, 2u * SG_CHUNK>;     // (mean2d, A, B), (C, opacity, floor, -)
+var<workgroup> chunk_ch: array<f32, SG_CHUNK * NUM_CH>;
+var<workgroup> chunk_slot: array<u32, SG_CHUNK>;
+var<workgroup> chunk_blocks: array<u32, SG_CHUNK>;             // bit b: may reach block b (`rect_hit`)
+var<workgroup> sg_sums: array<f32, MAX_SUBGROUPS * SG_CHUNK * PARTIAL_STRIDE>;
+var<workgroup> sg_visited: array<u32, MAX_SUBGROUPS>;     // which splats each subgroup summed
+
+@compute @workgroup_size(SG_THREADS)
+fn rasterize_backward(
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(local_invocation_index) lid: u32,
+    @builtin(subgroup_size) sg_size: u32,
+    @builtin(subgroup_invocation_id) sg_lane: u32,
+) {
+    let tile = wid.x + wid.y * params.tile_count.x;
+    if lid == 0u {
+        range_start = tile_ranges[2u * tile];
+        range_end = tile_ranges[2u * tile + 1u];
+        atomicStore(&tile_replay, 0u);
+    }
+    workgroupBarrier();
+    let sg = lid / sg_size;
+    let subgroups = (SG_THREADS + sg_size - 1u) / sg_size;
+    let origin = wid.xy * TILE_SIZE;
+    let column = origin.x + lid % TILE_SIZE;
+    let row0 = origin.y + (lid / TILE_SIZE) * SG_PIX;
+    // The tile's 8 blocks of 8×4 pixels, two per row of blocks: each invocation's 4 pixels lie in one.
+    let block = (lid % TILE_SIZE) / 8u + 2u * (lid / TILE_SIZE);
+
+    // Pixel state. Arrays are indexed by constant-trip loops only, so they stay in registers.
+    var centre: array<vec2<f32>, SG_PIX>;
+    var last: array<u32, SG_PIX>;
+    var t: array<f32, SG_PIX>;
+    var front: array<f32, SG_PIX>;
+    var g_alpha: array<f32, SG_PIX>;
+    var g_total: array<f32, SG_PIX>;
+    var g: array<array<f32, NUM_CH>, SG_PIX>;
+    var longest = 0u;
+    for (var k = 0u; k < SG_PIX; k++) {
+        let pixel = vec2<u32>(column, row0 + k);
+        let inside = pixel.x < params.image_size.x && pixel.y < params.image_size.y;
+        let vo = VP_STRIDE * (min(pixel.y, params.image_size.y - 1u) * params.image_size.x
+            + min(pixel.x, params.image_size.x - 1u));
+        centre[k] = vec2<f32>(pixel) + 0.5;
+        last[k] = select(0u, bitcast<u32>(v_pixels_in[vo + NUM_CH + 2u]), inside);
+        longest = max(longest, last[k]);
+        t[k] = 1.0;
+        front[k] = 0.0;
+        g_alpha[k] = v_pixels_in[vo + NUM_CH];
+        g_total[k] = v_pixels_in[vo + NUM_CH + 1u];
+        for (var c = 0u; c < NUM_CH; c++) {
+            g[k][c] = v_pixels_in[vo + c];
+        }
+    }
+    atomicMax(&tile_replay, longest);
+    let start = workgroupUniformLoad(&range_start);
+    let end = replay_end(lid);
+
+    for (var base = start; base < end; base += SG_CHUNK) {
+        let count = min(SG_CHUNK, end - base);
+        if lid < count {
+            let slot = sorted_slots[base + lid];
+            let gi = gid_from_slot[slot];
+            let o = SPLAT_STRIDE * gi;
+            let opacity = splats[o + 5u];
+            chunk_slot[lid] = slot;
+            chunk_rec[2u * lid] = vec4<f32>(splats[o], splats[o + 1u], splats[o + 2u], splats[o + 3u]);
+            chunk_rec[2u * lid + 1u] = vec4<f32>(splats[o + 4u], opacity, power_floor(opacity), 0.0);
+            for (var c = 0u; c < NUM_CH; c++) {
+                chunk_ch[NUM_CH * lid + c] = channel(gi, c);
+            }
+            let xy = vec2<f32>(splats[o], splats[o + 1u]);
+            let conic = vec3<f32>(splats[o + 2u], splats[o + 3u], splats[o + 4u]);
+            var blocks = 0u;
+            for (var b = 0u; b < 8u; b++) {
+                let lo = vec2<f32>(origin + vec2<u32>(8u * (b % 2u), 4u * (b / 2u))) + 0.5 - xy;
+                blocks |= select(0u, 1u << b, rect_hit(lo, lo + vec2<f32>(7.0, 3.0), conic, opacity));
+            }
+            chunk_blocks[lid] = blocks;
+        }
+        workgroupBarrier();
+        // The splats that may reach the subgroup's blocks (a loop trip count the subgroup shares,
+        // which SIMD drivers skip), then each pixel's candidates (the core kernel's test) and
+        // their union over the subgroup.
+        var near = 0u;
+        for (var i = 0u; i < count; i++) {
+            near |= select(0u, 1u << i, ((chunk_blocks[i] >> block) & 1u) != 0u);
+        }
+        near = subgroupOr(near);
+        var bits: array<u32, SG_PIX>;
+        for (var k = 0u; k < SG_PIX; k++) {
+            bits[k] = 0u;
+        }
+        while near != 0u {
+            let i = firstTrailingBit(near);
+            near &= near - 1u;
+            let r0 = chunk_rec[2u * i];
+            let r1 = chunk_rec[2u * i + 1u];
+            for (var k = 0u; k < SG_PIX; k++) {
+                let power = splat_power(vec3<f32>(r0.z, r0.w, r1.x), centre[k] - r0.xy);
+                let hit = base + i - start < last[k] && power <= 0.0 && power >= r1.z;
+                bits[k] |= select(0u, 1u << i, hit);
+            }
+        }
+        var mine = 0u;
+        for (var k = 0u; k < SG_PIX; k++) {
+            mine |= bits[k];
+        }
+        var pending = subgroupOr(mine);
+        if sg_lane == 0u {
+            sg_visited[sg] = pending;
+        }
+        while pending != 0u {
+            let i = firstTrailingBit(pending);
+            pending &= pending - 1u;
+            let r0 = chunk_rec[2u * i];
+            let r1 = chunk_rec[2u * i + 1u];
+            var ch: array<f32, NUM_CH>;
+            for (var c = 0u; c < NUM_CH; c++) {
+                ch[c] = chunk_ch[NUM_CH * i + c];
+            }
+            var partial: Partial;
+            for (var k = 0u; k < SG_PIX; k++) {
+                if ((bits[k] >> i) & 1u) != 0u {
+                    // A copy, not `&g[k]`: naga 30's SPIR-V writer fails on that pointer.
+                    var gk = g[k];
+                    let state = vec2<f32>(t[k], front[k]);
+                    let next = blend_backward(
+                        centre[k] - r0.xy, vec3<f32>(r0.z, r0.w, r1.x), r1.y, &ch, &gk, g_alpha[k], g_total[k], state, &partial
+                    );
+                    t[k] = next.x;
+                    front[k] = next.y;
+                }
+            }
+            var sums: Partial;
+            for (var c = 0u; c < PARTIAL_STRIDE; c++) {
+                sums[c] = subgroupAdd(partial[c]);
+            }
+            if sg_lane == 0u {
+                for (var c = 0u; c < PARTIAL_STRIDE; c++) {
+                    sg_sums[PARTIAL_STRIDE * (SG_CHUNK * sg + i) + c] = sums[c];
+                }
+            }
+        }
+        workgroupBarrier();
+        // One partial per (tile, splat): the subgroups' sums in subgroup order.
+        for (var e = lid; e < count * PARTIAL_STRIDE; e += SG_THREADS) {
+            let i = e / PARTIAL_STRIDE;
+            let c = e % PARTIAL_STRIDE;
+            var total = 0.0;
+            for (var s = 0u; s < subgroups; s++) {
+                if ((sg_visited[s] >> i) & 1u) != 0u {
+                    total += sg_sums[PARTIAL_STRIDE * (SG_CHUNK * s + i) + c];
+                }
+            }
+            partials[PARTIAL_STRIDE * chunk_slot[i] + c] = total;
+        }
+        workgroupBarrier();
+    }
+}
