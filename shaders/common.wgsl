@@ -99,6 +99,23 @@ fn rect_hit(lo: vec2<f32>, hi: vec2<f32>, conic: vec3<f32>, opacity: f32) -> boo
     return q <= thr;
 }
 
+// The tile's 8 blocks of 8×4 pixels (two across, four down) a splat may reach, as bits
+// (`rect_hit`): both rasterizers test a block's pixels only against the splats whose bit it has.
+fn block_mask(origin: vec2<u32>, mean2d: vec2<f32>, conic: vec3<f32>, opacity: f32) -> u32 {
+    var blocks = 0u;
+    for (var b = 0u; b < 8u; b++) {
+        let lo = vec2<f32>(origin + vec2<u32>(8u * (b % 2u), 4u * (b / 2u))) + 0.5 - mean2d;
+        blocks |= select(0u, 1u << b, rect_hit(lo, lo + vec2<f32>(7.0, 3.0), conic, opacity));
+    }
+    return blocks;
+}
+
+// The block (above) of an invocation that owns 4 consecutive rows of column lid % 16 from row
+// 4·(lid / 16) of its tile: invocations 8j..8j+7 share block j.
+fn block_of(lid: u32) -> u32 {
+    return (lid % TILE_SIZE) / 8u + 2u * (lid / TILE_SIZE);
+}
+
 fn pixel_ray(params: RenderParams, pixel: vec2<u32>) -> vec3<f32> {
     let p = (vec2<f32>(pixel) + 0.5 - params.principal) / params.focal;
     return vec3<f32>(p, 1.0);

@@ -11,6 +11,8 @@
 // - each invocation blends PIX pixels of one column, so one load of a splat serves PIX pixels;
 // - a batch stores each splat's whole record (mean, conic, opacity, channels, features) in
 //   workgroup memory, read as vec4s: no global reads in the splat loop;
+// - a batch also stores which of the tile's 8×4-pixel blocks each splat may reach, and an
+//   invocation tests its pixels only against the splats that reach its block;
 // - per chunk of 32 splats, a cheap pass (no exp: the power against a per-splat floor) marks
 //   candidates in a bitmask and a second loop visits only those, applying the exact test (a loop's
 //   trip count is what every backend can skip; a masked `if` is not).
@@ -18,12 +20,13 @@
 
 const NUM_CH: u32 = GEOM_CHANNELS + NUM_FEATURES;
 const GB_STRIDE: u32 = NUM_CH + 3u;
-// Pixels per invocation (rows ROWS apart): 4 keeps the accumulators in registers up to F = 8.
+// Pixels per invocation (consecutive rows of a column): 4 keeps the accumulators in registers up
+// to F = 8, and 8 invocations cover one of the tile's 8×4-pixel blocks.
 const PIX: u32 = 4u;
 const THREADS: u32 = TILE_PIXELS / PIX;
-const ROWS: u32 = TILE_SIZE / PIX;
-// Splat record in vec4s: (mean2d, A, B), (C, opacity, power floor, -), then the channels padded
-// to vec4s (power floor: common.wgsl's `power_floor`).
+// Splat record in vec4s: (mean2d, A, B), (C, opacity, power floor, blocks), then the channels
+// padded to vec4s (power floor: common.wgsl's `power_floor`; blocks: bit b set where the splat may
+// reach the tile's block b, common.wgsl's `rect_hit`, as u32 bits).
 const CH_VEC: u32 = (NUM_CH + 3u) / 4u;
 const REC: u32 = 2u + CH_VEC;
 // Splats per batch: 128 records of up to 6 vec4s (F = 8) fit WebGPU's 16 KiB of workgroup memory.
@@ -66,7 +69,9 @@ fn alpha_at(r0: vec4<f32>, r1: vec4<f32>, centre: vec2<f32>) -> vec2<f32> {
 @compute @workgroup_size(THREADS)
 fn rasterize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
     let tile = wid.x + wid.y * params.tile_count.x;
-    let base = wid.xy * TILE_SIZE + vec2<u32>(lid % TILE_SIZE, lid / TILE_SIZE);
+    let origin = wid.xy * TILE_SIZE;
+    let base = origin + vec2<u32>(lid % TILE_SIZE, (lid / TILE_SIZE) * PIX);
+    let block = block_of(lid); // the 8×4 block of the invocation's pixels (common.wgsl)
     if lid == 0u {
         range_start = tile_ranges[2u * tile];
         range_end = tile_ranges[2u * tile + 1u];
@@ -87,7 +92,7 @@ fn rasterize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_in
     var centre: array<vec2<f32>, PIX>;
     var live = 0u; // pixels of this invocation still blending
     for (var k = 0u; k < PIX; k++) {
-        let pixel = base + vec2<u32>(0u, k * ROWS);
+        let pixel = base + vec2<u32>(0u, k);
         centre[k] = vec2<f32>(pixel) + 0.5;
         t[k] = 1.0;
         done[k] = !(pixel.x < params.image_size.x && pixel.y < params.image_size.y);
@@ -112,7 +117,10 @@ fn rasterize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_in
             batch_gid[s] = g;
             batch_rec[REC * s] = vec4<f32>(splats[o], splats[o + 1u], splats[o + 2u], splats[o + 3u]);
             let opacity = splats[o + 5u];
-            batch_rec[REC * s + 1u] = vec4<f32>(splats[o + 4u], opacity, power_floor(opacity), 0.0);
+            let xy = vec2<f32>(splats[o], splats[o + 1u]);
+            let conic = vec3<f32>(splats[o + 2u], splats[o + 3u], splats[o + 4u]);
+            let blocks = block_mask(origin, xy, conic, opacity);
+            batch_rec[REC * s + 1u] = vec4<f32>(conic.z, opacity, power_floor(opacity), bitcast<f32>(blocks));
             for (var q = 0u; q < CH_VEC; q++) {
                 let c = 4u * q;
                 batch_rec[REC * s + 2u + q] =
@@ -122,12 +130,21 @@ fn rasterize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_in
         workgroupBarrier();
         let count = min(BATCH, end - batch);
         for (var c0 = 0u; c0 < count && live > 0u; c0 += CHUNK) {
-            // Candidates of each pixel, without exp: a superset of the splats it blends.
+            // Candidates of each pixel, without exp: a superset of the splats it blends, among
+            // those that may reach the invocation's block (the same set for the 8 invocations of
+            // a block: a loop trip count that SIMD drivers skip).
+            var near = 0u;
+            for (var i = 0u; i < min(CHUNK, count - c0); i++) {
+                let blocks = bitcast<u32>(batch_rec[REC * (c0 + i) + 1u].w);
+                near |= ((blocks >> block) & 1u) << i;
+            }
             var bits: array<u32, PIX>;
             for (var k = 0u; k < PIX; k++) {
                 bits[k] = 0u;
             }
-            for (var i = 0u; i < min(CHUNK, count - c0); i++) {
+            while near != 0u {
+                let i = firstTrailingBit(near);
+                near &= near - 1u;
                 let r0 = batch_rec[REC * (c0 + i)];
                 let r1 = batch_rec[REC * (c0 + i) + 1u];
                 for (var k = 0u; k < PIX; k++) {
@@ -185,7 +202,7 @@ fn rasterize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_in
         workgroupBarrier();
     }
     for (var k = 0u; k < PIX; k++) {
-        let pixel = base + vec2<u32>(0u, k * ROWS);
+        let pixel = base + vec2<u32>(0u, k);
         if pixel.x >= params.image_size.x || pixel.y >= params.image_size.y {
             continue;
         }

@@ -21,9 +21,9 @@ const MAX_SUBGROUPS: u32 = SG_THREADS / MIN_SUBGROUP;
 var<workgroup> chunk_rec: array<vec4<f32>, 2u * SG_CHUNK>;     // (mean2d, A, B), (C, opacity, floor, -)
 var<workgroup> chunk_ch: array<f32, SG_CHUNK * NUM_CH>;
 var<workgroup> chunk_slot: array<u32, SG_CHUNK>;
-var<workgroup> chunk_blocks: array<u32, SG_CHUNK>;             // bit b: may reach block b (`rect_hit`)
 var<workgroup> sg_sums: array<f32, MAX_SUBGROUPS * SG_CHUNK * PARTIAL_STRIDE>;
-var<workgroup> sg_visited: array<u32, MAX_SUBGROUPS>;     // which splats each subgroup summed
+var<workgroup> chunk_near: array<atomic<u32>, 8>;             // per block: bit i, splat i may reach it
+var<workgroup> chunk_visitors: array<atomic<u32>, SG_CHUNK>;  // per splat: bit s, subgroup s summed it
 
 @compute @workgroup_size(SG_THREADS)
 fn rasterize_backward(
@@ -40,12 +40,10 @@ fn rasterize_backward(
     }
     workgroupBarrier();
     let sg = lid / sg_size;
-    let subgroups = (SG_THREADS + sg_size - 1u) / sg_size;
     let origin = wid.xy * TILE_SIZE;
     let column = origin.x + lid % TILE_SIZE;
     let row0 = origin.y + (lid / TILE_SIZE) * SG_PIX;
-    // The tile's 8 blocks of 8×4 pixels, two per row of blocks: each invocation's 4 pixels lie in one.
-    let block = (lid % TILE_SIZE) / 8u + 2u * (lid / TILE_SIZE);
+    let block = block_of(lid); // the 8×4 block of the invocation's pixels (common.wgsl)
 
     // Pixel state. Arrays are indexed by constant-trip loops only, so they stay in registers.
     var centre: array<vec2<f32>, SG_PIX>;
@@ -73,11 +71,17 @@ fn rasterize_backward(
         }
     }
     atomicMax(&tile_replay, longest);
+    if lid < 8u {
+        atomicStore(&chunk_near[lid], 0u);
+    }
     let start = workgroupUniformLoad(&range_start);
     let end = replay_end(lid);
 
     for (var base = start; base < end; base += SG_CHUNK) {
         let count = min(SG_CHUNK, end - base);
+        if lid < SG_CHUNK {
+            atomicStore(&chunk_visitors[lid], 0u);
+        }
         if lid < count {
             let slot = sorted_slots[base + lid];
             let gi = gid_from_slot[slot];
@@ -91,22 +95,17 @@ fn rasterize_backward(
             }
             let xy = vec2<f32>(splats[o], splats[o + 1u]);
             let conic = vec3<f32>(splats[o + 2u], splats[o + 3u], splats[o + 4u]);
-            var blocks = 0u;
-            for (var b = 0u; b < 8u; b++) {
-                let lo = vec2<f32>(origin + vec2<u32>(8u * (b % 2u), 4u * (b / 2u))) + 0.5 - xy;
-                blocks |= select(0u, 1u << b, rect_hit(lo, lo + vec2<f32>(7.0, 3.0), conic, opacity));
+            var blocks = block_mask(origin, xy, conic, opacity);
+            while blocks != 0u {
+                atomicOr(&chunk_near[firstTrailingBit(blocks)], 1u << lid);
+                blocks &= blocks - 1u;
             }
-            chunk_blocks[lid] = blocks;
         }
         workgroupBarrier();
         // The splats that may reach the subgroup's blocks (a loop trip count the subgroup shares,
         // which SIMD drivers skip), then each pixel's candidates (the core kernel's test) and
         // their union over the subgroup.
-        var near = 0u;
-        for (var i = 0u; i < count; i++) {
-            near |= select(0u, 1u << i, ((chunk_blocks[i] >> block) & 1u) != 0u);
-        }
-        near = subgroupOr(near);
+        var near = subgroupOr(atomicLoad(&chunk_near[block]));
         var bits: array<u32, SG_PIX>;
         for (var k = 0u; k < SG_PIX; k++) {
             bits[k] = 0u;
@@ -127,9 +126,6 @@ fn rasterize_backward(
             mine |= bits[k];
         }
         var pending = subgroupOr(mine);
-        if sg_lane == 0u {
-            sg_visited[sg] = pending;
-        }
         while pending != 0u {
             let i = firstTrailingBit(pending);
             pending &= pending - 1u;
@@ -160,20 +156,28 @@ fn rasterize_backward(
                 for (var c = 0u; c < PARTIAL_STRIDE; c++) {
                     sg_sums[PARTIAL_STRIDE * (SG_CHUNK * sg + i) + c] = sums[c];
                 }
+                atomicOr(&chunk_visitors[i], 1u << sg);
             }
         }
         workgroupBarrier();
-        // One partial per (tile, splat): the subgroups' sums in subgroup order.
+        // One partial per (tile, splat): the sums of the subgroups that visited it, in subgroup
+        // order. A splat no subgroup visited keeps its zero partial (the buffer is created zeroed).
+        if lid < 8u {
+            atomicStore(&chunk_near[lid], 0u); // read above, next set after the barrier below
+        }
         for (var e = lid; e < count * PARTIAL_STRIDE; e += SG_THREADS) {
             let i = e / PARTIAL_STRIDE;
-            let c = e % PARTIAL_STRIDE;
-            var total = 0.0;
-            for (var s = 0u; s < subgroups; s++) {
-                if ((sg_visited[s] >> i) & 1u) != 0u {
-                    total += sg_sums[PARTIAL_STRIDE * (SG_CHUNK * s + i) + c];
-                }
+            var visitors = atomicLoad(&chunk_visitors[i]);
+            if visitors == 0u {
+                continue;
             }
-            partials[PARTIAL_STRIDE * chunk_slot[i] + c] = total;
+            var total = 0.0;
+            while visitors != 0u {
+                let sub = firstTrailingBit(visitors);
+                visitors &= visitors - 1u;
+                total += sg_sums[PARTIAL_STRIDE * (SG_CHUNK * sub + i) + e % PARTIAL_STRIDE];
+            }
+            partials[PARTIAL_STRIDE * chunk_slot[i] + e % PARTIAL_STRIDE] = total;
         }
         workgroupBarrier();
     }
