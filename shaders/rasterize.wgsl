@@ -11,8 +11,8 @@
 // - each invocation blends PIX pixels of one column, so one load of a splat serves PIX pixels;
 // - a batch stores each splat's whole record (mean, conic, opacity, channels, features) in
 //   workgroup memory, read as vec4s: no global reads in the splat loop;
-// - a batch also stores which of the tile's 8×4-pixel blocks each splat may reach, and an
-//   invocation tests its pixels only against the splats that reach its block;
+// - a batch also marks, per chunk of 32 and 8×4-pixel block of the tile, the splats that may
+//   reach the block, and an invocation tests its pixels only against those of its block;
 // - per chunk of 32 splats, a cheap pass (no exp: the power against a per-splat floor) marks
 //   candidates in a bitmask and a second loop visits only those, applying the exact test (a loop's
 //   trip count is what every backend can skip; a masked `if` is not).
@@ -24,9 +24,8 @@ const GB_STRIDE: u32 = NUM_CH + 3u;
 // to F = 8, and 8 invocations cover one of the tile's 8×4-pixel blocks.
 const PIX: u32 = 4u;
 const THREADS: u32 = TILE_PIXELS / PIX;
-// Splat record in vec4s: (mean2d, A, B), (C, opacity, power floor, blocks), then the channels
-// padded to vec4s (power floor: common.wgsl's `power_floor`; blocks: bit b set where the splat may
-// reach the tile's block b, common.wgsl's `rect_hit`, as u32 bits).
+// Splat record in vec4s: (mean2d, A, B), (C, opacity, power floor, -), then the channels padded
+// to vec4s (power floor: common.wgsl's `power_floor`).
 const CH_VEC: u32 = (NUM_CH + 3u) / 4u;
 const REC: u32 = 2u + CH_VEC;
 // Splats per batch: 128 records of up to 6 vec4s (F = 8) fit WebGPU's 16 KiB of workgroup memory.
@@ -45,6 +44,10 @@ const CHUNK: u32 = 32u; // bits of a hit mask
 
 var<workgroup> batch_rec: array<vec4<f32>, BATCH * REC>;
 var<workgroup> batch_gid: array<u32, BATCH>;
+// Per chunk and block of the tile, bit i: splat i of the chunk may reach the block (`block_mask`);
+// two batches' worth, so one batch's can be cleared while the other's is read.
+const NEAR: u32 = 8u * BATCH / CHUNK;
+var<workgroup> batch_near: array<atomic<u32>, 2u * NEAR>;
 var<workgroup> range_start: u32;
 var<workgroup> range_end: u32;
 var<workgroup> done_count: atomic<u32>;
@@ -76,6 +79,9 @@ fn rasterize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_in
         range_start = tile_ranges[2u * tile];
         range_end = tile_ranges[2u * tile + 1u];
         atomicStore(&done_count, 0u);
+    }
+    for (var q = lid; q < 2u * NEAR; q += THREADS) {
+        atomicStore(&batch_near[q], 0u);
     }
     let start = workgroupUniformLoad(&range_start);
     let end = workgroupUniformLoad(&range_end);
@@ -111,6 +117,12 @@ fn rasterize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_in
         if workgroupUniformLoad(&done_snapshot) == THREADS {
             break;
         }
+        // This batch's masks are in half `near0`; the other half was read by the previous batch
+        // (before the barrier below) and is cleared for the next one.
+        let near0 = NEAR * (((batch - start) / BATCH) % 2u);
+        for (var q = lid; q < NEAR; q += THREADS) {
+            atomicStore(&batch_near[NEAR - near0 + q], 0u);
+        }
         for (var s = lid; s < BATCH && batch + s < end; s += THREADS) {
             let g = gid_from_slot[sorted_slots[batch + s]];
             let o = SPLAT_STRIDE * g;
@@ -119,8 +131,12 @@ fn rasterize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_in
             let opacity = splats[o + 5u];
             let xy = vec2<f32>(splats[o], splats[o + 1u]);
             let conic = vec3<f32>(splats[o + 2u], splats[o + 3u], splats[o + 4u]);
-            let blocks = block_mask(origin, xy, conic, opacity);
-            batch_rec[REC * s + 1u] = vec4<f32>(conic.z, opacity, power_floor(opacity), bitcast<f32>(blocks));
+            batch_rec[REC * s + 1u] = vec4<f32>(conic.z, opacity, power_floor(opacity), 0.0);
+            var blocks = block_mask(origin, xy, conic, opacity);
+            while blocks != 0u {
+                atomicOr(&batch_near[near0 + 8u * (s / CHUNK) + firstTrailingBit(blocks)], 1u << (s % CHUNK));
+                blocks &= blocks - 1u;
+            }
             for (var q = 0u; q < CH_VEC; q++) {
                 let c = 4u * q;
                 batch_rec[REC * s + 2u + q] =
@@ -133,11 +149,7 @@ fn rasterize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_in
             // Candidates of each pixel, without exp: a superset of the splats it blends, among
             // those that may reach the invocation's block (the same set for the 8 invocations of
             // a block: a loop trip count that SIMD drivers skip).
-            var near = 0u;
-            for (var i = 0u; i < min(CHUNK, count - c0); i++) {
-                let blocks = bitcast<u32>(batch_rec[REC * (c0 + i) + 1u].w);
-                near |= ((blocks >> block) & 1u) << i;
-            }
+            var near = atomicLoad(&batch_near[near0 + 8u * (c0 / CHUNK) + block]);
             var bits: array<u32, PIX>;
             for (var k = 0u; k < PIX; k++) {
                 bits[k] = 0u;
