@@ -43,7 +43,9 @@ def build(spec: str, work: Path) -> Path:
         src = work / f"tree-{spec}"
         if not src.exists():
             subprocess.run(["git", "-C", str(REPO), "worktree", "add", "--detach", str(src), spec], check=True)
-    env = dict(os.environ, CARGO_TARGET_DIR=str(work / "target"))
+    # A target folder per build: with one shared, cargo took the other tree's gs2m-core as fresh
+    # (its fingerprint does not see the checkout move) and both wheels held the same code.
+    env = dict(os.environ, CARGO_TARGET_DIR=str(work / f"target-{spec}"))
     subprocess.run([sys.executable, "-m", "maturin", "build", "--release", "--quiet", "--out", str(out),
                     "--manifest-path", str(src / "crates/gs2m-py/Cargo.toml")], check=True, cwd=src, env=env)
     return next(out.glob("*.whl"))
