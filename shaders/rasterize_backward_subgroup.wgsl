@@ -7,7 +7,7 @@
 // of 8 covers an 8×4 block) and replays the forward front to back with the pixels' state in
 // registers: the upstream gradients are loaded once per pixel instead of once per hit, and there
 // are no wavefront barriers. A splat's partial is the sum over the tile's pixels: over an
-// invocation's PIX pixels in row order, `subgroupAdd` across the subgroup, then over the subgroups
+// invocation's PIX pixels in row order, across the subgroup (`subgroup_sum`), then over the subgroups
 // in index order through workgroup memory. The per-pixel arithmetic is the core kernel's; the
 // order of the sums differs, so the partials match it to rounding, and are the same bits run to run
 // for one subgroup size. Subgroups are taken to be runs of consecutive `local_invocation_index`
@@ -17,6 +17,11 @@ const SG_THREADS: u32 = 64u;
 const SG_PIX: u32 = 4u;
 const SG_CHUNK: u32 = 16u;                          // splats per pass: bits of a hit mask
 const MAX_SUBGROUPS: u32 = SG_THREADS / MIN_SUBGROUP;
+// A partial's components padded to a power of two for `subgroup_sum`, and how many of them each
+// lane holds after its three halving exchanges.
+const SUM_WIDTH: u32 = select(16u, 32u, PARTIAL_STRIDE > 16u);
+const SUM_LANE: u32 = SUM_WIDTH / 8u;
+const_assert PARTIAL_STRIDE <= 32u;
 
 var<workgroup> chunk_rec: array<vec4<f32>, 2u * SG_CHUNK>;     // (mean2d, A, B), (C, opacity, floor, -)
 var<workgroup> chunk_ch: array<f32, SG_CHUNK * NUM_CH>;
@@ -24,6 +29,44 @@ var<workgroup> chunk_slot: array<u32, SG_CHUNK>;
 var<workgroup> sg_sums: array<f32, MAX_SUBGROUPS * SG_CHUNK * PARTIAL_STRIDE>;
 var<workgroup> chunk_near: array<atomic<u32>, 8>;             // per block: bit i, splat i may reach it
 var<workgroup> chunk_visitors: array<atomic<u32>, SG_CHUNK>;  // per splat: bit s, subgroup s summed it
+
+// The first component of a partial whose subgroup sums `subgroup_sum` leaves in a lane.
+fn sum_first(lane: u32) -> u32 {
+    return (lane & 1u) * (SUM_WIDTH / 2u) + ((lane >> 1u) & 1u) * (SUM_WIDTH / 4u) + ((lane >> 2u) & 1u) * SUM_LANE;
+}
+
+// The sums over the subgroup of every lane's `partial`, transposed: over lane bits 0–2 each exchange
+// sends half of the components still held and adds the partner's half of the same components
+// (SUM_WIDTH/2 + /4 + /8 shuffles, where a subgroupAdd per component costs log2(size) each), so
+// that every lane holds SUM_LANE components from `sum_first(lane)` summed over the 8 lanes that
+// share its higher bits; plain exchanges then add those up over the higher bits. A fixed order for
+// one subgroup size.
+fn subgroup_sum(partial: ptr<function, Partial>, lane: u32, sg_size: u32) -> array<f32, SUM_LANE> {
+    var v: array<f32, SUM_WIDTH>;
+    for (var c = 0u; c < SUM_WIDTH; c++) {
+        v[c] = select(0.0, (*partial)[min(c, PARTIAL_STRIDE - 1u)], c < PARTIAL_STRIDE);
+    }
+    var half = SUM_WIDTH / 2u;
+    for (var b = 0u; b < 3u; b++) {
+        let upper = ((lane >> b) & 1u) != 0u;
+        for (var j = 0u; j < half; j++) {
+            let keep = select(v[j], v[j + half], upper);
+            let give = select(v[j + half], v[j], upper);
+            v[j] = keep + subgroupShuffleXor(give, 1u << b);
+        }
+        half /= 2u;
+    }
+    var out: array<f32, SUM_LANE>;
+    for (var j = 0u; j < SUM_LANE; j++) {
+        out[j] = v[j];
+    }
+    for (var mask = 8u; mask < sg_size; mask *= 2u) {
+        for (var j = 0u; j < SUM_LANE; j++) {
+            out[j] += subgroupShuffleXor(out[j], mask);
+        }
+    }
+    return out;
+}
 
 @compute @workgroup_size(SG_THREADS)
 fn rasterize_backward(
@@ -148,14 +191,16 @@ fn rasterize_backward(
                     front[k] = next.y;
                 }
             }
-            var sums: Partial;
-            for (var c = 0u; c < PARTIAL_STRIDE; c++) {
-                sums[c] = subgroupAdd(partial[c]);
+            let sums = subgroup_sum(&partial, sg_lane, sg_size);
+            if sg_lane < 8u {
+                let first = sum_first(sg_lane);
+                for (var j = 0u; j < SUM_LANE; j++) {
+                    if first + j < PARTIAL_STRIDE {
+                        sg_sums[PARTIAL_STRIDE * (SG_CHUNK * sg + i) + first + j] = sums[j];
+                    }
+                }
             }
             if sg_lane == 0u {
-                for (var c = 0u; c < PARTIAL_STRIDE; c++) {
-                    sg_sums[PARTIAL_STRIDE * (SG_CHUNK * sg + i) + c] = sums[c];
-                }
                 atomicOr(&chunk_visitors[i], 1u << sg);
             }
         }
