@@ -81,7 +81,7 @@ def measure(args: argparse.Namespace) -> dict:
             rows.append(stages(trainer.last_profile(), 1e3 * (time.perf_counter() - t0)))
         late = rows[len(rows) // 2:]
         out[name] = {k: float(np.median([r[k] for r in late])) for k in late[0]}
-        out[name]["losses"] = losses
+        out[name]["loss bits"] = losses
     return out
 
 
@@ -91,7 +91,7 @@ def table(old: dict, new: dict) -> str:
         lines.append(f"{variant}:")
         lines.append(f"  {'stage':22s} {'old ms':>9s} {'new ms':>9s} {'new/old':>8s}")
         o, n = dict(old[variant]), dict(new[variant])
-        same = o.pop("losses") == n.pop("losses")
+        same = o.pop("loss bits") == n.pop("loss bits")
         for stage in o:
             ratio = n.get(stage, float("nan")) / o[stage] if o[stage] > 0 else float("nan")
             lines.append(f"  {stage:22s} {o[stage]:9.1f} {n.get(stage, float('nan')):9.1f} {ratio:8.2f}")

@@ -1,6 +1,7 @@
 //! Renderer benchmark: per-kernel GPU times (timestamp queries) of the forward and backward at
 //! 128², 256², 512² with 10k and 100k Gaussians, splat·pixel throughput and the backward/forward
-//! ratio. Run: `cargo bench -p gs2m-core --bench render` (GS2M_ADAPTER picks the adapter).
+//! ratio, then the radix sort alone at a render's sizes. Run: `cargo bench -p gs2m-core --bench
+//! render` (GS2M_ADAPTER picks the adapter).
 #![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
 
 use std::collections::BTreeMap;
@@ -162,4 +163,30 @@ fn main() {
         "Mspl·px/s = intersections × 256 pixels / rasterize time (every tile pixel tests every splat of its list).\n\
          b/f = backward ms / forward ms; B/R = the rasterizer's backward (prep + tile kernel + gather) / `rasterize`."
     );
+    sort_alone(&ctx);
+}
+
+/// `sort_pairs` alone (count, scan and scatter of every pass) at the sizes a render sorts: the
+/// depth keys of 100k and 1M Gaussians (32 bits) and the tile keys of 250k and 1M intersections
+/// (8 bits: 256 tiles, a 256² image).
+fn sort_alone(ctx: &GpuContext) {
+    println!("{:>9} {:>5} {:>7} {:>9}", "pairs", "bits", "passes", "sort ms");
+    let mut rng = SplitMix64::new(3);
+    for (n, bits) in [(100_000u32, 32u32), (1_000_000, 32), (250_000, 8), (1_000_000, 8)] {
+        let keys: Vec<u32> = (0..n).map(|_| (rng.uniform(0.0, 1.0) * 4.294_967e9) as u32).collect();
+        let values: Vec<u32> = (0..n).collect();
+        let mut times = vec![];
+        for rep in 0..=REPEATS {
+            let (k, v) = (ctx.buffer_from("keys", &keys).unwrap(), ctx.buffer_from("values", &values).unwrap());
+            let mut enc = ctx.device.create_command_encoder(&Default::default());
+            gs2m_core::gpu::sort::sort_pairs(ctx, &mut enc, &k, &v, n, bits).unwrap();
+            ctx.queue.submit([enc.finish()]);
+            ctx.finish("sort").unwrap();
+            let ms: f64 = ctx.take_timings().unwrap().iter().filter(|(l, _)| l == "sort_pairs").map(|x| x.1).sum();
+            if rep > 0 {
+                times.push(ms);
+            }
+        }
+        println!("{n:>9} {bits:>5} {:>7} {:>9.2}", gs2m_core::gpu::sort::pass_count(bits), median(times));
+    }
 }
