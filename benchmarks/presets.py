@@ -14,10 +14,16 @@ schedule), and at --points evenly spaced iterations the mesh is extracted and sc
   mesh's faces nearest to it.
 
 Wall time is SfM + training up to that iteration; the extraction's own time is printed beside it.
+`--surface-opacity Q …` extracts each scored iteration once per Q (the depth fused: each pixel's
+first surface at accumulated opacity Q, 0 = the unbiased depth of the whole blend), the training
+shared.
 
     python benchmarks/presets.py --presets fast            # a few minutes on 2 CPU cores
     python benchmarks/presets.py --presets fast default    # default: hours on a CPU
     python benchmarks/presets.py --presets fast --set iterations=600 --set resolution=256
+    python benchmarks/presets.py --presets fast --points 1 --surface-opacity 0 0.15 0.3 0.5
+    python benchmarks/presets.py --points 1 --input ../shared/scenes/shiny_courtyard_256 \
+        --scene ../shared/scenes/shiny_courtyard_256   # its NeRF cameras: no SfM
 """
 
 from __future__ import annotations
@@ -36,6 +42,7 @@ import gs2m
 from gs2m.extract_stage import extract_stage
 from gs2m.inputs import prepare_inputs
 from gs2m.memory import fit_memory
+from gs2m.mesh import SURFACE_OPACITY
 from gs2m.options import PRESETS, resolve_options, train_config
 from gs2m.sfm import align_similarity
 from materials import object_chamfers, objects
@@ -72,13 +79,15 @@ def objects_score(mesh: trimesh.Trimesh, cameras: list[gs2m.Camera], scene: Path
     return {"chamfer_pct": 100 * r["chamfer"] / diag, "f1": r["f1"], "faces": len(faces), "objects_pct": each}
 
 
-def curve(preset: str, overrides: dict, points: int, adapter: str | None) -> list[dict]:
-    """Train one preset on the sample; score the mesh at ``points`` iterations of its schedule."""
+def curve(preset: str, overrides: dict, points: int, adapter: str | None, surfaces: list[float],
+          source: Path = SAMPLE, scene: Path = SCENE) -> list[dict]:
+    """Train one preset on ``source`` (the sample); score the mesh at ``points`` iterations of its
+    schedule against ``scene``'s truth."""
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         opts = resolve_options({"preset": preset, "quiet": True, "adapter": adapter, **overrides})
         start = time.perf_counter()
-        inputs = prepare_inputs(SAMPLE, Path(tmp), opts)
+        inputs = prepare_inputs(source, Path(tmp), opts)
         sfm_s = time.perf_counter() - start
         config = train_config(opts, fit_memory(inputs.dataset, opts, gs2m.adapter_info(adapter), lambda m: None))
         trainer = gs2m.Trainer(inputs.dataset, config, adapter)
@@ -89,15 +98,18 @@ def curve(preset: str, overrides: dict, points: int, adapter: str | None) -> lis
             while trainer.iteration < mark:
                 trainer.step()
             train_s += time.perf_counter() - t0
-            t0 = time.perf_counter()
-            mesh, info = extract_stage(trainer, inputs, Path(tmp) / f"it{mark}", adapter=adapter)
-            rows.append({"preset": preset, "iteration": mark, "wall_s": sfm_s + train_s,
-                         "extract_s": time.perf_counter() - t0, "psnr": info["psnr_train"],
-                         "gaussians": trainer.num_gaussians, **objects_score(mesh, inputs.dataset.cameras, SCENE)})
-            r = rows[-1]
-            each = " / ".join(f"{v:.2f}" for v in r["objects_pct"].values())
-            print(f"{preset:8} {mark:6d} {r['wall_s']:8.1f} {r['extract_s']:8.1f} {r['psnr']:7.2f} "
-                  f"{r['chamfer_pct']:9.3f} {each:>20} {r['f1']:6.3f} {r['gaussians']:9,d}", flush=True)
+            for q in surfaces:
+                t0 = time.perf_counter()
+                mesh, info = extract_stage(trainer, inputs, Path(tmp) / f"it{mark}-{q}", adapter=adapter,
+                                           surface_opacity=q)
+                rows.append({"preset": preset, "iteration": mark, "surface_opacity": q, "wall_s": sfm_s + train_s,
+                             "extract_s": time.perf_counter() - t0, "psnr": info["psnr_train"],
+                             "gaussians": trainer.num_gaussians,
+                             **objects_score(mesh, inputs.dataset.cameras, scene)})
+                r = rows[-1]
+                each = " / ".join(f"{v:.2f}" for v in r["objects_pct"].values())
+                print(f"{preset:8} {mark:6d} {q:5.2f} {r['wall_s']:8.1f} {r['extract_s']:8.1f} {r['psnr']:7.2f} "
+                      f"{r['chamfer_pct']:9.3f} {each:>20} {r['f1']:6.3f} {r['gaussians']:9,d}", flush=True)
     return rows
 
 
@@ -107,15 +119,19 @@ def main() -> None:
     p.add_argument("--points", type=int, default=4, help="iterations scored per preset (evenly spaced)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="a reconstruct option (iterations=600, resolution=256, train={'init_points': 5000})")
+    p.add_argument("--surface-opacity", type=float, nargs="+", default=[SURFACE_OPACITY],
+                   help="the extractions' depth (gs2m.mesh.SURFACE_OPACITY; 0: the blend's unbiased depth)")
+    p.add_argument("--input", type=Path, default=SAMPLE, help="what to reconstruct (default: the sample's photos)")
+    p.add_argument("--scene", type=Path, default=SCENE, help="its truth: cameras.json and gt_mesh.ply")
     p.add_argument("--adapter", default=None)
     a = p.parse_args()
     overrides = {k: ast.literal_eval(v) for k, v in (s.split("=", 1) for s in a.set)}
     info = gs2m.adapter_info(a.adapter)
     print(f"commit {commit()}, adapter {info['name']}, overrides {overrides or 'none'}")
-    print(f"{'preset':8} {'iter':>6} {'wall s':>8} {'mesh s':>8} {'PSNR':>7} {'Chamfer%':>9} "
+    print(f"{'preset':8} {'iter':>6} {'q':>5} {'wall s':>8} {'mesh s':>8} {'PSNR':>7} {'Chamfer%':>9} "
           f"{'sphere/cube/suzanne%':>20} {'F1':>6} {'Gaussians':>9}")
     for preset in a.presets:
-        curve(preset, overrides, a.points, a.adapter)
+        curve(preset, overrides, a.points, a.adapter, a.surface_opacity, a.input, a.scene)
 
 
 if __name__ == "__main__":

@@ -36,7 +36,7 @@ struct RenderParams {
     sh_degree: u32,              // 0..3 when color_mode == 1
     num_coeffs: u32,             // coefficients per Gaussian in `colors` (1 for RGB)
     color_mode: u32,             // 0: plain RGB, 1: spherical harmonics
-    _pad0: u32,
+    surface_t: f32,              // > 0: the depth channel is the first surface's, where T falls to it
     _pad1: u32,
     _pad2: u32,
 }

@@ -3,8 +3,10 @@
 // global atomics here; 0: leave it untouched). Channels blended: the 7 geometry channels from
 // `project` (colour, camera normal, plane distance) followed by the F per-Gaussian features.
 //
-// G-buffer `gbuffer` [H, W, NUM_CH + 3]: channels (colour incl. background), alpha, unbiased depth,
-// and the per-pixel count of list entries the backward must replay (as u32 bits).
+// G-buffer `gbuffer` [H, W, NUM_CH + 3]: channels (colour incl. background), alpha, unbiased depth
+// (or, with `params.surface_t` > 0, the plane depth of the splat whose blend takes T to it: the
+// first surface, where that plane meets the ray in front of the camera), and the per-pixel count
+// of list entries the backward must replay (as u32 bits).
 //
 // Cost structure (measured on lavapipe, which runs 8 invocations per SIMD vector, executes both
 // sides of every `if` under a mask and turns each workgroup-memory load into a per-lane loop):
@@ -95,6 +97,7 @@ fn rasterize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_in
     var t: array<f32, PIX>;
     var done: array<bool, PIX>;
     var last: array<u32, PIX>;
+    var surface: array<f32, PIX>;
     var centre: array<vec2<f32>, PIX>;
     var live = 0u; // pixels of this invocation still blending
     for (var k = 0u; k < PIX; k++) {
@@ -203,6 +206,10 @@ fn rasterize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_in
                     if OBSERVE != 0u && t[k] > 0.5 {
                         atomicAdd(&observe[batch_gid[j]], 1u);
                     }
+                    if t[k] > params.surface_t && next_t <= params.surface_t {
+                        let den = -dot(vec3<f32>(ch[0].w, ch[1].xy), pixel_ray(params, base + vec2<u32>(0u, k)));
+                        surface[k] = select(0.0, ch[1].z / den, den > DEPTH_DEN_MIN);
+                    }
                     t[k] = next_t;
                 }
             }
@@ -235,7 +242,8 @@ fn rasterize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_in
         }
         let den = -dot(nrm, pixel_ray(params, pixel));
         gbuffer[o + NUM_CH] = 1.0 - t[k];
-        gbuffer[o + NUM_CH + 1u] = select(0.0, dist / den, den > DEPTH_DEN_MIN);
+        let depth = select(0.0, dist / den, den > DEPTH_DEN_MIN);
+        gbuffer[o + NUM_CH + 1u] = select(depth, surface[k], params.surface_t > 0.0 && surface[k] > 0.0);
         gbuffer[o + NUM_CH + 2u] = bitcast<f32>(last[k]);
     }
 }

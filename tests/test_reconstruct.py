@@ -173,6 +173,12 @@ def test_rerun_skips_finished_stages(e2e, capsys):
     assert report["training"]["materials"] == "off"  # the fast preset leaves the material stage out
 
 
+def test_surface_opacity_out_of_range_is_refused(tmp_path, capsys):
+    assert main(["reconstruct", str(SAMPLE), "--out", str(tmp_path / "m.ply"), *FAST, "--surface-opacity", "0.7"]) != 0
+    assert "--surface-opacity must be a number in [0, 0.5]" in capsys.readouterr().err
+    assert not (tmp_path / "m.ply").exists()
+
+
 @pytest.mark.skipif(SHINY is None, reason="shared/scenes/shiny_courtyard_256 not found")
 def test_materials_give_brdf_maps_the_light_and_a_pbr_coloured_mesh(tmp_path):
     result = gs2m.reconstruct(SHINY, tmp_path / "m.ply", preset="fast", iterations=24, resolution=32, quiet=True,

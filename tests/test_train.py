@@ -163,6 +163,25 @@ def test_extract_mesh_renders_and_fuses_a_trained_scene(trained, tmp_path):
     assert len(by_default.faces) >= len(gs2m.extract_mesh(trainer, keep="largest").faces)
 
 
+def test_the_first_surface_depth_lies_in_front_of_the_blend_and_is_what_extraction_fuses(trained, tmp_path):
+    """Trainer.render(first_surface=q): the depth where the accumulated opacity reaches q; at 0.3
+    it is nearer than at 0.5 where the blend has layers, colour and alpha are unchanged."""
+    trainer = trained[0]
+    cam = trainer.dataset.cameras[0]
+    plane, early, median = (trainer.render(cam, first_surface=q) for q in (None, 0.3, 0.5))
+    assert np.array_equal(plane["color"], early["color"]) and np.array_equal(plane["alpha"], early["alpha"])
+    opaque = plane["alpha"] > 0.5
+    assert opaque.sum() > 100 and (early["depth"][opaque] > 0).all() and (median["depth"][opaque] > 0).all()
+    assert np.median(early["depth"][opaque] - median["depth"][opaque]) <= 0
+    assert np.mean(np.abs(early["depth"][opaque] - plane["depth"][opaque]) > 1e-4) > 0.1
+    assert gs2m.mesh.SURFACE_OPACITY == 0.3
+    blend = gs2m.extract_mesh(trainer, surface_opacity=0)
+    assert len(blend.faces) != len(gs2m.extract_mesh(trainer).faces)
+    for bad in (0.6, -0.1, True):
+        with pytest.raises(gs2m.InputError, match=r"surface_opacity must be a number in \[0, 0.5\]"):
+            gs2m.extract_mesh(trainer, surface_opacity=bad)
+
+
 def test_a_profiled_step_reports_its_passes_within_its_wall_time(dataset):
     cfg = dataclasses.replace(_config(30), densify_from=3, densify_every=4)
     plain = gs2m.Trainer(dataset, cfg)

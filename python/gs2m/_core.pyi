@@ -46,8 +46,10 @@ class Trainer:
         """One iteration; a dict of loss terms."""
     def last_profile(self) -> dict[str, float]:
         """The last step's milliseconds per pass label; empty unless the run profiles."""
-    def render(self, camera: dict, background: Optional[tuple[float, float, float]] = None) -> dict:
-        """Render the current scene from ``camera`` (``gs2m.cameras.core_camera``)."""
+    def render(self, camera: dict, background: Optional[tuple[float, float, float]] = None,
+               first_surface: Optional[float] = None) -> dict:
+        """Render the current scene from ``camera`` (``gs2m.cameras.core_camera``); ``first_surface``:
+        the depth of each pixel's first surface at that accumulated opacity."""
     def environment(self, width: int = 512) -> Optional[np.ndarray]:
         """The learned environment as an equirectangular image, or None without materials."""
     def save_checkpoint(self, path: Path) -> None:

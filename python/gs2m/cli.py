@@ -99,7 +99,8 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 
 #: The ReconstructOptions fields :func:`add_options` has a flag for (``--config`` aside).
-_OPTIONS = ("preset", "input_format", "iterations", "resolution", "max_gaussians", "masks", "voxel_size", "materials",
+_OPTIONS = ("preset", "input_format", "iterations", "resolution", "max_gaussians", "masks", "voxel_size",
+            "surface_opacity", "materials",
             "lambda_ref", "seed", "adapter", "checkpoint_every", "matcher", "sfm_threads", "glb")
 
 
@@ -162,6 +163,9 @@ def add_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--masks", default=None, help="folder of masks <image stem>.png, white = object (default: the alpha)")
     parser.add_argument("--voxel-size", type=float, default=None,
                         help="TSDF voxel size in scene units (default: one pixel at the median depth, at least the volume / 512)")
+    parser.add_argument("--surface-opacity", type=float, default=None,
+                        help="the mesh's depth: each pixel's first surface, where the accumulated opacity reaches this "
+                             "(0..0.5, default 0.3; 0: GS-2M's unbiased depth of the whole blend)")
     parser.add_argument("--glb", action=argparse.BooleanOptionalAction, default=None,
                         help="also write the mesh as a textured glTF 2.0 asset next to the PLY (default: on)")
     parser.add_argument("--materials", action=argparse.BooleanOptionalAction, default=None,

@@ -15,11 +15,13 @@ from .training import Trainer
 
 
 def extract_stage(trainer: Trainer, inputs: Inputs, workdir: Union[str, Path], *, voxel_size: Optional[float] = None,
-                  adapter: Optional[str] = None, run: Optional[Run] = None, glb: bool = True) -> tuple[Any, dict]:
+                  adapter: Optional[str] = None, run: Optional[Run] = None, glb: bool = True,
+                  surface_opacity: Optional[float] = None) -> tuple[Any, dict]:
     """Stage 3: render every training view, write its maps, fuse the depths into a mesh.
 
-    Each view's depth is used where the render's alpha is above 0.5 (and, with masks, inside the
-    mask). With masks the pixels outside them are observed as free space (``free_space=True``),
+    Each view's depth (the first surface at ``surface_opacity``, default
+    :data:`gs2m.mesh.SURFACE_OPACITY`) is used where the render's alpha is above 0.5 (and, with
+    masks, inside the mask). With masks the pixels outside them are observed as free space (``free_space=True``),
     which carves the silhouettes, and every component of at least 500 faces is kept; without
     masks only the largest connected component is kept (the rest are floaters).
 
@@ -34,10 +36,12 @@ def extract_stage(trainer: Trainer, inputs: Inputs, workdir: Union[str, Path], *
         ``(mesh, info)``: the ``trimesh.Trimesh`` and a dict with ``psnr_train``, ``preview``, the
         mesh statistics and (with ``glb``) the GLB's.
     """
-    from .mesh import default_keep, export_textured, extract_mesh
+    from .mesh import SURFACE_OPACITY, default_keep, export_textured, extract_mesh, first_surface
     from .report import depth_to_uint8, image_grid, normal_to_uint8, to_uint8, write_png
 
     run = run or Run(quiet=True)
+    surface_opacity = SURFACE_OPACITY if surface_opacity is None else surface_opacity
+    surface = first_surface(surface_opacity)
     workdir = Path(workdir)
     data = inputs.dataset
     n = len(data.cameras)
@@ -47,7 +51,7 @@ def extract_stage(trainer: Trainer, inputs: Inputs, workdir: Union[str, Path], *
     maps = workdir / "maps"
     bar = run.bar(n, "extract: render", unit="view")
     for i, cam in enumerate(data.cameras):
-        out = trainer.render(cam)
+        out = trainer.render(cam, first_surface=surface)
         ok = out["alpha"] > 0.5
         target = data.images[i]
         if data.masks is not None:
@@ -93,7 +97,7 @@ def extract_stage(trainer: Trainer, inputs: Inputs, workdir: Union[str, Path], *
         # (one at a time) rather than all kept from the loop above: a second render pass costs less
         # than the baking, and memory stays at one view's maps.
         gbar = run.bar(1, "extract: glb", unit="asset")
-        info["glb"] = export_textured(mesh, workdir / "mesh.glb", trainer)
+        info["glb"] = export_textured(mesh, workdir / "mesh.glb", trainer, surface_opacity=surface_opacity)
         gbar.update(1)
         gbar.close()
     return mesh, info

@@ -24,6 +24,16 @@ __all__ = ["extract_mesh", "export_textured", "evaluate"]
 
 _log = logging.getLogger("gs2m.mesh")
 
+#: The accumulated opacity at which a trained scene's depth maps take each pixel's surface for
+#: fusion. A mirror's or a metal's reflections are fitted by opaque Gaussians behind its surface
+#: (near the focal surface of its virtual image) under a translucent skin on it: the unbiased depth
+#: of the whole blend (PGSR/GS-2M, ``0``) lands between the two, the first surface on the skin.
+#: ``fast`` on the sample: the objects' Chamfer 1.83 → 1.61 % (gold sphere 2.67 → 2.23, cube
+#: 0.94 → 0.97, Suzanne 1.73 → 1.52); on shiny_courtyard_256 1.40 → 1.06 % (2.51 → 1.85, 0.69 →
+#: 0.48, 0.48 → 0.42). 0.5 (2DGS's median depth) gives 1.77 and 1.27 %, 0.15 gives 1.52 and 0.94 %
+#: but moves the sample's cube 14 % out (a Gaussian layer's thickness in front of the surface).
+SURFACE_OPACITY = 0.3
+
 
 def _camera_arrays(cameras: Any, n: int) -> tuple[np.ndarray, np.ndarray]:
     """(N, 3, 3) K and (N, 4, 4) viewmat float64 arrays from camera objects or a dict."""
@@ -69,23 +79,35 @@ def _is_trainer(obj: Any) -> bool:
     return hasattr(obj, "render") and hasattr(obj, "dataset")
 
 
-def _renders(trainer: Any, masks: Any) -> Iterator[tuple[Any, dict, np.ndarray]]:
+def first_surface(surface_opacity: float) -> Optional[float]:
+    """The render's ``first_surface`` for an extraction's ``surface_opacity`` (0: the blend's depth).
+
+    At most 0.5: the fused pixels are those whose alpha exceeds 0.5, which all reach it."""
+    if isinstance(surface_opacity, bool) or not isinstance(surface_opacity, (int, float)) \
+            or not 0 <= surface_opacity <= 0.5:
+        raise InputError(f"surface_opacity must be a number in [0, 0.5] (0: the unbiased depth of the whole blend), "
+                         f"got {surface_opacity!r}")
+    return float(surface_opacity) or None
+
+
+def _renders(trainer: Any, masks: Any, surface_opacity: float) -> Iterator[tuple[Any, dict, np.ndarray]]:
     """``(camera, render, opaque)`` of every training view, one at a time: opaque where the
-    render's alpha is above 0.5 and, with masks (given, else the dataset's), inside the mask."""
+    render's alpha is above 0.5 and, with masks (given, else the dataset's), inside the mask; the
+    depth is the first surface at ``surface_opacity``."""
     cams = trainer.dataset.cameras
     given = trainer.dataset.masks if masks is None else _per_view("masks", masks, len(cams))
     for i, cam in enumerate(cams):
-        out = trainer.render(cam)
+        out = trainer.render(cam, first_surface=first_surface(surface_opacity))
         ok = out["alpha"] > 0.5
         if given is not None:
             ok &= np.asarray(given[i]) > 0.5
         yield cam, out, ok
 
 
-def _render_views(trainer: Any, masks: Any) -> tuple[list, list, list, list]:
+def _render_views(trainer: Any, masks: Any, surface_opacity: float) -> tuple[list, list, list, list]:
     """Depth, colour and validity of every training view of a trained scene."""
     depths, cams, colors, valid = [], [], [], []
-    for cam, out, ok in _renders(trainer, masks):
+    for cam, out, ok in _renders(trainer, masks, surface_opacity):
         depths.append(out["depth"])
         cams.append(cam)
         colors.append(np.clip(out["pbr" if trainer.shaded else "color"], 0.0, 1.0))
@@ -93,16 +115,18 @@ def _render_views(trainer: Any, masks: Any) -> tuple[list, list, list, list]:
     return depths, cams, colors, valid
 
 
-def _material_views(trainer: Any, masks: Any) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray, dict]]:
+def _material_views(trainer: Any, masks: Any, surface_opacity: float
+                    ) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray, dict]]:
     """What the GLB baker reads from each training view: the opaque depth and the learned albedo,
     roughness and metallic once the material stage has run, else the colour render."""
-    for cam, out, ok in _renders(trainer, masks):
+    for cam, out, ok in _renders(trainer, masks, surface_opacity):
         maps = ({k: out[k] for k in ("albedo", "roughness", "metallic")} if trainer.shaded
                 else {"color": np.clip(out["color"], 0.0, 1.0)})
         yield cam.K, cam.viewmat, np.where(ok, out["depth"], 0.0), maps
 
 
-def export_textured(mesh: Any, path: Union[str, Path], source: Any, *, masks: Any = None) -> dict:
+def export_textured(mesh: Any, path: Union[str, Path], source: Any, *, masks: Any = None,
+                    surface_opacity: float = SURFACE_OPACITY) -> dict:
     """Write ``mesh`` as a textured glTF 2.0 asset (``.glb``, metallic-roughness; :mod:`gs2m.glb`):
     decimated to 200k faces, a UV atlas, 1024² textures baked from the views, +Y up.
 
@@ -113,6 +137,8 @@ def export_textured(mesh: Any, path: Union[str, Path], source: Any, *, masks: An
             and metallic after the material stage, else the colour), or ``(K, viewmat, depth,
             {"color": (H, W, 3)})`` per view.
         masks: with a trainer, the views' masks (default: the dataset's).
+        surface_opacity: with a trainer, the views' depth (as :func:`extract_mesh`'s), which
+            decides where a view sees the mesh.
 
     Returns:
         :func:`gs2m.glb.export_glb`'s statistics.
@@ -121,7 +147,7 @@ def export_textured(mesh: Any, path: Union[str, Path], source: Any, *, masks: An
 
     if _is_trainer(source):
         viewmats = [cam.viewmat for cam in source.dataset.cameras]
-        views: Any = _material_views(source, masks)
+        views: Any = _material_views(source, masks, surface_opacity)
     else:
         views = list(source)
         viewmats = [view[1] for view in views]
@@ -142,6 +168,7 @@ def extract_mesh(
     keep: Optional[Union[str, int]] = None,
     out: Optional[Union[str, Path]] = None,
     adapter: Optional[str] = None,
+    surface_opacity: float = SURFACE_OPACITY,
 ) -> Any:
     """Fuse depth maps into a TSDF on the GPU and extract a cleaned, coloured triangle mesh.
 
@@ -154,9 +181,10 @@ def extract_mesh(
     cleaned up.
 
     .. note:: **From a trained scene** (``extract_mesh(trainer)``): every training view is rendered
-       (unbiased plane depth, PGSR/GS-2M, and colour) and fused; pixels whose rendered alpha is
-       below 0.5 (or outside the dataset's masks, when it has them) carry no depth, as GS-2M's
-       extraction does, and ``free_space`` defaults to True then, since the depth is object-only.
+       (depth and colour) and fused; pixels whose rendered alpha is below 0.5 (or outside the
+       dataset's masks, when it has them) carry no depth, as GS-2M's extraction does, and
+       ``free_space`` defaults to True then, since the depth is object-only. The depth is each
+       pixel's first surface (``surface_opacity``), not GS-2M's unbiased depth of the whole blend.
 
     Args:
         depths: a ``gs2m.Trainer`` (its scene is rendered from its training cameras), or
@@ -187,6 +215,9 @@ def extract_mesh(
             ``.glb`` (glTF 2.0 with a UV atlas and baked base colour and metallic-roughness
             textures: :func:`export_textured`; needs ``colors`` or a trainer).
         adapter: "auto", "cpu" or part of an adapter name; default ``GS2M_ADAPTER`` or auto.
+        surface_opacity: (trained scene only) each pixel's depth is the plane depth of the
+            Gaussian at which the accumulated opacity reaches this (:data:`SURFACE_OPACITY`; 0.5
+            is 2DGS's median depth); 0 fuses GS-2M's unbiased depth of the whole blend.
 
     Returns:
         ``trimesh.Trimesh`` with vertex colours and normals; ``mesh.metadata["gs2m"]`` holds
@@ -213,7 +244,7 @@ def extract_mesh(
     if trainer is not None:
         if keep is None:
             keep = default_keep(depths.dataset.masks is not None)
-        depths, cameras, colors, masks = _render_views(depths, masks)
+        depths, cameras, colors, masks = _render_views(depths, masks, surface_opacity)
         free_space = True if free_space is None else free_space
     keep = "largest" if keep is None else keep
     free_space = bool(free_space)
@@ -278,7 +309,7 @@ def extract_mesh(
         source = trainer if trainer is not None else [
             (k, v, d if m is None else np.where(m, d, 0.0), {"color": c})
             for k, v, d, c, m in zip(ks, vms, depth_list, color_list, mask_list or [None] * n)]
-        mesh.metadata["gs2m"]["glb"] = export_textured(mesh, out, source, masks=masks)
+        mesh.metadata["gs2m"]["glb"] = export_textured(mesh, out, source, masks=masks, surface_opacity=surface_opacity)
     return mesh
 
 

@@ -74,6 +74,11 @@ class ReconstructOptions:
     voxel_size: Optional[float] = None
     """TSDF voxel edge in scene units; default one pixel's footprint at the median depth, at least
     the mesh volume's longest side / 512."""
+    surface_opacity: Optional[float] = None
+    """The mesh's depth maps take each pixel's first surface: the depth of the Gaussian at which
+    the accumulated opacity reaches this, in [0, 0.5] (0.5: 2DGS's median depth); 0 fuses GS-2M's
+    unbiased depth of the whole blend, which puts mirrors and metals behind their surface. Default
+    :data:`gs2m.mesh.SURFACE_OPACITY` (0.3)."""
     glb: bool = True
     """Also write the mesh as a textured glTF 2.0 asset (``mesh.glb``: UV atlas, base colour and
     metallic-roughness textures baked from the views), next to the PLY."""
@@ -158,6 +163,9 @@ def resolve_options(options: dict) -> ReconstructOptions:
             raise InputError(f"--{name.replace('_', '-')} must be an integer >= {low}, got {value!r}")
     if opts.voxel_size is not None and not (opts.voxel_size > 0 and math.isfinite(opts.voxel_size)):
         raise InputError(f"--voxel-size must be a positive number, got {opts.voxel_size!r}")
+    surface = opts.surface_opacity
+    if surface is not None and (isinstance(surface, bool) or not isinstance(surface, (int, float)) or not 0 <= surface <= 0.5):
+        raise InputError(f"--surface-opacity must be a number in [0, 0.5] (0: GS-2M's unbiased depth), got {surface!r}")
     if opts.lambda_ref is not None and not (isinstance(opts.lambda_ref, (int, float)) and 0 <= opts.lambda_ref <= 2):
         raise InputError(f"--lambda-ref must be a number in [0, 2] (0.9–1.1 mirror-like, 0.6–0.9 semi-glossy), "
                          f"got {opts.lambda_ref!r}")

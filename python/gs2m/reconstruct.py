@@ -208,7 +208,7 @@ def _reconstruct(input_path: Path, out: Optional[Union[str, Path]], opts: Recons
             train_seconds = time.perf_counter() - t0
         _evaluate_held_out(trainer, inputs, note, run, state, workdir, report)
         extract_key = fingerprint({"train": state["train"]["key"], "voxel_size": opts.voxel_size,
-                                   "keep": MASKED_MIN_FACES, "glb": opts.glb})
+                                   "surface_opacity": opts.surface_opacity, "keep": MASKED_MIN_FACES, "glb": opts.glb})
         with run.stage("extract") as rec:
             prev = state.get("extract", {})
             outputs_there = (workdir / "mesh.ply").is_file() and (not opts.glb or (workdir / "mesh.glb").is_file())
@@ -221,7 +221,7 @@ def _reconstruct(input_path: Path, out: Optional[Union[str, Path]], opts: Recons
                 rec["note"] = "skipped: mesh extracted in a previous run"
             else:
                 mesh, info = extract_stage(trainer, inputs, workdir, voxel_size=opts.voxel_size, adapter=opts.adapter,
-                                           run=run, glb=opts.glb)
+                                           run=run, glb=opts.glb, surface_opacity=opts.surface_opacity)
                 state["extract"] = {"key": extract_key, "info": info}
                 write_state(workdir, state)
                 rec["note"] = f"{len(mesh.faces):,} faces, {'watertight' if mesh.is_watertight else 'not watertight'}"

@@ -254,14 +254,20 @@ class Trainer:
             self.save_checkpoint(checkpoint)
         return last
 
-    def render(self, camera: Camera, background: Optional[tuple] = None) -> dict:
+    def render(self, camera: Camera, background: Optional[tuple] = None, first_surface: Optional[float] = None) -> dict:
         """Render the current scene from ``camera``: the same dict as :func:`gs2m.render`.
 
         With ``config.materials`` it also holds the material maps: **albedo** ``[H, W, 3]``,
         **roughness** and **metallic** ``[H, W]``, and the **diffuse**, **specular** and shaded
         **pbr** images ``[H, W, 3]`` under the learned environment.
+
+        ``first_surface`` (0 < q < 1) makes **depth** each pixel's first surface: the plane depth
+        of the Gaussian whose blend takes the accumulated opacity to q, instead of the unbiased
+        depth of the whole blend (what training fits), which stays where the pixel never reaches
+        q or that plane is edge-on; the mesh extraction fuses it (:data:`gs2m.mesh.SURFACE_OPACITY`).
         """
-        return self._core.render(core_camera(camera.K, camera.viewmat, camera.width, camera.height), background)
+        cam = core_camera(camera.K, camera.viewmat, camera.width, camera.height)
+        return self._core.render(cam, background, first_surface)
 
     def environment(self, width: int = 512) -> Optional[np.ndarray]:
         """The learned environment light as an equirectangular ``[width/2, width, 3]`` float32

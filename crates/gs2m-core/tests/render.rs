@@ -555,6 +555,42 @@ fn skipping_the_visibility_counts_changes_nothing_else() {
     }
 }
 
+/// The first-surface depth against the reference's at two opacities, everything else the same
+/// bits as the plane-depth render; it differs from the plane depth where the blend has layers.
+#[test]
+fn the_first_surface_depth_matches_the_reference() {
+    let ctx = common::gpu();
+    for (k, q) in [0.3f32, 0.5].into_iter().enumerate() {
+        let case = Case::new(90 + k as u64, SIZES[k], 300, 3, Some(1), None);
+        let (g, plane) = case.render(&ctx);
+        let opts = RenderOptions { first_surface: Some(q), ..case.options() };
+        let state = render::render(&ctx, &g, &case.camera(), &opts).unwrap();
+        let (a, b) = (GBuffer::read(&ctx, &plane).unwrap(), GBuffer::read(&ctx, &state).unwrap());
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&a.color), bits(&b.color));
+        assert_eq!(bits(&a.alpha), bits(&b.alpha));
+        let ropts = r::RenderOptions { first_surface: Some(f64::from(q)), ..case.opts.clone() };
+        let reference = r::rasterize(&case.gpu_projected(&ctx, &state), &case.cam, &ropts);
+        // At most 1 in 200 pixels may differ: a splat whose blend lands within rounding of
+        // T = 1 − q crosses in one and not the other.
+        let surfaced: Vec<usize> = (0..reference.alpha.len()).filter(|&i| reference.alpha[i] > q.into()).collect();
+        assert!(surfaced.len() > 300, "{} pixels reach opacity {q}", surfaced.len());
+        let pick = |v: &[f64]| surfaced.iter().map(|&i| v[i]).collect::<Vec<_>>();
+        let (gpu, want) = (pick(&d(&b.depth)), pick(&reference.depth));
+        let off = gpu.iter().zip(&want).filter(|(x, y)| (*x - *y).abs() > 1e-3 * y.abs().max(0.1)).count();
+        assert!(off * 200 <= surfaced.len(), "q = {q}: {off} of {} first-surface depths differ", surfaced.len());
+        let moved = pick(&d(&a.depth)).iter().zip(&want).filter(|(x, y)| (*x - *y).abs() > 1e-2).count();
+        assert!(moved * 10 > surfaced.len(), "q = {q}: the first surface is the plane depth at {moved} pixels only");
+    }
+    let case = Case::new(99, SIZES[0], 10, 0, None, None);
+    let (g, _) = case.render(&ctx);
+    for q in [0.0, 1.0, f32::NAN] {
+        let opts = RenderOptions { first_surface: Some(q), ..case.options() };
+        let Err(err) = render::render(&ctx, &g, &case.camera(), &opts) else { panic!("q = {q} was accepted") };
+        assert!(err.to_string().contains("first_surface"), "{err}");
+    }
+}
+
 #[test]
 fn bad_inputs_are_errors_naming_the_argument() {
     let ctx = common::gpu();

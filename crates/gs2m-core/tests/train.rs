@@ -87,7 +87,7 @@ fn psnr(t: &Trainer, data: &Dataset) -> f64 {
     let mut mse = 0.0;
     let mut count = 0.0;
     for v in &data.views {
-        let (out, _) = t.render(&v.camera, None).unwrap();
+        let (out, _) = t.render(&v.camera, None, None).unwrap();
         for (a, b) in out.color.iter().zip(&v.image) {
             mse += ((a - b) as f64).powi(2);
             count += 1.0;
@@ -368,7 +368,7 @@ fn the_material_stage_shades_learns_the_light_and_resumes_bit_identically() {
     assert!(late < 0.8 * early, "the PBR image must fit the views: L1 {early} -> {late} (sum of 10)");
     assert_ne!(a.environment(32).unwrap().unwrap(), light_before, "the environment must learn");
 
-    let (g, maps) = a.render(&data.views[0].camera, None).unwrap();
+    let (g, maps) = a.render(&data.views[0].camera, None, None).unwrap();
     let m = maps.expect("a material run renders material maps");
     let px = g.width * g.height;
     assert_eq!((m.albedo.len(), m.roughness.len(), m.pbr.len(), m.specular.len()), (3 * px, px, 3 * px, 3 * px));
@@ -441,7 +441,7 @@ fn a_learned_metallic_trains_shades_and_resumes_bit_identically() {
     assert!(hp.groups[8].iter().any(|&m| m != 0.0), "L_pbr must move a learned metallic");
     assert!(reports.iter().all(|r| r.loss.is_finite()));
 
-    let (g, maps) = a.render(&data.views[0].camera, None).unwrap();
+    let (g, maps) = a.render(&data.views[0].camera, None, None).unwrap();
     let m = maps.expect("material maps");
     assert_eq!(g.features.len(), 5 * g.width * g.height, "albedo, roughness, metallic");
     for (px, (mt, f)) in m.metallic.iter().zip(g.features.chunks_exact(5)).enumerate() {

@@ -61,7 +61,13 @@ impl ViewArgs<'_> {
     }
 
     fn options(&self) -> RenderOptions {
-        RenderOptions { near: self.near, far: self.far, background: self.background, observe: true }
+        RenderOptions {
+            near: self.near,
+            far: self.far,
+            background: self.background,
+            observe: true,
+            first_surface: None,
+        }
     }
 }
 

@@ -169,17 +169,20 @@ impl PyTrainer {
     }
 
     /// Renders the current scene; the same maps as `gs2m.render`, plus the material maps (albedo,
-    /// roughness, metallic, diffuse, specular, pbr) when the run has materials.
-    #[pyo3(signature = (camera, background=None))]
+    /// roughness, metallic, diffuse, specular, pbr) when the run has materials. `first_surface`:
+    /// the depth map's kind (see `RenderOptions::first_surface`).
+    #[pyo3(signature = (camera, background=None, first_surface=None))]
     fn render<'py>(
         &self,
         py: Python<'py>,
         camera: CameraArgs<'py>,
         background: Option<[f32; 3]>,
+        first_surface: Option<f32>,
     ) -> PyResult<Bound<'py, PyDict>> {
         let cam = camera.camera()?;
         let inner = &self.inner;
-        let (out, maps) = py.detach(|| cam.validate().and_then(|_| inner.render(&cam, background))).py_err()?;
+        let (out, maps) =
+            py.detach(|| cam.validate().and_then(|_| inner.render(&cam, background, first_surface))).py_err()?;
         let (h, w) = (out.height, out.width);
         let d = crate::render::gbuffer_dict(py, out, None)?;
         if let Some(m) = maps {

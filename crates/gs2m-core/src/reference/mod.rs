@@ -177,11 +177,14 @@ pub struct RenderOptions {
     pub background: [f64; 3],
     /// Rasterizer variant.
     pub mode: Mode,
+    /// `Some(q)`: the depth map is the first surface at accumulated opacity q (see
+    /// `render::RenderOptions::first_surface`).
+    pub first_surface: Option<f64>,
 }
 
 impl Default for RenderOptions {
     fn default() -> Self {
-        Self { near: 0.01, far: 1e10, background: [0.0; 3], mode: Mode::Exact }
+        Self { near: 0.01, far: 1e10, background: [0.0; 3], mode: Mode::Exact, first_surface: None }
     }
 }
 

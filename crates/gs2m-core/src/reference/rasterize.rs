@@ -140,6 +140,26 @@ fn depth_den(acc: &[f64], ray: [f64; 3]) -> f64 {
     -(acc[3] * ray[0] + acc[4] * ray[1] + acc[5] * ray[2])
 }
 
+/// The plane depth distance / (−normal · ray) of blended channels, 0 where the plane is edge-on.
+fn plane_depth(acc: &[f64], ray: [f64; 3]) -> f64 {
+    let den = depth_den(acc, ray);
+    if den > DEN_MIN {
+        acc[6] / den
+    } else {
+        0.0
+    }
+}
+
+/// The plane depth of the Gaussian whose blend takes the transmittance from above `t_cut` to at
+/// or below it (the first surface), 0 if none does.
+fn first_surface(p: &[Projected], trace: &Trace, t_cut: f64, ray: [f64; 3]) -> f64 {
+    trace
+        .blends
+        .iter()
+        .find(|bl| bl.t > t_cut && bl.t * (1.0 - bl.alpha) <= t_cut)
+        .map_or(0.0, |bl| plane_depth(&p[bl.id].channels, ray))
+}
+
 /// Channel count 7 + F, checked to agree over all projections.
 fn num_channels(p: &[Projected]) -> usize {
     let kch = p.first().map_or(BASE_CHANNELS, |g| g.channels.len());
@@ -208,8 +228,13 @@ pub fn rasterize(p: &[Projected], cam: &Camera, opts: &RenderOptions) -> GBuffer
             gb.alpha[pix] = 1.0 - trace.t_final;
             gb.distance[pix] = acc[6];
             gb.features[pix * nf..(pix + 1) * nf].copy_from_slice(&acc[BASE_CHANNELS..]);
-            let den = depth_den(&acc, pixel_ray(cam, px, py));
-            gb.depth[pix] = if den > DEN_MIN { acc[6] / den } else { 0.0 };
+            let ray = pixel_ray(cam, px, py);
+            gb.depth[pix] = match opts.first_surface {
+                None => plane_depth(&acc, ray),
+                Some(q) => {
+                    Some(first_surface(p, &trace, 1.0 - q, ray)).filter(|&d| d > 0.0).unwrap_or(plane_depth(&acc, ray))
+                }
+            };
         }
     }
     gb

@@ -14,7 +14,7 @@ pub use gaussians::{GaussianBuffers, Splats};
 pub use output::{GBuffer, GBufferGrads, SplatGrads};
 pub use params::{Camera, RenderOptions, RenderParams};
 
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::gpu::{record, scan, shaders, sort, GpuContext, KernelSpec, Work};
 use params::{gbuffer_stride, GEOM_CHANNELS, MAX_FEATURES, SPLAT_STRIDE, V_SPLAT_STRIDE};
 
@@ -98,6 +98,9 @@ fn tile_bits(tiles: u32) -> u32 {
 
 /// Renders the G-buffer of `scene` seen by `camera`; the result stays on the GPU.
 pub fn render(ctx: &GpuContext, scene: &GaussianBuffers, camera: &Camera, opts: &RenderOptions) -> Result<RenderState> {
+    if let Some(q) = opts.first_surface.filter(|q| !(*q > 0.0 && *q < 1.0)) {
+        return Err(Error::bad_input("first_surface", format!("is {q}; the accumulated opacity must be in (0, 1)")));
+    }
     let n = scene.count;
     let nu = n as usize;
     let f = scene.num_features;

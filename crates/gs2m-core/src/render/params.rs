@@ -64,11 +64,19 @@ pub struct RenderOptions {
     /// `GBuffer::visible`). Off, the rasterizer skips its only global atomics (training renders
     /// do not read them).
     pub observe: bool,
+    /// `Some(q)`, 0 < q < 1: the depth channel holds the *first surface* — the plane depth of the
+    /// Gaussian whose blend takes the pixel's accumulated opacity to q (q = 0.5: 2DGS's median
+    /// depth) — instead of the unbiased depth of the whole blend (PGSR/GS-2M, `None`, what
+    /// training renders), which it keeps where the pixel never reaches q or that Gaussian's plane
+    /// does not meet the ray in front of the camera (edge-on). For meshing: a mirror's reflections are fitted
+    /// by opaque Gaussians behind its surface under a translucent skin on it, which the blend
+    /// averages and the first surface does not. No gradient flows through it.
+    pub first_surface: Option<f32>,
 }
 
 impl Default for RenderOptions {
     fn default() -> Self {
-        Self { near: 0.01, far: 1e10, background: None, observe: true }
+        Self { near: 0.01, far: 1e10, background: None, observe: true, first_surface: None }
     }
 }
 
@@ -124,8 +132,10 @@ gpu_struct! {
         pub num_coeffs: u32,
         /// 0: RGB, 1: SH.
         pub color_mode: u32,
+        /// 1 − [`RenderOptions::first_surface`], or 0 for the plane depth.
+        pub surface_t: f32,
         /// Padding to 16 bytes.
-        pub pad: [u32; 3],
+        pub pad: [u32; 2],
     }
 }
 
@@ -158,7 +168,8 @@ impl RenderParams {
             sh_degree: sh_degree.unwrap_or(0),
             num_coeffs,
             color_mode: u32::from(sh_degree.is_some()),
-            pad: [0; 3],
+            surface_t: opts.first_surface.map_or(0.0, |q| 1.0 - q),
+            pad: [0; 2],
         }
     }
 }

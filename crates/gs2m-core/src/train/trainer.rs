@@ -334,14 +334,21 @@ impl Trainer {
 
     /// Renders the current scene from `camera`; with materials, also its material maps (the
     /// albedo, roughness, metallic, diffuse, specular and PBR images under the learned light).
-    pub fn render(&self, camera: &Camera, background: Option<[f32; 3]>) -> Result<(GBuffer, Option<MaterialMaps>)> {
+    /// `first_surface`: the depth map's kind (`RenderOptions::first_surface`; None: the method's).
+    pub fn render(
+        &self,
+        camera: &Camera,
+        background: Option<[f32; 3]>,
+        first_surface: Option<f32>,
+    ) -> Result<(GBuffer, Option<MaterialMaps>)> {
         let ctx = &self.ctx;
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         self.params.activate(ctx, &mut enc)?;
         ctx.queue.submit([enc.finish()]);
         let mut scene = self.params.render.clone();
         scene.num_features = if self.materials.is_some() { self.params.material_features } else { 0 };
-        let state = render::render(ctx, &scene, camera, &RenderOptions { background, ..Default::default() })?;
+        let state =
+            render::render(ctx, &scene, camera, &RenderOptions { background, first_surface, ..Default::default() })?;
         let g = GBuffer::read(ctx, &state)?;
         let maps = match &self.materials {
             Some(m) => Some(m.maps(ctx, &state, &g, camera, background.unwrap_or([0.0; 3]))?),
