@@ -39,12 +39,13 @@ def gt_depth(scene: Path, name: str, downscale: int) -> np.ndarray:
 
 
 def depth_residuals(trainer: gs2m.Trainer, test: gs2m.Dataset, scene: Path,
-                    downscale: int) -> tuple[np.ndarray, np.ndarray]:
+                    downscale: int, first_surface: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Rendered minus true z-depth over the test views' object pixels (mask ≈ 1, finite GT;
-    positive = behind the true surface), and those pixels' true surface points in world space."""
+    positive = behind the true surface), and those pixels' true surface points in world space.
+    The depth is the blend's unbiased depth, or with ``first_surface`` the mesh's (that opacity's)."""
     residuals, points = [], []
     for cam, mask in zip(test.cameras, test.masks):
-        depth = trainer.render(cam)["depth"]
+        depth = trainer.render(cam, first_surface=first_surface)["depth"]
         gt = gt_depth(scene, Path(cam.name).stem, downscale)
         ok = (mask > 0.99) & (gt < 1e3) & (depth > 0)
         residuals.append(depth[ok] - gt[ok])

@@ -20,7 +20,9 @@ is over the mesh's faces nearest to it; a Gaussian belongs to the object whose s
 within 2 % of the scene's size, and an object's roughness (metallic) is the opacity-weighted median over its
 Gaussians. Depth errors are over the test views' pixels whose true point is on the object
 (signed > 0: the learned surface lies behind the true one, as where a mirror's reflections are
-fitted by Gaussians inside it). The training PSNR is the PBR image's with materials, else the SH
+fitted by Gaussians inside it), of the depth the mesh fuses (``--surface-opacity``; 0 for the
+blend's unbiased depth, what the tables before the first-surface extraction measured). A finished
+run is re-evaluated at another ``--surface-opacity`` from its checkpoint without training. The training PSNR is the PBR image's with materials, else the SH
 colour's. Not a test.
 """
 
@@ -36,6 +38,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 import gs2m
+from gs2m.mesh import SURFACE_OPACITY, first_surface
 from geometry import depth_residuals
 from timing import checkpoint_for, config_overrides, scene_parser, timed_training
 
@@ -127,9 +130,10 @@ def per_object_materials(trainer: gs2m.Trainer, objs: Objects) -> dict[str, dict
 
 
 def per_object_depth(trainer: gs2m.Trainer, test: gs2m.Dataset, scene: Path, downscale: int,
-                     objs: Objects) -> dict[str, tuple[float, float]]:
-    """Per object: the median absolute and the median signed depth error on the test views."""
-    residuals, points = depth_residuals(trainer, test, scene, downscale)
+                     objs: Objects, surface_opacity: float = SURFACE_OPACITY) -> dict[str, tuple[float, float]]:
+    """Per object: the median absolute and the median signed depth error on the test views, of
+    the depth the mesh fuses (the first surface at ``surface_opacity``; 0: the blend's)."""
+    residuals, points = depth_residuals(trainer, test, scene, downscale, first_surface(surface_opacity))
     owner = objs.owners(points)
     return {name: (float(np.median(np.abs(residuals[owner == k]))), float(np.median(residuals[owner == k])))
             for k, name in enumerate(objs.meshes) if (owner == k).any()}
@@ -148,9 +152,10 @@ def object_chamfers(mesh: trimesh.Trimesh, objs: Objects, samples: int = 20_000)
     return out
 
 
-def per_object_chamfer(trainer: gs2m.Trainer, objs: Objects) -> dict[str, float]:
+def per_object_chamfer(trainer: gs2m.Trainer, objs: Objects, surface_opacity: float = SURFACE_OPACITY
+                       ) -> dict[str, float]:
     try:
-        mesh = gs2m.extract_mesh(trainer)
+        mesh = gs2m.extract_mesh(trainer, surface_opacity=surface_opacity)
     except gs2m.errors.InputError as err:  # too short a run to have a surface
         print(f"  no mesh: {err}")
         return {name: float("nan") for name in objs.meshes}
@@ -230,6 +235,9 @@ def main() -> None:
     p.add_argument("--variant", action="append", default=[], metavar="NAME:FIELD=VALUE[,...]",
                    help="an experiment: the full model with these TrainConfig fields (after scaling)")
     p.add_argument("--only", action="append", default=None, metavar="NAME", help="run only these variants")
+    p.add_argument("--surface-opacity", type=float, default=SURFACE_OPACITY,
+                   help="the depth of the mesh and of the depth errors: the first surface at this opacity "
+                        "(0: the blend's unbiased depth, GS-2M's)")
     a = p.parse_args()
     data = gs2m.load_dataset(a.scene, split="train", downscale=a.downscale, ncc_scale=a.ncc_scale)
     test = gs2m.load_dataset(a.scene, split="test", downscale=a.downscale)
@@ -256,7 +264,8 @@ def main() -> None:
         trainer, times = timed_training(data, cfg, a.adapter, checkpoint_for(a, name, overrides))
         late = 1e3 * float(np.median(times[stage:])) if len(times) > stage else float("nan")
         rows[name] = Row(late, trainer.num_gaussians, gs2m.evaluate_views(trainer, data)["psnr"],
-                         per_object_depth(trainer, test, a.scene, a.downscale, objs), per_object_chamfer(trainer, objs),
+                         per_object_depth(trainer, test, a.scene, a.downscale, objs, a.surface_opacity),
+                         per_object_chamfer(trainer, objs, a.surface_opacity),
                          per_object_materials(trainer, objs) if cfg.materials else {})
         print("\n".join(rows[name].table(name + (f" {overrides}" if name not in VARIANTS else ""))), flush=True)
     if "full" in rows and "w/o BRDF" in rows:

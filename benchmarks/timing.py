@@ -60,11 +60,11 @@ def config_overrides(base: gs2m.TrainConfig, pairs: list[str]) -> dict:
 def checkpoint_for(args: argparse.Namespace, run: str, overrides: dict | None = None) -> Path | None:
     """Where ``--checkpoints`` keeps the run named ``run`` of these arguments (None without it);
     the name carries a digest of the arguments and of the run's config ``overrides``, so a changed
-    command starts afresh. The adapter, ``--only`` and ``--variant`` are left out: a run may
-    continue on another device, or in a run of more variants."""
+    command starts afresh. The adapter, ``--only``, ``--variant`` and ``--surface-opacity`` are left
+    out: a run may continue on another device, in a run of more variants, or be re-evaluated."""
     if args.checkpoints is None:
         return None
-    skip = ("checkpoints", "adapter", "only", "variant")
+    skip = ("checkpoints", "adapter", "only", "variant", "surface_opacity")
     digest = fingerprint({**{k: v for k, v in vars(args).items() if k not in skip}, "overrides": overrides or {}})
     args.checkpoints.mkdir(parents=True, exist_ok=True)
     return args.checkpoints / f"{re.sub(r'[^a-z0-9]+', '-', run.lower()).strip('-')}-{digest}.ckpt"
