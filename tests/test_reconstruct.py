@@ -78,6 +78,7 @@ def test_end_to_end_mesh_outputs_and_report(e2e):
         assert (wd / name).is_file(), name
     md = (wd / "report.md").read_text()
     assert "![loss curve](loss.png)" in md and "![preview](preview.png)" in md and "| train |" in md
+    assert report["mesh"]["surface_opacity"] == gs2m.mesh.SURFACE_OPACITY and "depth: first surface at opacity 0.3" in md
     assert (wd / "loss.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     events = [json.loads(line) for line in (tmp / "log.jsonl").read_text().splitlines()]
     ends = [e["stage"] for e in events if e["event"] == "stage_end"]

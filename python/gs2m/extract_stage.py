@@ -91,7 +91,8 @@ def extract_stage(trainer: Trainer, inputs: Inputs, workdir: Union[str, Path], *
     if voxel_size is None:
         run.notice(f"TSDF voxel size {stats['voxel_size']:.4g} ({stats['voxel_rule']}); set --voxel-size to choose")
     psnr = float(-10 * np.log10(max(float(np.mean(mse)), 1e-12)))
-    info = {"psnr_train": psnr, "preview": "preview.png", "stats": stats, "free_space": has_masks}
+    info = {"psnr_train": psnr, "preview": "preview.png", "stats": stats, "free_space": has_masks,
+            "surface_opacity": surface_opacity}
     if glb:
         # The baker needs the mesh's atlas before it reads a view, so the views are rendered again
         # (one at a time) rather than all kept from the loop above: a second render pass costs less

@@ -333,6 +333,7 @@ def _mesh_summary(mesh: Any, info: dict, path: Path) -> dict:
         "truncation": stats.get("truncation"),
         "depth_max": stats.get("depth_max"),
         "free_space": info.get("free_space"),
+        "surface_opacity": info.get("surface_opacity"),
         "glb": info.get("glb"),
         "stats": stats,
     }

@@ -215,7 +215,9 @@ def render_markdown(report: dict) -> str:
                   f"boundary edges: {mesh.get('boundary_edges', '?')}",
                   f"- bounding box: {mesh.get('bounds')}",
                   f"- fusion: voxel {mesh.get('voxel_size')}, truncation {mesh.get('truncation')}, "
-                  f"depth cut-off {mesh.get('depth_max')}, free space: {mesh.get('free_space')}", ""]
+                  f"depth cut-off {mesh.get('depth_max')}, free space: {mesh.get('free_space')}, depth: "
+                  + (f"first surface at opacity {mesh['surface_opacity']}" if mesh.get("surface_opacity")
+                     else "the blend's unbiased depth"), ""]
         glb = mesh.get("glb")
         if glb:
             error = glb.get("vertex_color_error")
