@@ -22,8 +22,8 @@ Gaussians. Depth errors are over the test views' pixels whose true point is on t
 (signed > 0: the learned surface lies behind the true one, as where a mirror's reflections are
 fitted by Gaussians inside it), of the depth the mesh fuses (``--surface-opacity``; 0 for the
 blend's unbiased depth, what the tables before the first-surface extraction measured). A finished
-run is re-evaluated at another ``--surface-opacity`` from its checkpoint without training. The training PSNR is the PBR image's with materials, else the SH
-colour's. Not a test.
+run is re-evaluated at another ``--surface-opacity`` from its checkpoint without training. The
+training PSNR is the PBR image's with materials, else the SH colour's. Not a test.
 """
 
 from __future__ import annotations

@@ -55,6 +55,13 @@ var<workgroup> range_end: u32;
 var<workgroup> done_count: atomic<u32>;
 var<workgroup> done_snapshot: u32;
 
+// The depth along `ray` (z = 1) of the plane with `normal` and `distance` (blended, or one
+// splat's), 0 where the plane is edge-on to the ray.
+fn plane_depth(normal: vec3<f32>, distance: f32, ray: vec3<f32>) -> f32 {
+    let den = -dot(normal, ray);
+    return select(0.0, distance / den, den > DEPTH_DEN_MIN);
+}
+
 // Channel c of Gaussian g: geometry, then features, then zero padding.
 fn channel(g: u32, c: u32) -> f32 {
     if c < GEOM_CHANNELS {
@@ -207,8 +214,8 @@ fn rasterize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_in
                         atomicAdd(&observe[batch_gid[j]], 1u);
                     }
                     if t[k] > params.surface_t && next_t <= params.surface_t {
-                        let den = -dot(vec3<f32>(ch[0].w, ch[1].xy), pixel_ray(params, base + vec2<u32>(0u, k)));
-                        surface[k] = select(0.0, ch[1].z / den, den > DEPTH_DEN_MIN);
+                        let ray = pixel_ray(params, base + vec2<u32>(0u, k));
+                        surface[k] = plane_depth(vec3<f32>(ch[0].w, ch[1].xy), ch[1].z, ray);
                     }
                     t[k] = next_t;
                 }
@@ -240,9 +247,8 @@ fn rasterize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_in
         for (var c = GEOM_CHANNELS; c < NUM_CH; c++) {
             gbuffer[o + c] = acc[a + c / 4u][c % 4u];
         }
-        let den = -dot(nrm, pixel_ray(params, pixel));
         gbuffer[o + NUM_CH] = 1.0 - t[k];
-        let depth = select(0.0, dist / den, den > DEPTH_DEN_MIN);
+        let depth = plane_depth(nrm, dist, pixel_ray(params, pixel));
         gbuffer[o + NUM_CH + 1u] = select(depth, surface[k], params.surface_t > 0.0 && surface[k] > 0.0);
         gbuffer[o + NUM_CH + 2u] = bitcast<f32>(last[k]);
     }

@@ -79,13 +79,14 @@ def _is_trainer(obj: Any) -> bool:
     return hasattr(obj, "render") and hasattr(obj, "dataset")
 
 
-def first_surface(surface_opacity: float) -> Optional[float]:
-    """The render's ``first_surface`` for an extraction's ``surface_opacity`` (0: the blend's depth).
+def first_surface(surface_opacity: float, what: str = "surface_opacity") -> Optional[float]:
+    """The render's ``first_surface`` for an extraction's ``surface_opacity`` (0: the blend's
+    depth); an :class:`InputError` naming ``what`` unless it is in [0, 0.5].
 
     At most 0.5: the fused pixels are those whose alpha exceeds 0.5, which all reach it."""
     if isinstance(surface_opacity, bool) or not isinstance(surface_opacity, (int, float)) \
             or not 0 <= surface_opacity <= 0.5:
-        raise InputError(f"surface_opacity must be a number in [0, 0.5] (0: the unbiased depth of the whole blend), "
+        raise InputError(f"{what} must be a number in [0, 0.5] (0: GS-2M's unbiased depth of the whole blend), "
                          f"got {surface_opacity!r}")
     return float(surface_opacity) or None
 
@@ -96,8 +97,9 @@ def _renders(trainer: Any, masks: Any, surface_opacity: float) -> Iterator[tuple
     depth is the first surface at ``surface_opacity``."""
     cams = trainer.dataset.cameras
     given = trainer.dataset.masks if masks is None else _per_view("masks", masks, len(cams))
+    surface = first_surface(surface_opacity)
     for i, cam in enumerate(cams):
-        out = trainer.render(cam, first_surface=first_surface(surface_opacity))
+        out = trainer.render(cam, first_surface=surface)
         ok = out["alpha"] > 0.5
         if given is not None:
             ok &= np.asarray(given[i]) > 0.5

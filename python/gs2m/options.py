@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any, Optional, Union
 
 from .errors import InputError
+from .mesh import first_surface
 from .training import TrainConfig
 from .workdir import write_atomic
 
@@ -163,9 +164,8 @@ def resolve_options(options: dict) -> ReconstructOptions:
             raise InputError(f"--{name.replace('_', '-')} must be an integer >= {low}, got {value!r}")
     if opts.voxel_size is not None and not (opts.voxel_size > 0 and math.isfinite(opts.voxel_size)):
         raise InputError(f"--voxel-size must be a positive number, got {opts.voxel_size!r}")
-    surface = opts.surface_opacity
-    if surface is not None and (isinstance(surface, bool) or not isinstance(surface, (int, float)) or not 0 <= surface <= 0.5):
-        raise InputError(f"--surface-opacity must be a number in [0, 0.5] (0: GS-2M's unbiased depth), got {surface!r}")
+    if opts.surface_opacity is not None:
+        first_surface(opts.surface_opacity, "--surface-opacity")
     if opts.lambda_ref is not None and not (isinstance(opts.lambda_ref, (int, float)) and 0 <= opts.lambda_ref <= 2):
         raise InputError(f"--lambda-ref must be a number in [0, 2] (0.9–1.1 mirror-like, 0.6–0.9 semi-glossy), "
                          f"got {opts.lambda_ref!r}")

@@ -50,7 +50,7 @@ from .export_stage import export_stage, write_cameras
 from .extract_stage import extract_stage
 from .inputs import Inputs, check_photos, detect_input, load_test_split, prepare_inputs, reload_sfm
 from .memory import estimate_memory, fit_memory, peak_rss_mib
-from .mesh import MASKED_MIN_FACES
+from .mesh import MASKED_MIN_FACES, SURFACE_OPACITY
 from .metrics import evaluate_views
 from .options import (
     PRESETS,
@@ -207,8 +207,10 @@ def _reconstruct(input_path: Path, out: Optional[Union[str, Path]], opts: Recons
             rec["note"] = note or f"{config.iterations} iterations, {trainer.num_gaussians:,} Gaussians"
             train_seconds = time.perf_counter() - t0
         _evaluate_held_out(trainer, inputs, note, run, state, workdir, report)
+        # The value used, not the option: a changed default re-extracts.
+        surface_opacity = SURFACE_OPACITY if opts.surface_opacity is None else opts.surface_opacity
         extract_key = fingerprint({"train": state["train"]["key"], "voxel_size": opts.voxel_size,
-                                   "surface_opacity": opts.surface_opacity, "keep": MASKED_MIN_FACES, "glb": opts.glb})
+                                   "surface_opacity": surface_opacity, "keep": MASKED_MIN_FACES, "glb": opts.glb})
         with run.stage("extract") as rec:
             prev = state.get("extract", {})
             outputs_there = (workdir / "mesh.ply").is_file() and (not opts.glb or (workdir / "mesh.glb").is_file())
@@ -221,7 +223,7 @@ def _reconstruct(input_path: Path, out: Optional[Union[str, Path]], opts: Recons
                 rec["note"] = "skipped: mesh extracted in a previous run"
             else:
                 mesh, info = extract_stage(trainer, inputs, workdir, voxel_size=opts.voxel_size, adapter=opts.adapter,
-                                           run=run, glb=opts.glb, surface_opacity=opts.surface_opacity)
+                                           run=run, glb=opts.glb, surface_opacity=surface_opacity)
                 state["extract"] = {"key": extract_key, "info": info}
                 write_state(workdir, state)
                 rec["note"] = f"{len(mesh.faces):,} faces, {'watertight' if mesh.is_watertight else 'not watertight'}"

@@ -151,13 +151,14 @@ fn plane_depth(acc: &[f64], ray: [f64; 3]) -> f64 {
 }
 
 /// The plane depth of the Gaussian whose blend takes the transmittance from above `t_cut` to at
-/// or below it (the first surface), 0 if none does.
-fn first_surface(p: &[Projected], trace: &Trace, t_cut: f64, ray: [f64; 3]) -> f64 {
+/// or below it (the first surface), where it is in front of the camera; None if there is none.
+fn first_surface(p: &[Projected], trace: &Trace, t_cut: f64, ray: [f64; 3]) -> Option<f64> {
     trace
         .blends
         .iter()
         .find(|bl| bl.t > t_cut && bl.t * (1.0 - bl.alpha) <= t_cut)
-        .map_or(0.0, |bl| plane_depth(&p[bl.id].channels, ray))
+        .map(|bl| plane_depth(&p[bl.id].channels, ray))
+        .filter(|&d| d > 0.0)
 }
 
 /// Channel count 7 + F, checked to agree over all projections.
@@ -231,9 +232,7 @@ pub fn rasterize(p: &[Projected], cam: &Camera, opts: &RenderOptions) -> GBuffer
             let ray = pixel_ray(cam, px, py);
             gb.depth[pix] = match opts.first_surface {
                 None => plane_depth(&acc, ray),
-                Some(q) => {
-                    Some(first_surface(p, &trace, 1.0 - q, ray)).filter(|&d| d > 0.0).unwrap_or(plane_depth(&acc, ray))
-                }
+                Some(q) => first_surface(p, &trace, 1.0 - q, ray).unwrap_or_else(|| plane_depth(&acc, ray)),
             };
         }
     }
